@@ -1,0 +1,1 @@
+"""adamap: real-time cooperative perception at the edge."""

@@ -1,0 +1,375 @@
+"""Every default of adamap, as typed dataclasses, and the one TOML loader.
+
+Each field carries a docstring (the string literal under it); `field_docs` reads them so that
+the CLI and `adamap config show` can explain every setting. Defaults follow the AdaMap paper
+and DESIGN.md "Units and defaults". A TOML file may set any subset of the fields, by section:
+
+    [town]
+    seed = 3
+    [channel]
+    bandwidth_hz = 300e3
+
+Unknown sections or keys are refused with a message naming the key and the file.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomli_w
+
+
+class ConfigError(ValueError):
+    """A configuration file or value that adamap cannot accept."""
+
+
+@dataclass
+class TownConfig:
+    """The built-in synthetic town and its traffic."""
+
+    seed: int = 0
+    """Seed of the town layout and of the traffic; the same seed gives the same frames."""
+    size_m: float = 400.0
+    """Side of the square town in metres (CARLA Town05 is about 400 m)."""
+    num_vehicles: int = 150
+    """Vehicles driving in the town."""
+    num_cavs: int = 150
+    """How many of the driving vehicles are connected (CAVs); the first ones by vehicle id."""
+    num_parked: int = 0
+    """Parked vehicles along the kerbs (never CAVs)."""
+    num_frames: int = 100
+    """Frames of the scenario."""
+    rate_hz: float = 10.0
+    """Frame rate of the sensors and of the system."""
+    slope_max: float = 0.0
+    """Largest slope of the ground, rise over run (0 = flat)."""
+
+
+@dataclass
+class LidarConfig:
+    """The LiDAR mounted on every CAV."""
+
+    channels: int = 64
+    """Vertical channels (laser lines)."""
+    azimuth_steps: int = 3750
+    """Horizontal steps per revolution; channels x steps rays per scan."""
+    fov_up_deg: float = 2.0
+    """Upper edge of the vertical field of view, degrees."""
+    fov_down_deg: float = -24.8
+    """Lower edge of the vertical field of view, degrees."""
+    range_m: float = 50.0
+    """Maximum range in metres."""
+    mount_above_roof_m: float = 1.0
+    """Height of the sensor above the vehicle's roof, metres."""
+    range_noise_m: float = 0.0
+    """Standard deviation of the Gaussian range noise, metres."""
+    dropout: float = 0.0
+    """Share of returns dropped at random."""
+
+
+@dataclass
+class PerceptionConfig:
+    """Hybrid object localization: detector, Kalman tracker and the RLE switch."""
+
+    rle_threshold_m: float = 0.5
+    """Relative localization error under which the tracker's output is used next frame."""
+    voxel_m: float = 0.2
+    """Voxel size of the down-sampling before clustering, metres."""
+    cluster_eps_m: float = 0.6
+    """Neighbour distance of the clustering, metres."""
+    min_cluster_points: int = 8
+    """Smallest cluster (after down-sampling) that becomes a detection."""
+    gate_m: float = 3.0
+    """Largest centre distance at which a detection may be associated with a track."""
+    track_max_misses: int = 3
+    """Frames a track survives without a detection."""
+    process_noise: float = 1.0
+    """Acceleration noise of the constant-velocity Kalman model, m/s^2."""
+    measurement_noise_m: float = 0.15
+    """Standard deviation of a detected centre, metres."""
+
+
+@dataclass
+class RepresentationConfig:
+    """The VAE with early-exit tunnels and the latent wire format."""
+
+    num_points: int = 1024
+    """Points each object cloud is resampled to."""
+    rfs: tuple[int, ...] = (4, 8, 16, 32, 64)
+    """Representation factors; latent size = num_points / RF."""
+    beta: float = 1e-4
+    """Weight of the EMD term in the training loss."""
+    kl_weight: float = 1e-4
+    """Weight of the KL term in the training loss."""
+    precision: str = "float16"
+    """Default latent precision on the wire: float16 or int8."""
+    weights: str = ""
+    """Path of the model weights; empty = the weights shipped with adamap."""
+
+
+@dataclass
+class ChannelConfig:
+    """The 5G uplink (3GPP TR 38.901 UMi street canyon) and its emulation."""
+
+    seed: int = 0
+    """Seed of shadowing, fading and losses."""
+    carrier_hz: float = 3.5e9
+    """Carrier frequency, Hz."""
+    bandwidth_hz: float = 200e3
+    """Radio bandwidth per CAV (dedicated) or of the cell (shared), Hz."""
+    mode: str = "dedicated"
+    """dedicated (each UE has bandwidth_hz) or shared (the cell's bandwidth is scheduled)."""
+    scheduler: str = "round_robin"
+    """Scheduler of a shared cell: round_robin or proportional_fair."""
+    bs_positions: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    """Base-station positions (x, y) in metres, world frame; the town is centred on (0, 0)."""
+    bs_height_m: float = 10.0
+    """Base-station antenna height, metres."""
+    ue_height_m: float = 1.5
+    """UE antenna height, metres."""
+    ue_power_dbm: float = 23.0
+    """UE transmit power, dBm."""
+    bs_gain_dbi: float = 8.0
+    """Base-station antenna gain, dBi."""
+    noise_figure_db: float = 5.0
+    """Base-station receiver noise figure, dB."""
+    interference_margin_db: float = 0.0
+    """Extra noise rise from other cells, dB."""
+    spectral_efficiency: str = "cqi"
+    """SINR to spectral efficiency: cqi (TS 38.214 table 5.2.2.1-3) or shannon (truncated)."""
+    slot_ms: float = 0.5
+    """Slot duration (30 kHz numerology), milliseconds."""
+    access_delay_ms: float = 2.0
+    """Scheduling request and grant delay before the first slot, milliseconds."""
+    backhaul_delay_ms: float = 1.0
+    """Base station to edge server delay, milliseconds."""
+    target_bler: float = 0.1
+    """Block error rate of a transmission; each error costs a HARQ retransmission."""
+    harq_rtt_ms: float = 4.0
+    """Delay of one HARQ retransmission, milliseconds."""
+    max_harq: int = 4
+    """Retransmissions before the message is lost."""
+    loss_rate: float = 0.0
+    """Extra share of reports dropped at random (fault injection)."""
+
+
+@dataclass
+class ControlConfig:
+    """The control plane: object selection and the RF optimiser (Algorithm 1)."""
+
+    latency_budget_ms: float = 100.0
+    """H: the end-to-end latency requirement, milliseconds."""
+    percentile: float = 0.99
+    """p: the share of frames that must meet H."""
+    subspaces: int = 4
+    """Sub-spaces each box is split into for the space density."""
+    density_threshold: int = 1024
+    """Points per sub-space above which further viewers are redundant."""
+    samples: int = 64
+    """Samples per gradient step (sample average approximation)."""
+    inner_steps: int = 8
+    """Gradient steps of the primal subproblem per dual step."""
+    outer_steps: int = 6
+    """Dual sub-gradient steps on lambda."""
+    step_size: float = 0.5
+    """Step of the primal gradient ascent, in log2-RF units."""
+    dual_step: float = 20.0
+    """Step of the dual sub-gradient on lambda."""
+    seed: int = 0
+    """Seed of the optimiser's perturbations."""
+
+
+@dataclass
+class MappingConfig:
+    """The edge's global map and the vehicles' local maps."""
+
+    match_gate_m: float = 2.5
+    """Largest distance between a descriptor and an object's predicted location to match."""
+    confirm_hits: int = 2
+    """Observations before a tentative object is confirmed."""
+    lost_after_s: float = 0.3
+    """Seconds unseen after which an object is lost."""
+    remove_after_s: float = 1.0
+    """Seconds unseen after which an object is removed."""
+    snapshot_every_frames: int = 10
+    """A full snapshot goes out every this many frames."""
+    fused_points: int = 2048
+    """Point budget of an object's fused cloud."""
+    reuse_max_age_s: float = 2.0
+    """A shape younger than this may be reused (AdaMap-Reuse)."""
+    reuse_min_points: int = 1024
+    """Fused points an object needs before its shape counts as good."""
+
+
+@dataclass
+class TransportConfig:
+    """Zenoh sessions."""
+
+    mode: str = "client"
+    """Zenoh mode of an agent: client, peer or router."""
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to, e.g. tcp/127.0.0.1:7447."""
+    listen: tuple[str, ...] = ()
+    """Endpoints to listen on."""
+    multicast_scouting: bool = False
+    """Multicast scouting; off by default since it fails silently in containers."""
+    shared_memory: bool = False
+    """Same-host shared memory for large messages."""
+
+
+@dataclass
+class FleetConfig:
+    """A run of the whole system: which processes, how many vehicles, which clock."""
+
+    cavs: int = 20
+    """CAVs taking part (the first ones of the town)."""
+    frames: int = 50
+    """Frames to run."""
+    vehicles_per_process: int = 10
+    """CAVs hosted by one vehicle-agent process."""
+    clock: str = "lockstep"
+    """lockstep (tick per frame, emulated delays) or realtime (10 Hz wall clock)."""
+    policy: str = "adamap"
+    """The system each vehicle runs (see `adamap policies`)."""
+    tick_deadline_ms: float = 30000.0
+    """Lock-step: longest wait for a frame's reports and map update before the next tick."""
+    out_dir: str = "runs"
+    """Folder under which each run writes its run folder."""
+    router_port: int = 0
+    """TCP port of the router on 127.0.0.1; 0 picks a free one."""
+
+
+@dataclass
+class AdaMapConfig:
+    """The resolved configuration of a run; saved into every run folder."""
+
+    town: TownConfig = field(default_factory=TownConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    representation: RepresentationConfig = field(default_factory=RepresentationConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a dataclass, by field name."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs: dict[str, str] = {}
+    for node, after in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    return docs
+
+
+def to_dict(config) -> dict:
+    """A dataclass config as plain TOML-ready values (tuples become lists)."""
+    return _plain(dataclasses.asdict(config))
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(item) for item in value]
+    return value
+
+
+def from_dict(cls, data: dict, *, where: str = "config"):
+    """Build dataclass `cls` from `data`, refusing unknown keys and ill-typed values."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key {unknown[0]!r} (known keys: {', '.join(sorted(names))})"
+        )
+    values = {}
+    for name, raw in data.items():
+        values[name] = _coerce(hints[name], raw, where=f"{where}.{name}")
+    return cls(**values)
+
+
+def _coerce(hint, raw, *, where: str):
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, raw, where=where)
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(raw, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {raw!r}")
+        args = typing.get_args(hint)
+        inner = args[0] if len(args) == 2 and args[1] is Ellipsis else None
+        if inner is None:
+            if len(args) != len(raw):
+                raise ConfigError(f"{where}: expected {len(args)} items, got {len(raw)}")
+            return tuple(_coerce(a, r, where=where) for a, r in zip(args, raw))
+        return tuple(_coerce(inner, r, where=where) for r in raw)
+    if hint is float:
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {raw!r}")
+        return float(raw)
+    if hint is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ConfigError(f"{where}: expected an integer, got {raw!r}")
+        return raw
+    if hint is bool:
+        if not isinstance(raw, bool):
+            raise ConfigError(f"{where}: expected true or false, got {raw!r}")
+        return raw
+    if hint is str:
+        if not isinstance(raw, str):
+            raise ConfigError(f"{where}: expected a string, got {raw!r}")
+        return raw
+    raise ConfigError(f"{where}: unsupported type {hint!r}")
+
+
+def load_config(path: str | Path | None = None) -> AdaMapConfig:
+    """The defaults, overridden by the TOML file at `path` (if any)."""
+    if path is None:
+        return AdaMapConfig()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    return from_dict(AdaMapConfig, data, where=str(path))
+
+
+def save_config(config: AdaMapConfig, path: str | Path) -> Path:
+    """Write the resolved config as TOML; `load_config` reads it back unchanged."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(tomli_w.dumps(to_dict(config)))
+    return path
+
+
+def replace(config, **changes):
+    """A copy of a (nested) config with `section__field=value` changes applied."""
+    sections: dict[str, dict] = {}
+    for key, value in changes.items():
+        section, _, name = key.partition("__")
+        sections.setdefault(section, {})[name] = value
+    updated = {
+        section: dataclasses.replace(getattr(config, section), **fields)
+        for section, fields in sections.items()
+    }
+    return dataclasses.replace(config, **updated)

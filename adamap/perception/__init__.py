@@ -1,0 +1,1 @@
+"""Detectors, the Kalman tracker and the hybrid localizer."""
