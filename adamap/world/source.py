@@ -85,3 +85,19 @@ class SensorSource(Protocol):
 
     def truth(self, index: int) -> GroundTruthBoxes:
         """Every vehicle of the scene at frame `index`."""
+
+
+class StaticBackground(Protocol):
+    """The static part of a scene (ground, buildings, poles, trees), known to vehicles as an HD map."""
+
+    def mask(self, points_in_world: np.ndarray) -> np.ndarray:
+        """(N,) bool: True where a world point (N, 3) lies on the ground or on static scenery."""
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) ground height in metres at world positions (N, 2)."""
+
+
+def background_of(source) -> StaticBackground | None:
+    """The source's static background (HD map) when it has one, else None."""
+    getter = getattr(source, "background", None)
+    return getter() if callable(getter) else None
