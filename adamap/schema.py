@@ -1,0 +1,660 @@
+"""Wire messages of adamap and their msgpack codec.
+
+Every message is a msgpack map with a version field ``"v"``. Arrays travel as a map
+``{"dtype", "shape", "data"}`` with the raw little-endian bytes. Decoding validates every field
+(type, finite numbers, bounds, array sizes, counts, total size) and raises `SchemaError`, whose
+message says what is wrong and where, for anything else; it never raises another exception type.
+The encoded byte size of a `VehicleReport` is what the channel counts.
+
+Field names and meanings follow Autoware's ``DetectedObject`` where they overlap:
+``existence_probability``, ``classification`` (label) with ``label_probability``, the pose
+(``center_m``, ``yaw_rad``) with covariance (``kalman_covariance``), and the shape (``size_m``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+MAX_OBJECTS = 1024
+MAX_POINTS = 65536
+MAX_VEHICLE_ID = 2**31 - 1
+MAX_STAMP_NS = 2**63 - 1
+LABELS = ("unknown", "sedan", "suv", "van", "truck", "bus")
+SHAPE_CODECS = ("none", "vae-float16", "vae-int8", "zstd-float32", "zstd-int16")
+MAP_OBJECT_STATES = ("tentative", "confirmed", "lost")
+UPDATE_KINDS = ("delta", "snapshot")
+COMPUTE_CLOCKS = ("thread_cpu", "wall")
+_DTYPES = ("float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8")
+
+
+class SchemaError(ValueError):
+    """A message that does not follow the adamap wire schema."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Field specifications: one small declarative table per message, one validator for all.
+
+
+@dataclass(frozen=True)
+class Num:
+    """A finite number in [lo, hi]; integer when `integer`."""
+
+    lo: float = -1e12
+    hi: float = 1e12
+    integer: bool = False
+
+
+@dataclass(frozen=True)
+class Text:
+    """A string, one of `choices` when given, at most `max_len` characters."""
+
+    choices: tuple[str, ...] = ()
+    max_len: int = 64
+
+
+@dataclass(frozen=True)
+class Arr:
+    """A numpy array of one of `dtypes` whose shape matches `shape` (None = any length)."""
+
+    shape: tuple[int | None, ...]
+    dtypes: tuple[str, ...] = ("float32", "float64")
+    lo: float = -1e7
+    hi: float = 1e7
+    max_len: int = MAX_POINTS
+
+
+@dataclass(frozen=True)
+class Blob:
+    """Raw bytes of at most `max_len`."""
+
+    max_len: int = MAX_MESSAGE_BYTES
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A boolean."""
+
+
+@dataclass(frozen=True)
+class NumMap:
+    """A map from short names to finite numbers (e.g. timings in ms)."""
+
+    lo: float = -1e9
+    hi: float = 1e9
+    max_len: int = 64
+
+
+@dataclass(frozen=True)
+class ListOf:
+    """A list of messages of type `item` (a Message subclass name, resolved late)."""
+
+    item: str
+    max_len: int = MAX_OBJECTS
+
+
+@dataclass(frozen=True)
+class IntList:
+    """A list of integers in [lo, hi]."""
+
+    lo: int = 0
+    hi: int = 2**63 - 1
+    max_len: int = MAX_OBJECTS * 4
+
+
+def _fail(where: str, what: str) -> SchemaError:
+    return SchemaError(f"{where}: {what}")
+
+
+def _check_num(spec: Num, value, where: str):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _fail(where, f"expected a number, got {type(value).__name__}")
+    if spec.integer and not isinstance(value, int):
+        raise _fail(where, f"expected an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise _fail(where, f"not finite: {value!r}")
+    if not spec.lo <= value <= spec.hi:
+        raise _fail(where, f"{value!r} out of range [{spec.lo}, {spec.hi}]")
+    return int(value) if spec.integer else float(value)
+
+
+def _check_text(spec: Text, value, where: str):
+    if not isinstance(value, str):
+        raise _fail(where, f"expected a string, got {type(value).__name__}")
+    if len(value) > spec.max_len:
+        raise _fail(where, f"string longer than {spec.max_len}")
+    if spec.choices and value not in spec.choices:
+        raise _fail(where, f"{value!r} is not one of {', '.join(spec.choices)}")
+    return value
+
+
+def array_to_wire(array: np.ndarray) -> dict:
+    """A numpy array as the schema's {dtype, shape, data} map (little-endian bytes)."""
+    array = np.ascontiguousarray(array)
+    if array.dtype.name not in _DTYPES:
+        raise SchemaError(f"array dtype {array.dtype.name} cannot travel (use one of {_DTYPES})")
+    return {"dtype": array.dtype.name, "shape": list(array.shape), "data": array.astype(array.dtype.newbyteorder("<"), copy=False).tobytes()}
+
+
+def _check_array(spec: Arr, value, where: str):
+    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
+        raise _fail(where, "expected an array map with keys dtype, shape, data")
+    dtype, shape, data = value["dtype"], value["shape"], value["data"]
+    if dtype not in spec.dtypes:
+        raise _fail(where, f"dtype {dtype!r} not allowed (expected one of {', '.join(spec.dtypes)})")
+    if not isinstance(shape, list) or len(shape) != len(spec.shape):
+        raise _fail(where, f"expected {len(spec.shape)} dimensions, got {shape!r}")
+    for axis, (got, want) in enumerate(zip(shape, spec.shape)):
+        if isinstance(got, bool) or not isinstance(got, int) or got < 0:
+            raise _fail(where, f"bad length {got!r} on axis {axis}")
+        if want is not None and got != want:
+            raise _fail(where, f"axis {axis} has length {got}, expected {want}")
+        if want is None and got > spec.max_len:
+            raise _fail(where, f"axis {axis} has {got} entries, more than {spec.max_len}")
+    if not isinstance(data, bytes):
+        raise _fail(where, "array data must be bytes")
+    itemsize = np.dtype(dtype).itemsize
+    count = math.prod(shape)
+    if len(data) != count * itemsize:
+        raise _fail(where, f"{len(data)} data bytes for shape {shape} of {dtype}")
+    array = np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape).astype(dtype)
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise _fail(where, "array holds NaN or infinity")
+    if array.size and (array.min() < spec.lo or array.max() > spec.hi):
+        raise _fail(where, f"array values out of range [{spec.lo}, {spec.hi}]")
+    return array
+
+
+def _check_value(spec, value, where: str):
+    if isinstance(spec, Num):
+        return _check_num(spec, value, where)
+    if isinstance(spec, Text):
+        return _check_text(spec, value, where)
+    if isinstance(spec, Arr):
+        return _check_array(spec, value, where)
+    if isinstance(spec, Flag):
+        if not isinstance(value, bool):
+            raise _fail(where, f"expected true or false, got {type(value).__name__}")
+        return value
+    if isinstance(spec, Blob):
+        if not isinstance(value, bytes):
+            raise _fail(where, f"expected bytes, got {type(value).__name__}")
+        if len(value) > spec.max_len:
+            raise _fail(where, f"{len(value)} bytes, more than {spec.max_len}")
+        return value
+    if isinstance(spec, NumMap):
+        if not isinstance(value, dict) or len(value) > spec.max_len:
+            raise _fail(where, f"expected a map of at most {spec.max_len} numbers")
+        item = Num(spec.lo, spec.hi)
+        return {
+            _check_text(Text(max_len=32), key, f"{where} key"): _check_num(item, number, f"{where}.{key}")
+            for key, number in value.items()
+        }
+    if isinstance(spec, IntList):
+        if not isinstance(value, list) or len(value) > spec.max_len:
+            raise _fail(where, f"expected a list of at most {spec.max_len} integers")
+        item = Num(spec.lo, spec.hi, integer=True)
+        return [_check_num(item, number, f"{where}[{i}]") for i, number in enumerate(value)]
+    if isinstance(spec, Descriptors):
+        return value
+    if isinstance(spec, ListOf):
+        if not isinstance(value, list):
+            raise _fail(where, f"expected a list, got {type(value).__name__}")
+        if len(value) > spec.max_len:
+            raise _fail(where, f"{len(value)} items, more than {spec.max_len}")
+        cls = _MESSAGES[spec.item]
+        return [cls._from_wire(item, f"{where}[{i}]") for i, item in enumerate(value)]
+    raise TypeError(f"unknown field spec {spec!r}")
+
+
+def _to_wire(value):
+    if isinstance(value, np.ndarray):
+        return array_to_wire(value)
+    if isinstance(value, Message):
+        return value._to_wire()
+    if isinstance(value, list):
+        return [_to_wire(item) for item in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+_MESSAGES: dict[str, type[Message]] = {}
+
+
+class Message:
+    """Base of every wire message: a dataclass with a SPEC table of field validators."""
+
+    SPEC: ClassVar[dict[str, Any]] = {}
+    OPTIONAL: ClassVar[frozenset[str]] = frozenset()
+    """Fields that may be absent (None); a delta carries only the attributes that changed."""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        _MESSAGES[cls.__name__] = cls
+
+    def _to_wire(self) -> dict:
+        return {
+            f.name: _to_wire(getattr(self, f.name))
+            for f in fields(self)
+            if getattr(self, f.name) is not None
+        }
+
+    @classmethod
+    def _from_wire(cls, data, where: str):
+        if not isinstance(data, dict):
+            raise _fail(where, f"expected a map, got {type(data).__name__}")
+        unknown = [key for key in data if key not in cls.SPEC]
+        if unknown:
+            raise _fail(where, f"unknown field {str(unknown[0])[:40]!r}")
+        values = {}
+        for name, spec in cls.SPEC.items():
+            if name not in data:
+                if name in cls.OPTIONAL:
+                    values[name] = None
+                    continue
+                raise _fail(where, f"missing field {name!r}")
+            values[name] = _check_value(spec, data[name], f"{where}.{name}")
+        return cls(**values)
+
+
+class Envelope(Message):
+    """A top-level message: versioned, with its own encode and decode."""
+
+    def encode(self) -> bytes:
+        wire = {"v": SCHEMA_VERSION, "type": type(self).__name__, **self._to_wire()}
+        return msgpack.packb(wire, use_bin_type=True)
+
+    @classmethod
+    def decode(cls, payload: bytes):
+        """Decode and validate `payload`; raises SchemaError for anything malformed."""
+        where = cls.__name__
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise _fail(where, f"payload must be bytes, got {type(payload).__name__}")
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise _fail(where, f"{len(payload)} bytes, more than {MAX_MESSAGE_BYTES}")
+        try:
+            data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+        except Exception as error:  # msgpack raises several types for malformed input
+            raise _fail(where, f"not valid msgpack ({type(error).__name__}: {str(error)[:80]})") from None
+        if not isinstance(data, dict):
+            raise _fail(where, f"expected a map, got {type(data).__name__}")
+        version = data.pop("v", None)
+        if version != SCHEMA_VERSION:
+            raise _fail(where, f"schema version {version!r}, this adamap reads {SCHEMA_VERSION}")
+        kind = data.pop("type", None)
+        if kind != cls.__name__:
+            raise _fail(where, f"message type {str(kind)[:40]!r}, expected {cls.__name__!r}")
+        return cls._from_wire(data, where)
+
+
+def _vec(n: int, *, lo: float = -1e7, hi: float = 1e7) -> Arr:
+    return Arr((n,), ("float32", "float64"), lo, hi)
+
+
+# ---------------------------------------------------------------------------------------------
+# Uplink
+
+
+@dataclass
+class ObjectDescriptor(Message):
+    """One detected object as a vehicle sends it (world frame, metres, radians, m/s).
+
+    The trajectory model is the Kalman state [X, Y, dX, dY] = (`center_m`[:2],
+    `velocity_mps`[:2]) with `kalman_covariance` (4, 4). `shape` holds the encoded cloud per
+    `shape_codec` (b"" with "none", e.g. when the edge already has a good shape, AdaMap-Reuse);
+    `rf` is the representation factor (0 when not a VAE latent); `num_points` the raw points.
+
+    On the wire a descriptor is a compact msgpack array: the centre in float32, the other
+    numbers in one float16 block (yaw, size, velocity, probabilities, the covariance's upper
+    triangle), small integers, the shape bytes, and the stamp as an offset before the report's.
+    With an RF 64 float16 latent it takes under 100 bytes.
+    """
+
+    track_id: int
+    center_m: np.ndarray
+    yaw_rad: float
+    size_m: np.ndarray
+    label: str
+    label_probability: float
+    existence_probability: float
+    velocity_mps: np.ndarray
+    kalman_covariance: np.ndarray
+    shape_codec: str
+    rf: int
+    shape: bytes
+    num_points: int
+    stamp_ns: int
+
+    @property
+    def kalman_state(self) -> np.ndarray:
+        """(4,) [X, Y, dX, dY]."""
+        return np.array([*self.center_m[:2], *self.velocity_mps[:2]], dtype=np.float64)
+
+    def _wire_array(self, report_stamp_ns: int) -> list:
+        cov = np.asarray(self.kalman_covariance, dtype=np.float64)
+        small = np.concatenate(
+            [
+                [self.yaw_rad],
+                np.asarray(self.size_m, np.float64),
+                np.asarray(self.velocity_mps, np.float64),
+                [self.label_probability, self.existence_probability],
+                cov[_TRIU],
+            ]
+        ).astype("<f2")
+        return [
+            int(self.track_id),
+            np.asarray(self.center_m, "<f4").tobytes(),
+            small.tobytes(),
+            LABELS.index(self.label),
+            SHAPE_CODECS.index(self.shape_codec),
+            int(self.rf),
+            bytes(self.shape),
+            int(self.num_points),
+            int(report_stamp_ns) - int(self.stamp_ns),
+        ]
+
+    @classmethod
+    def _from_wire_array(cls, data, where: str, report_stamp_ns: int):
+        if not isinstance(data, list) or len(data) != 9:
+            raise _fail(where, "expected a 9-item descriptor array")
+        track_id, center, small, label, codec, rf, shape, num_points, age_ns = data
+        track_id = _check_num(Num(0, 2**62, integer=True), track_id, f"{where}.track_id")
+        center = _fixed_block(center, "<f4", 3, f"{where}.center_m", 1e5)
+        small = _fixed_block(small, "<f2", 19, f"{where}.attributes", 65504.0)
+        label = _check_num(Num(0, len(LABELS) - 1, integer=True), label, f"{where}.label")
+        codec = _check_num(Num(0, len(SHAPE_CODECS) - 1, integer=True), codec, f"{where}.shape_codec")
+        rf = _check_num(Num(0, 1024, integer=True), rf, f"{where}.rf")
+        shape = _check_value(Blob(4 * 1024 * 1024), shape, f"{where}.shape")
+        num_points = _check_num(Num(0, 10_000_000, integer=True), num_points, f"{where}.num_points")
+        age_ns = _check_num(Num(0, report_stamp_ns, integer=True), age_ns, f"{where}.stamp_ns")
+        yaw, size, velocity = small[0], small[1:4], small[4:7]
+        probabilities, upper = small[7:9], small[9:19]
+        _check_num(Num(-10.0, 10.0), float(yaw), f"{where}.yaw_rad")
+        if size.min() < 0 or size.max() > 50:
+            raise _fail(f"{where}.size_m", "box size out of range [0, 50] m")
+        if np.abs(velocity).max() > 200:
+            raise _fail(f"{where}.velocity_mps", "speed out of range [-200, 200] m/s")
+        if probabilities.min() < 0 or probabilities.max() > 1:
+            raise _fail(f"{where}.existence_probability", "probability out of range [0, 1]")
+        covariance = np.zeros((4, 4))
+        covariance[_TRIU] = upper
+        covariance = covariance + np.triu(covariance, 1).T
+        return cls(
+            track_id=track_id,
+            center_m=center.astype(np.float64),
+            yaw_rad=float(yaw),
+            size_m=size.astype(np.float64),
+            label=LABELS[label],
+            label_probability=float(probabilities[0]),
+            existence_probability=float(probabilities[1]),
+            velocity_mps=velocity.astype(np.float64),
+            kalman_covariance=covariance,
+            shape_codec=SHAPE_CODECS[codec],
+            rf=rf,
+            shape=shape,
+            num_points=num_points,
+            stamp_ns=report_stamp_ns - age_ns,
+        )
+
+
+_TRIU = np.triu_indices(4)
+
+
+def _fixed_block(value, dtype: str, count: int, where: str, bound: float) -> np.ndarray:
+    if not isinstance(value, bytes) or len(value) != count * np.dtype(dtype).itemsize:
+        raise _fail(where, f"expected {count} {np.dtype(dtype).name} values as bytes")
+    array = np.frombuffer(value, dtype=dtype)
+    if not np.isfinite(array).all():
+        raise _fail(where, "holds NaN or infinity")
+    if np.abs(array).max(initial=0.0) > bound:
+        raise _fail(where, f"values out of range [-{bound}, {bound}]")
+    return array
+
+
+class Descriptors:
+    """Field spec of a report's object list: compact descriptor arrays, stamped from the report."""
+
+
+@dataclass
+class VehicleReport(Envelope):
+    """What a CAV sends each frame on `adamap/vehicle/{vehicle_id}/descriptors`.
+
+    `ego_pose` (6,) is [x, y, z, roll, pitch, yaw] of the LiDAR in the world frame;
+    `timings_ms` holds each measured compute stage (e.g. localize_ms, select_ms, optimise_ms,
+    encode_ms, compute_ms = their sum) and `compute_clock` says how they were measured.
+    """
+
+    vehicle_id: int
+    frame: int
+    stamp_ns: int
+    ego_pose: np.ndarray
+    ego_velocity_mps: np.ndarray
+    timings_ms: dict
+    compute_clock: str
+    policy: str
+    objects: list
+    cell_id: int = 0
+
+    SPEC: ClassVar = {
+        "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
+        "frame": Num(0, 2**31, integer=True),
+        "stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
+        "ego_pose": _vec(6, lo=-1e5, hi=1e5),
+        "ego_velocity_mps": _vec(3, lo=-200.0, hi=200.0),
+        "timings_ms": NumMap(0.0, 1e7),
+        "compute_clock": Text(COMPUTE_CLOCKS),
+        "policy": Text(max_len=32),
+        "objects": Descriptors(),
+        "cell_id": Num(0, 65535, integer=True),
+    }
+
+    def _to_wire(self) -> dict:
+        wire = super()._to_wire()
+        wire["objects"] = [obj._wire_array(self.stamp_ns) for obj in self.objects]
+        return wire
+
+    @classmethod
+    def _from_wire(cls, data, where: str):
+        if isinstance(data, dict) and "objects" in data:
+            objects = data.pop("objects")
+            report = super()._from_wire({**data, "objects": []}, where)
+            if not isinstance(objects, list) or len(objects) > MAX_OBJECTS:
+                raise _fail(f"{where}.objects", f"expected a list of at most {MAX_OBJECTS} objects")
+            report.objects = [
+                ObjectDescriptor._from_wire_array(item, f"{where}.objects[{i}]", report.stamp_ns)
+                for i, item in enumerate(objects)
+            ]
+            return report
+        return super()._from_wire(data, where)
+
+
+@dataclass
+class DeliveredReport(Envelope):
+    """A report as the channel emulator forwards it to the edge: the same bytes plus the delay.
+
+    `report` is the vehicle's encoded `VehicleReport`, byte for byte; `delay_ms` the emulated
+    uplink delay and `delay_parts_ms` its components (access, queue, transmission, harq,
+    backhaul). `lost` reports carry no bytes (the edge learns of the loss).
+    """
+
+    vehicle_id: int
+    frame: int
+    size_bytes: int
+    delay_ms: float
+    delay_parts_ms: dict
+    sinr_db: float
+    rate_bps: float
+    lost: bool
+    report: bytes
+    cell_id: int = 0
+
+    SPEC: ClassVar = {
+        "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
+        "frame": Num(0, 2**31, integer=True),
+        "size_bytes": Num(0, MAX_MESSAGE_BYTES, integer=True),
+        "delay_ms": Num(0.0, 1e8),
+        "delay_parts_ms": NumMap(0.0, 1e8),
+        "sinr_db": Num(-300.0, 300.0),
+        "rate_bps": Num(0.0, 1e12),
+        "lost": Flag(),
+        "report": Blob(),
+        "cell_id": Num(0, 65535, integer=True),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Downlink
+
+
+@dataclass
+class MapObject(Message):
+    """One object of the global map. In a delta only `object_id` and the changed fields are set.
+
+    `shape_points` (N, 3) float16 is the fused cloud in the box frame (unit half-sizes);
+    `viewers` the vehicle ids that reported it in the last frame it was seen.
+    """
+
+    object_id: int
+    center_m: np.ndarray | None = None
+    yaw_rad: float | None = None
+    size_m: np.ndarray | None = None
+    label: str | None = None
+    existence_probability: float | None = None
+    velocity_mps: np.ndarray | None = None
+    kalman_state: np.ndarray | None = None
+    kalman_covariance: np.ndarray | None = None
+    state: str | None = None
+    last_seen_ns: int | None = None
+    viewers: list | None = None
+    shape_points: np.ndarray | None = None
+    shape_quality: int | None = None
+    shape_stamp_ns: int | None = None
+
+    SPEC: ClassVar = {
+        "object_id": Num(0, 2**62, integer=True),
+        "center_m": _vec(3, lo=-1e5, hi=1e5),
+        "yaw_rad": Num(-10.0, 10.0),
+        "size_m": _vec(3, lo=0.0, hi=50.0),
+        "label": Text(LABELS),
+        "existence_probability": Num(0.0, 1.0),
+        "velocity_mps": _vec(3, lo=-200.0, hi=200.0),
+        "kalman_state": _vec(4, lo=-1e5, hi=1e5),
+        "kalman_covariance": Arr((4, 4), ("float32", "float64"), -1e9, 1e9),
+        "state": Text(MAP_OBJECT_STATES),
+        "last_seen_ns": Num(0, MAX_STAMP_NS, integer=True),
+        "viewers": IntList(0, MAX_VEHICLE_ID, 4096),
+        "shape_points": Arr((None, 3), ("float16", "float32"), -100.0, 100.0, MAX_POINTS),
+        "shape_quality": Num(0, 10_000_000, integer=True),
+        "shape_stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
+    }
+    OPTIONAL: ClassVar = frozenset(SPEC) - {"object_id"}
+
+    def changed_fields(self) -> dict:
+        """The fields this (delta) object sets, by name, without `object_id`."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if f.name != "object_id" and getattr(self, f.name) is not None
+        }
+
+
+@dataclass
+class VehicleState(Message):
+    """A CAV as the map knows it: its pose and what the edge measured of its last report."""
+
+    vehicle_id: int
+    pose: np.ndarray
+    frame: int
+    transmission_ms: float
+    edge_ms: float
+    size_bytes: int
+    rate_bps: float
+
+    SPEC: ClassVar = {
+        "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
+        "pose": _vec(6, lo=-1e5, hi=1e5),
+        "frame": Num(0, 2**31, integer=True),
+        "transmission_ms": Num(0.0, 1e8),
+        "edge_ms": Num(0.0, 1e8),
+        "size_bytes": Num(0, MAX_MESSAGE_BYTES, integer=True),
+        "rate_bps": Num(0.0, 1e12),
+    }
+
+
+@dataclass
+class MapUpdate(Envelope):
+    """What the edge broadcasts on `adamap/map/updates` after each frame.
+
+    `kind` "delta": `objects` holds only changed attributes of changed objects and `removed`
+    the ids that left the map; "snapshot": the full state (every object with every field), sent
+    every few frames and on request, so that a late joiner catches up. `vehicles` carries the
+    CAVs' last poses and measured delays (the feedback their rate predictors learn from).
+    """
+
+    frame: int
+    stamp_ns: int
+    kind: str
+    cell_id: int
+    objects: list
+    removed: list
+    vehicles: list
+    edge_ms: float = 0.0
+
+    SPEC: ClassVar = {
+        "frame": Num(0, 2**31, integer=True),
+        "stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
+        "kind": Text(UPDATE_KINDS),
+        "cell_id": Num(0, 65535, integer=True),
+        "objects": ListOf("MapObject", 8192),
+        "removed": IntList(0, 2**62, 65536),
+        "vehicles": ListOf("VehicleState", 8192),
+        "edge_ms": Num(0.0, 1e8),
+    }
+
+
+@dataclass
+class Tick(Envelope):
+    """A lock-step frame tick on `adamap/clock`: process frame `frame`, sensed at `stamp_ns`.
+
+    `stop` asks every agent to finish and exit.
+    """
+
+    frame: int
+    stamp_ns: int
+    run_id: str
+    stop: bool = False
+
+    SPEC: ClassVar = {
+        "frame": Num(0, 2**31, integer=True),
+        "stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
+        "run_id": Text(max_len=128),
+        "stop": Flag(),
+    }
+
+
+@dataclass
+class FrameDone(Envelope):
+    """A vehicle agent's word that its vehicles have published frame `frame` (lock-step)."""
+
+    agent: str
+    frame: int
+    vehicle_ids: list = field(default_factory=list)
+
+    SPEC: ClassVar = {
+        "agent": Text(max_len=128),
+        "frame": Num(0, 2**31, integer=True),
+        "vehicle_ids": IntList(0, MAX_VEHICLE_ID, 65536),
+    }
+
+
+DECODERS: dict[str, type[Envelope]] = {
+    cls.__name__: cls for cls in (VehicleReport, DeliveredReport, MapUpdate, Tick, FrameDone)
+}
+"""Every top-level message type by name."""
