@@ -168,19 +168,39 @@ class ControlConfig:
     percentile: float = 0.99
     """p: the share of frames that must meet H."""
     subspaces: int = 4
-    """Sub-spaces each box is split into for the space density."""
+    """Sub-spaces each box is split into for the space density (1, 2 or 4: 2 x 2 along length and width)."""
     density_threshold: int = 1024
     """Points per sub-space above which further viewers are redundant."""
-    samples: int = 64
-    """Samples per gradient step (sample average approximation)."""
-    inner_steps: int = 8
+    face_samples: int = 2
+    """Rays per side-face cell of a sub-space used to predict points and occlusion."""
+    blind_spot_points: int = 50
+    """Where2comm: an object is a neighbour's blind spot when it would see fewer points than this."""
+    precisions: tuple[str, ...] = ("float16", "int8")
+    """Latent precisions the optimiser may choose from (levels are RF x precision)."""
+    samples: int = 16
+    """Perturbed samples per gradient step (sample average approximation)."""
+    latency_samples: int = 256
+    """Rate samples drawn once per decision to estimate Prob(L <= H)."""
+    inner_steps: int = 3
     """Gradient steps of the primal subproblem per dual step."""
-    outer_steps: int = 6
+    outer_steps: int = 4
     """Dual sub-gradient steps on lambda."""
-    step_size: float = 0.5
-    """Step of the primal gradient ascent, in log2-RF units."""
-    dual_step: float = 20.0
-    """Step of the dual sub-gradient on lambda."""
+    step_size: float = 0.75
+    """Step of the primal gradient ascent, in log2-RF units (the gradient is scaled to max 1)."""
+    perturbation: float = 0.3
+    """Standard deviation of the random deviation N_o of the RFs, in log2-RF units."""
+    dual_step: float = 2.0
+    """Step of the dual sub-gradient on lambda, per unit of constraint violation."""
+    initial_log2_rf: float = 4.0
+    """Start point of the relaxed log2 RF when there is no warm start from the last frame."""
+    rate_ewma: float = 0.3
+    """Weight of the newest observation in the rate predictor's EWMA of log rate."""
+    rate_prior_bps: float = 400e3
+    """Predicted wireless rate before any observation or link estimate, bits per second."""
+    rate_prior_log_std: float = 0.5
+    """Standard deviation of log rate before any observation."""
+    rate_min_log_std: float = 0.1
+    """Floor of the predicted standard deviation of log rate."""
     seed: int = 0
     """Seed of the optimiser's perturbations."""
 

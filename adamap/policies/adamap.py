@@ -1,0 +1,141 @@
+"""AdaMap and its variants, composed from three choices: which objects, which RF, which codec.
+
+- selection: "graph" (graph-based selection) or "all";
+- rf: "agd" (Algorithm 1), or a fixed RF (float16 latent);
+- codec: "vae" (latents) or "zstd" (raw points, zstd-compressed float32);
+- reuse: objects the map flags as having a good shape go box-only ("none").
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from adamap.config import ControlConfig, LidarConfig
+from adamap.control.agd import optimise_rf
+from adamap.control.latency import LatencyBudget
+from adamap.control.selection import select_objects
+from adamap.policies.base import Decision, DecisionContext, defaults
+
+
+class AdaMapFamily:
+    """A policy of the AdaMap family; subclasses set the class attributes."""
+
+    name = "adamap"
+    localization = "hybrid"
+    selection = "graph"
+    rf: str | int = "agd"
+    codec = "vae"
+    reuse = False
+
+    def __init__(self, *, control: ControlConfig | None = None, lidar: LidarConfig | None = None):
+        self.control, self.lidar = control, lidar
+
+    def decide(self, context: DecisionContext) -> Decision:
+        control, lidar, rng = defaults(context, self.control, self.lidar)
+        count = len(context.num_points)
+        started = time.perf_counter()
+        send = self._select(context, control, lidar)
+        selected_ms = time.perf_counter()
+        box_only = send & context.has_good_shape if self.reuse else np.zeros(count, dtype=bool)
+        shaped = send & ~box_only
+        codecs = ["none"] * count
+        rfs = np.zeros(count, dtype=np.int64)
+        log2_rf = np.full(count, np.nan)
+        decision = Decision(send=send, codecs=codecs, rfs=rfs, log2_rf=log2_rf)
+        if self.codec == "zstd":
+            for index in np.flatnonzero(shaped):
+                codecs[index] = "zstd-float32"
+        elif self.rf == "agd":
+            self._optimise(context, control, rng, shaped, int(box_only.sum()), decision)
+        else:
+            for index in np.flatnonzero(shaped):
+                codecs[index], rfs[index] = "vae-float16", int(self.rf)
+        decision.select_ms = (selected_ms - started) * 1e3
+        decision.optimise_ms = (time.perf_counter() - selected_ms) * 1e3
+        return decision
+
+    def _select(self, context: DecisionContext, control, lidar) -> np.ndarray:
+        if self.selection == "all" or len(context.num_points) == 0:
+            return np.ones(len(context.num_points), dtype=bool)
+        result = select_objects(
+            ego_id=context.vehicle_id,
+            objects=context.objects,
+            viewers=context.viewers,
+            occluders=context.occluders,
+            config=control,
+            lidar=lidar,
+        )
+        return result.keep
+
+    def _optimise(self, context, control, rng, shaped, box_only_count, decision) -> None:
+        indices = np.flatnonzero(shaped)
+        budget = context.budget
+        budget = LatencyBudget(
+            other_ms=budget.other_ms,
+            header_bytes=budget.header_bytes,
+            descriptor_bytes=budget.descriptor_bytes,
+            fixed_bytes=budget.fixed_bytes + box_only_count * budget.descriptor_bytes,
+            vehicle_slowdown=budget.vehicle_slowdown,
+        )
+        initial = None
+        if context.previous_log2_rf is not None:
+            previous = np.asarray(context.previous_log2_rf, dtype=np.float64)[indices]
+            initial = np.where(np.isnan(previous), control.initial_log2_rf, previous)
+        result = optimise_rf(
+            num_points=context.num_points[indices],
+            budget=budget,
+            rates=context.rate_predictor,
+            profile=context.profile,
+            config=control,
+            rng=rng,
+            initial_log2_rf=initial,
+            initial_lambda=context.previous_lambda,
+        )
+        for slot, index in enumerate(indices):
+            decision.codecs[index] = f"vae-{result.precisions[slot]}"
+            decision.rfs[index] = int(result.rfs[slot])
+            decision.log2_rf[index] = result.log2_rf[slot]
+        decision.final_lambda = result.final_lambda
+        decision.predicted_p = result.predicted_p
+
+
+class AdaMap(AdaMapFamily):
+    """Graph-based selection, then the RFs by approximated gradient descent."""
+
+
+class AdaMapLite(AdaMapFamily):
+    """Every object at the maximum RF 64: the smallest latents, no optimisation."""
+
+    name, selection, rf = "adamap-lite", "all", 64
+
+
+class AdaMapReuse(AdaMapFamily):
+    """AdaMap, but box-only ("none") for objects whose shape the map already holds."""
+
+    name, reuse = "adamap-reuse", True
+
+
+class NoSelect(AdaMapFamily):
+    """Ablation: the RF optimiser on every detected object, no selection."""
+
+    name, selection = "no_select", "all"
+
+
+class NoAdapt(AdaMapFamily):
+    """Ablation: selection, then always RF 4 (the largest latents)."""
+
+    name, rf = "no_adapt", 4
+
+
+class NoRepresent(AdaMapFamily):
+    """Ablation: selection, then raw points compressed with zstd instead of VAE latents."""
+
+    name, codec = "no_represent", "zstd"
+
+
+class NoTrack(AdaMapFamily):
+    """Ablation: AdaMap's decisions; the vehicle localizes with the detector alone."""
+
+    name, localization = "no_track", "detector"
