@@ -1,0 +1,96 @@
+"""Every policy behind one interface, the registry, and the CLI commands."""
+
+import json
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from adamap.control import ObjectBoxes, RatePredictor
+from adamap.control.synthetic import synthetic_profile
+from adamap.policies import CODECS, POLICIES, DecisionContext, make_policy
+from adamap.schema import SHAPE_CODECS
+
+CAR = [4.5, 1.8, 1.5]
+BUS = [12.0, 2.5, 3.2]
+PROFILE = synthetic_profile()
+
+
+def _context(*, good=None):
+    # ego 0 at the origin; object 0 (a bus) seen by 9 CAVs around it, object 1 only by the ego, object 2
+    # hidden from CAV 1 behind object 0 (a blind spot of a neighbour)
+    objects = ObjectBoxes([[12.0, 0.0, 1.6], [0.0, 15.0, 0.75], [24.0, 0.0, 0.75]], [BUS, CAR, CAR], [0.0] * 3)
+    viewers = {0: np.array([0.0, 0.0, 2.5]), 1: np.array([5.0, 0.0, 2.5])}
+    for i, angle in enumerate(np.linspace(0.3, 2 * np.pi - 0.3, 7)):
+        viewers[10 + i] = np.array([12 + 7 * np.cos(angle), 7 * np.sin(angle), 2.5])
+    predictor = RatePredictor()
+    predictor.observe_rate(800e3)
+    return DecisionContext(
+        vehicle_id=0,
+        objects=objects,
+        num_points=np.array([900, 1500, 60]),
+        viewers=viewers,
+        occluders=objects,
+        rate_predictor=predictor,
+        profile=PROFILE,
+        has_good_shape=good,
+        rng=np.random.default_rng(0),
+    )
+
+
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_every_policy_decides_per_object_with_valid_codecs(name):
+    decision = make_policy(name).decide(_context())
+    assert len(decision.send) == len(decision.codecs) == len(decision.rfs) == 3
+    assert set(decision.codecs) <= set(CODECS) <= set(SHAPE_CODECS)
+    for send, codec, rf in zip(decision.send, decision.codecs, decision.rfs):
+        assert rf in (0, 4, 8, 16, 32, 64)
+        assert (rf > 0) == codec.startswith("vae")
+        if not send:
+            assert codec == "none"
+
+
+def test_the_family_differs_as_named():
+    context = _context()
+    adamap = make_policy("adamap").decide(context)
+    assert not adamap.send[0] and adamap.send[1]  # redundant views of object 0 are left to others
+    lite = make_policy("adamap-lite").decide(context)
+    assert lite.send.all() and (lite.rfs == 64).all()
+    assert make_policy("no_select").decide(context).send.all()
+    no_adapt = make_policy("no_adapt").decide(context)
+    assert (no_adapt.send == adamap.send).all() and (no_adapt.rfs[no_adapt.send] == 4).all()
+    raw = make_policy("no_represent").decide(context)
+    assert [c for c, s in zip(raw.codecs, raw.send) if s] == ["zstd-float32"] * int(raw.send.sum())
+    assert make_policy("vips").decide(context).codecs == ["zstd-float32"] * 3
+    assert make_policy("no_track").localization == "detector" and make_policy("adamap").localization == "hybrid"
+
+
+def test_reuse_sends_box_only_for_good_shapes():
+    decision = make_policy("adamap-reuse").decide(_context(good=np.array([False, True, False])))
+    assert decision.send[1] and decision.codecs[1] == "none" and decision.rfs[1] == 0
+
+
+def test_where2comm_sends_the_blind_spots_of_neighbours():
+    decision = make_policy("where2comm").decide(_context())
+    assert decision.send[2] and decision.codecs[2] == "zstd-float32"
+
+
+def test_unknown_policy_names_the_valid_ones():
+    with pytest.raises(ValueError, match="adamap-lite"):
+        make_policy("adamapp")
+
+
+def test_cli_lists_policies_and_benches_the_control_plane():
+    from launch.cmd_control import register
+
+    app, bench = typer.Typer(), typer.Typer()
+    app.add_typer(bench, name="bench")
+    register(app, bench)
+    runner = CliRunner()
+    listing = runner.invoke(app, ["policies"])
+    assert listing.exit_code == 0 and all(name in listing.output for name in POLICIES)
+    result = runner.invoke(app, ["bench", "control", "--json", "--trials", "5", "--objects", "10"])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(result.output)
+    assert figures["trials"] == 5 and figures["total"]["wall_p99_ms"] >= figures["select"]["wall_p50_ms"] > 0
