@@ -32,7 +32,7 @@ def _context(*, good=None):
         num_points=np.array([900, 1500, 60]),
         viewers=viewers,
         occluders=objects,
-        rate_predictor=predictor,
+        rates=predictor,
         profile=PROFILE,
         has_good_shape=good,
         rng=np.random.default_rng(0),
@@ -94,3 +94,18 @@ def test_cli_lists_policies_and_benches_the_control_plane():
     assert result.exit_code == 0, result.output
     figures = json.loads(result.output)
     assert figures["trials"] == 5 and figures["total"]["wall_p99_ms"] >= figures["select"]["wall_p50_ms"] > 0
+
+
+def test_the_vehicle_runtime_form_of_the_context():
+    from adamap.config import AdaMapConfig
+
+    objects = ObjectBoxes([[10.0, 0.0, 0.75]], [CAR], [0.0])
+    predictor = RatePredictor()
+    predictor.observe(rate_bps=900e3, size_bytes=2000, transmission_ms=18.0, edge_ms=1.0)
+    context = DecisionContext(
+        vehicle_id=4, lidar_position_m=np.array([0.0, 0.0, 2.5]), centers_m=objects.centers_m, sizes_m=objects.sizes_m,
+        yaws_rad=objects.yaws_rad, num_points=np.array([700]), viewers={5: np.array([30.0, 0.0, 2.5])},
+        has_good_shape=np.array([False]), rates=predictor, localize_ms=6.0, profile=PROFILE, rng=np.random.default_rng(0),
+    )
+    decision = make_policy("adamap", config=AdaMapConfig()).decide(context)
+    assert decision.send[0] and decision.codecs[0].startswith("vae") and decision.predicted_p >= 0.99

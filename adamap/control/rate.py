@@ -85,12 +85,21 @@ class RatePredictor:
 
     def observe_state(self, state, *, predicted_edge_ms: float | None = None) -> None:
         """Learn from a `VehicleState` (the CAV's own last report as the edge measured it)."""
-        rate = state.rate_bps
-        if rate <= 0 and state.transmission_ms > 0 and state.size_bytes > 0:
-            rate = state.size_bytes * 8000.0 / state.transmission_ms
-        self.observe_rate(rate)
+        self.observe(
+            rate_bps=state.rate_bps,
+            size_bytes=state.size_bytes,
+            transmission_ms=state.transmission_ms,
+            edge_ms=state.edge_ms,
+            predicted_edge_ms=predicted_edge_ms,
+        )
+
+    def observe(self, *, rate_bps: float, size_bytes: int = 0, transmission_ms: float = 0.0, edge_ms: float = 0.0, predicted_edge_ms: float | None = None) -> None:
+        """Learn from the fields of a `VehicleState`, given one by one (rate 0: size over time)."""
+        if rate_bps <= 0 and transmission_ms > 0 and size_bytes > 0:
+            rate_bps = size_bytes * 8000.0 / transmission_ms
+        self.observe_rate(rate_bps)
         if predicted_edge_ms is not None:
-            self.observe_edge(edge_ms=state.edge_ms, predicted_edge_ms=predicted_edge_ms)
+            self.observe_edge(edge_ms=edge_ms, predicted_edge_ms=predicted_edge_ms)
 
     def log_rate(self) -> tuple[float, float]:
         """Mean and standard deviation of the predicted log rate (natural log of bits/s)."""

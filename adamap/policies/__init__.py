@@ -27,7 +27,8 @@ POLICIES: dict[str, type] = {
 
 
 def make_policy(name: str, **options) -> Policy:
-    """The policy called `name`, built with `options` (control=, lidar=); ValueError if unknown."""
+    """The policy called `name`, built with `options` (config= an AdaMapConfig, or control=,
+    lidar=, profile=); ValueError listing the valid names if `name` is unknown."""
     try:
         policy = POLICIES[name]
     except KeyError:

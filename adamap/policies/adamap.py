@@ -8,18 +8,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
-from adamap.config import ControlConfig, LidarConfig
 from adamap.control.agd import optimise_rf
-from adamap.control.latency import LatencyBudget
 from adamap.control.selection import select_objects
-from adamap.policies.base import Decision, DecisionContext, defaults
+from adamap.policies.base import Decision, DecisionContext, PolicyBase, defaults
 
 
-class AdaMapFamily:
+class AdaMapFamily(PolicyBase):
     """A policy of the AdaMap family; subclasses set the class attributes."""
 
     name = "adamap"
@@ -28,9 +27,6 @@ class AdaMapFamily:
     rf: str | int = "agd"
     codec = "vae"
     reuse = False
-
-    def __init__(self, *, control: ControlConfig | None = None, lidar: LidarConfig | None = None):
-        self.control, self.lidar = control, lidar
 
     def decide(self, context: DecisionContext) -> Decision:
         control, lidar, rng = defaults(context, self.control, self.lidar)
@@ -71,14 +67,8 @@ class AdaMapFamily:
 
     def _optimise(self, context, control, rng, shaped, box_only_count, decision) -> None:
         indices = np.flatnonzero(shaped)
-        budget = context.budget
-        budget = LatencyBudget(
-            other_ms=budget.other_ms,
-            header_bytes=budget.header_bytes,
-            descriptor_bytes=budget.descriptor_bytes,
-            fixed_bytes=budget.fixed_bytes + box_only_count * budget.descriptor_bytes,
-            vehicle_slowdown=budget.vehicle_slowdown,
-        )
+        budget = context.latency_budget()
+        budget = dataclasses.replace(budget, fixed_bytes=budget.fixed_bytes + box_only_count * budget.descriptor_bytes)
         initial = None
         if context.previous_log2_rf is not None:
             previous = np.asarray(context.previous_log2_rf, dtype=np.float64)[indices]
@@ -86,8 +76,8 @@ class AdaMapFamily:
         result = optimise_rf(
             num_points=context.num_points[indices],
             budget=budget,
-            rates=context.rate_predictor,
-            profile=context.profile,
+            rates=context.rates,
+            profile=self.profile_for(context),
             config=control,
             rng=rng,
             initial_log2_rf=initial,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -21,33 +22,56 @@ class DecisionContext:
     """What a CAV knows when it decides, for its K detected objects.
 
     objects: the K boxes in the world frame (from the shared map where matched, so that every
-    CAV sees the same box); num_points (K,) raw points of each; has_good_shape (K,) the map
-    already holds a good shape of it; viewers: vehicle id -> LiDAR position (3,) of every CAV
-    (the ego included); occluders: every box that may block a view (the map's objects);
-    rate_predictor: the ego's R_w / R_e predictor; profile: the dataset D; budget: the
-    RF-independent parts of the latency; previous_log2_rf (K,) / previous_lambda: the last
-    frame's optimiser state for these objects (NaN where new), a warm start.
+    CAV sees the same box), or the same as centers_m (K, 3), sizes_m (K, 3), yaws_rad (K,);
+    num_points (K,) raw points of each; has_good_shape (K,) the map already holds a good shape
+    of it; viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
+    lidar_position_m is added when given; occluders: the boxes that may block a view (the
+    map's objects; default: the detected objects); rates: the ego's `RatePredictor`; profile:
+    the dataset D (default: the policy's own, else the shipped one); budget: the RF-independent
+    parts of the latency, to which localize_ms (this frame's localization) is added;
+    previous_log2_rf (K,) / previous_lambda: the last frame's optimiser state for these objects
+    (NaN where new), a warm start.
     """
 
     vehicle_id: int
-    objects: ObjectBoxes
     num_points: np.ndarray
-    viewers: dict[int, np.ndarray]
-    occluders: ObjectBoxes
-    rate_predictor: RatePredictor
-    profile: object
+    rates: RatePredictor
+    objects: ObjectBoxes | None = None
+    centers_m: np.ndarray | None = None
+    sizes_m: np.ndarray | None = None
+    yaws_rad: np.ndarray | None = None
+    viewers: dict[int, np.ndarray] = field(default_factory=dict)
+    lidar_position_m: np.ndarray | None = None
+    occluders: ObjectBoxes | None = None
+    profile: object | None = None
     has_good_shape: np.ndarray | None = None
     budget: LatencyBudget = field(default_factory=LatencyBudget)
+    localize_ms: float = 0.0
     previous_log2_rf: np.ndarray | None = None
     previous_lambda: float = 0.0
     rng: np.random.Generator | None = None
 
     def __post_init__(self):
         self.num_points = np.asarray(self.num_points, dtype=np.int64).reshape(-1)
+        if self.objects is None:
+            self.objects = ObjectBoxes(
+                np.zeros((0, 3)) if self.centers_m is None else self.centers_m,
+                np.zeros((0, 3)) if self.sizes_m is None else self.sizes_m,
+                np.zeros(0) if self.yaws_rad is None else self.yaws_rad,
+            )
+        if self.occluders is None:
+            self.occluders = self.objects
+        if self.lidar_position_m is not None and self.vehicle_id not in self.viewers:
+            self.viewers = {**self.viewers, self.vehicle_id: np.asarray(self.lidar_position_m, dtype=np.float64)}
         if self.has_good_shape is None:
             self.has_good_shape = np.zeros(len(self.num_points), dtype=bool)
+        self.has_good_shape = np.asarray(self.has_good_shape, dtype=bool).reshape(-1)
         if len(self.objects) != len(self.num_points) or len(self.has_good_shape) != len(self.num_points):
             raise ValueError("objects, num_points and has_good_shape must have one entry per object")
+
+    def latency_budget(self) -> LatencyBudget:
+        """The budget with this frame's localization time added to the other latency."""
+        return dataclasses.replace(self.budget, other_ms=self.budget.other_ms + self.localize_ms)
 
 
 @dataclass
@@ -92,3 +116,25 @@ def uniform_decision(count: int, *, send: np.ndarray | bool, codec: str, rf: int
 def defaults(context: DecisionContext, control: ControlConfig | None, lidar: LidarConfig | None):
     """The configs a policy was built with, or the defaults; and the context's generator."""
     return control or ControlConfig(), lidar or LidarConfig(), context.rng or np.random.default_rng()
+
+
+class PolicyBase:
+    """Configs of a policy: `control`, `lidar`, a `profile`, or a whole AdaMapConfig `config`."""
+
+    name = ""
+    localization = "hybrid"
+
+    def __init__(self, *, config=None, control: ControlConfig | None = None, lidar: LidarConfig | None = None, profile=None):
+        self.control = control or (config.control if config is not None else None)
+        self.lidar = lidar or (config.lidar if config is not None else None)
+        self.profile = profile
+
+    def profile_for(self, context: DecisionContext):
+        """The context's profile, else this policy's, else the one shipped with the weights."""
+        if context.profile is not None:
+            return context.profile
+        if self.profile is None:
+            from adamap.representation.profile import load_profile
+
+            self.profile = load_profile()
+        return self.profile

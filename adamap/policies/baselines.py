@@ -14,28 +14,22 @@ import numpy as np
 
 from adamap.config import ControlConfig, LidarConfig
 from adamap.control.visibility import predict_points
-from adamap.policies.base import Decision, DecisionContext, defaults, uniform_decision
+from adamap.policies.base import Decision, DecisionContext, PolicyBase, defaults, uniform_decision
 
 
-class Vips:
+class Vips(PolicyBase):
     """Every object, raw points with zstd."""
 
-    name, localization = "vips", "hybrid"
-
-    def __init__(self, *, control: ControlConfig | None = None, lidar: LidarConfig | None = None):
-        self.control, self.lidar = control, lidar
+    name = "vips"
 
     def decide(self, context: DecisionContext) -> Decision:
         return uniform_decision(len(context.num_points), send=True, codec="zstd-float32")
 
 
-class Where2comm:
+class Where2comm(PolicyBase):
     """Raw points of the objects that lie in a neighbour's blind spot."""
 
-    name, localization = "where2comm", "hybrid"
-
-    def __init__(self, *, control: ControlConfig | None = None, lidar: LidarConfig | None = None):
-        self.control, self.lidar = control, lidar
+    name = "where2comm"
 
     def decide(self, context: DecisionContext) -> Decision:
         control, lidar, _ = defaults(context, self.control, self.lidar)
