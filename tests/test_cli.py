@@ -1,0 +1,45 @@
+"""The CLI: every command has help, and bad arguments exit non-zero with a clear message."""
+
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from launch.cli import app
+
+runner = CliRunner()
+
+
+def _commands(group, prefix=()):
+    import typer.main
+
+    click_group = typer.main.get_command(group)
+    yield prefix
+    for name, command in getattr(click_group, "commands", {}).items():
+        if hasattr(command, "commands"):
+            for sub in command.commands:
+                yield (*prefix, name, sub)
+        yield (*prefix, name)
+
+
+@pytest.mark.parametrize("path", sorted(set(_commands(app))))
+def test_every_command_has_help(path):
+    result = runner.invoke(app, [*path, "--help"])
+    assert result.exit_code == 0, result.output
+    assert "Usage" in result.output
+    assert "not implemented" not in result.output.lower()
+
+
+def test_console_script_lists_commands():
+    result = subprocess.run([sys.executable, "-m", "launch", "--help"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0
+    assert "bench" in result.stdout and "config" in result.stdout
+
+
+def test_bad_config_exits_nonzero_naming_the_key(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[fleet]\ncavz = 3\n")
+    result = runner.invoke(app, ["config", "show", "--config", str(path)])
+    assert result.exit_code != 0
+    assert "cavz" in result.output

@@ -1,0 +1,226 @@
+"""Wire schema: round trips, strict validation, fuzzing and size accounting."""
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from adamap import schema
+from adamap.schema import (
+    DECODERS,
+    DeliveredReport,
+    FrameDone,
+    MapObject,
+    MapUpdate,
+    SchemaError,
+    Tick,
+    VehicleReport,
+)
+from adamap.testing.messages import sample_descriptor, sample_report, sample_update
+
+finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False, width=32)
+
+
+def vec(n, lo=-1e3, hi=1e3):
+    return st.lists(st.floats(lo, hi, allow_nan=False, width=32), min_size=n, max_size=n).map(np.array)
+
+
+@st.composite
+def descriptors(draw, stamp_ns):
+    rf = draw(st.sampled_from([0, 4, 8, 16, 32, 64]))
+    codec = "none" if rf == 0 else draw(st.sampled_from(["vae-float16", "vae-int8"]))
+    return schema.ObjectDescriptor(
+        track_id=draw(st.integers(0, 2**40)),
+        center_m=draw(vec(3, -1e4, 1e4)),
+        yaw_rad=draw(st.floats(-3.0, 3.0, width=32)),
+        size_m=draw(vec(3, 0.0, 20.0)),
+        label=draw(st.sampled_from(schema.LABELS)),
+        label_probability=draw(st.floats(0, 1, width=32)),
+        existence_probability=draw(st.floats(0, 1, width=32)),
+        velocity_mps=draw(vec(3, -50, 50)),
+        kalman_covariance=np.diag(draw(vec(4, 0.0, 100.0))),
+        shape_codec=codec,
+        rf=rf,
+        shape=draw(st.binary(max_size=512)),
+        num_points=draw(st.integers(0, 100_000)),
+        stamp_ns=stamp_ns - draw(st.integers(0, 10**9)),
+    )
+
+
+@st.composite
+def reports(draw):
+    stamp_ns = draw(st.integers(10**9, 2**62))
+    return VehicleReport(
+        vehicle_id=draw(st.integers(0, 2**31 - 1)),
+        frame=draw(st.integers(0, 2**31)),
+        stamp_ns=stamp_ns,
+        ego_pose=draw(vec(6)),
+        ego_velocity_mps=draw(vec(3, -50, 50)),
+        timings_ms=draw(st.dictionaries(st.text("abcdefgh_", min_size=1, max_size=12), st.floats(0, 1e4), max_size=6)),
+        compute_clock=draw(st.sampled_from(schema.COMPUTE_CLOCKS)),
+        policy=draw(st.sampled_from(["adamap", "vips", "adamap-lite"])),
+        objects=draw(st.lists(descriptors(stamp_ns), max_size=8)),
+        cell_id=draw(st.integers(0, 65535)),
+    )
+
+
+def assert_descriptor_close(a, b):
+    np.testing.assert_allclose(b.center_m, a.center_m, rtol=1e-6, atol=1e-3)
+    np.testing.assert_allclose(b.size_m, a.size_m, rtol=2e-3, atol=1e-3)
+    np.testing.assert_allclose(b.velocity_mps, a.velocity_mps, rtol=2e-3, atol=1e-3)
+    np.testing.assert_allclose(b.kalman_covariance, a.kalman_covariance, rtol=2e-3, atol=1e-3)
+    assert abs(b.yaw_rad - a.yaw_rad) < 2e-3
+    assert abs(b.label_probability - a.label_probability) < 1e-3
+    assert abs(b.existence_probability - a.existence_probability) < 1e-3
+    assert (b.track_id, b.label, b.shape_codec, b.rf, b.shape, b.num_points, b.stamp_ns) == (
+        a.track_id, a.label, a.shape_codec, a.rf, a.shape, a.num_points, a.stamp_ns)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(reports())
+def test_vehicle_report_round_trip(report):
+    decoded = VehicleReport.decode(report.encode())
+    assert (decoded.vehicle_id, decoded.frame, decoded.stamp_ns, decoded.policy) == (
+        report.vehicle_id, report.frame, report.stamp_ns, report.policy)
+    np.testing.assert_allclose(decoded.ego_pose, report.ego_pose.astype(np.float64))
+    assert decoded.timings_ms == pytest.approx(report.timings_ms)
+    assert len(decoded.objects) == len(report.objects)
+    for sent, got in zip(report.objects, decoded.objects):
+        assert_descriptor_close(sent, got)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 30), st.sampled_from(["delta", "snapshot"]), st.integers(0, 2**32))
+def test_map_update_round_trip(n, kind, seed):
+    update = sample_update(np.random.default_rng(seed), objects=n, kind=kind)
+    decoded = MapUpdate.decode(update.encode())
+    assert decoded.kind == kind and decoded.removed == update.removed
+    for sent, got in zip(update.objects, decoded.objects):
+        assert sent.changed_fields().keys() == got.changed_fields().keys()
+        np.testing.assert_array_equal(got.shape_points, sent.shape_points)
+        np.testing.assert_array_equal(got.center_m, sent.center_m)
+
+
+def test_delta_carries_only_changed_fields():
+    delta = MapUpdate(frame=3, stamp_ns=1, kind="delta", cell_id=0,
+                      objects=[MapObject(object_id=7, yaw_rad=0.25)], removed=[], vehicles=[])
+    wire = msgpack.unpackb(delta.encode())
+    assert wire["objects"] == [{"object_id": 7, "yaw_rad": 0.25}]
+    assert MapUpdate.decode(delta.encode()).objects[0].changed_fields() == {"yaw_rad": 0.25}
+
+
+def test_small_messages_round_trip():
+    tick = Tick(frame=5, stamp_ns=500_000_000, run_id="run-1")
+    assert Tick.decode(tick.encode()) == tick
+    done = FrameDone(agent="vehicles-0", frame=5, vehicle_ids=[1, 2, 3])
+    assert FrameDone.decode(done.encode()) == done
+    inner = sample_report(np.random.default_rng(1)).encode()
+    delivered = DeliveredReport(vehicle_id=0, frame=0, size_bytes=len(inner), delay_ms=12.5,
+                                delay_parts_ms={"transmission_ms": 10.0, "access_ms": 2.5},
+                                sinr_db=10.0, rate_bps=1e6, lost=False, report=inner)
+    back = DeliveredReport.decode(delivered.encode())
+    assert back.report == inner and back.delay_parts_ms == delivered.delay_parts_ms
+
+
+def _payload(**changes):
+    report = sample_report(np.random.default_rng(2), objects=2)
+    wire = msgpack.unpackb(report.encode())
+    wire.update(changes)
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"v": 99}, "schema version 99"),
+        ({"type": "Tick"}, "expected 'VehicleReport'"),
+        ({"frame": -1}, "VehicleReport.frame"),
+        ({"frame": 1.5}, "expected an integer"),
+        ({"vehicle_id": "7"}, "expected a number"),
+        ({"compute_clock": "sundial"}, "not one of"),
+        ({"timings_ms": {"compute_ms": float("nan")}}, "not finite"),
+        ({"ego_pose": {"dtype": "float64", "shape": [6], "data": b"\x00" * 47}}, "data bytes"),
+        ({"ego_pose": {"dtype": "float64", "shape": [7], "data": b"\x00" * 56}}, "expected 6"),
+        ({"ego_pose": {"dtype": "object", "shape": [6], "data": b"\x00" * 48}}, "not allowed"),
+        ({"ego_pose": {"dtype": "float64", "shape": [6], "data": np.full(6, np.inf).tobytes()}}, "NaN or infinity"),
+        ({"objects": [[1, 2, 3]]}, "9-item descriptor"),
+        ({"objects": [None] * 5000}, "at most 1024"),
+        ({"extra": 1}, "unknown field 'extra'"),
+    ],
+)
+def test_invalid_reports_are_refused_with_a_reason(changes, message):
+    with pytest.raises(SchemaError, match=message):
+        VehicleReport.decode(_payload(**changes))
+
+
+def test_descriptor_with_nan_or_bad_size_is_refused():
+    wire = msgpack.unpackb(sample_report(np.random.default_rng(3), objects=1).encode())
+    bad = list(wire["objects"][0])
+    small = np.frombuffer(bad[2], "<f2").copy()
+    small[1] = np.nan
+    bad[2] = small.tobytes()
+    wire["objects"] = [bad]
+    with pytest.raises(SchemaError, match=r"objects\[0\].attributes: holds NaN"):
+        VehicleReport.decode(msgpack.packb(wire, use_bin_type=True))
+    small[1] = -3.0
+    bad[2] = small.tobytes()
+    with pytest.raises(SchemaError, match="box size out of range"):
+        VehicleReport.decode(msgpack.packb(wire, use_bin_type=True))
+
+
+def _mutations(rng, valid: list[bytes], count: int):
+    for i in range(count):
+        base = bytearray(valid[i % len(valid)])
+        kind = i % 5
+        if kind == 0:
+            yield bytes(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8))
+        elif kind == 1 and base:
+            for _ in range(int(rng.integers(1, 8))):
+                base[int(rng.integers(0, len(base)))] = int(rng.integers(0, 256))
+            yield bytes(base)
+        elif kind == 2:
+            yield bytes(base[: int(rng.integers(0, len(base) + 1))])
+        elif kind == 3:
+            cut = int(rng.integers(0, len(base) + 1))
+            yield bytes(base[:cut] + rng.integers(0, 256, 16, dtype=np.uint8).tobytes() + base[cut:])
+        else:
+            yield msgpack.packb(
+                {"v": 1, "type": "VehicleReport", "objects": [[0] * 9] * int(rng.integers(0, 3)),
+                 "frame": float("inf"), "stamp_ns": 2**64 - 1}, use_bin_type=True)
+
+
+def test_fuzz_every_decoder_raises_only_schema_error():
+    rng = np.random.default_rng(4)
+    valid = [sample_report(rng, objects=3).encode(), sample_update(rng).encode(),
+             Tick(frame=1, stamp_ns=1, run_id="r").encode(), FrameDone(agent="a", frame=1).encode()]
+    accepted = 0
+    for payload in _mutations(rng, valid, 12_000):
+        for decoder in DECODERS.values():
+            try:
+                decoder.decode(payload)
+                accepted += 1
+            except SchemaError:
+                pass
+    # Some single-byte mutations still spell a valid message (e.g. a changed number); most do not.
+    assert accepted < 12_000 * 0.2
+
+
+def test_decoders_refuse_oversized_and_non_bytes():
+    with pytest.raises(SchemaError, match="more than"):
+        VehicleReport.decode(b"\x00" * (schema.MAX_MESSAGE_BYTES + 1))
+    with pytest.raises(SchemaError, match="payload must be bytes"):
+        VehicleReport.decode("text")
+
+
+def test_encoded_size_is_what_travels_and_grows_with_latents():
+    rng = np.random.default_rng(5)
+    empty = sample_report(rng, objects=0)
+    base = len(empty.encode())
+    for rf, latent_bytes in [(64, 32), (4, 512)]:
+        empty.objects = [sample_descriptor(rng, rf=rf, stamp_ns=empty.stamp_ns)]
+        one = len(empty.encode()) - base
+        assert latent_bytes < one <= latent_bytes + 70
+    empty.objects = [sample_descriptor(rng, rf=64, stamp_ns=empty.stamp_ns) for _ in range(10)]
+    ten = len(empty.encode()) - base
+    assert ten <= 10 * 100  # an RF 64 float16 object with all its fields: at most 100 bytes
