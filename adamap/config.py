@@ -227,6 +227,8 @@ class TransportConfig:
 class FleetConfig:
     """A run of the whole system: which processes, how many vehicles, which clock."""
 
+    source: str = "town"
+    """Sensor source: town (the built-in synthetic town) or opv2v:PATH."""
     cavs: int = 20
     """CAVs taking part (the first ones of the town)."""
     frames: int = 50

@@ -1,0 +1,167 @@
+"""Run folders and the per-CAV-per-frame latency records every run writes.
+
+A run folder holds `config.toml` (the resolved config), `records.jsonl` (one `LatencyRecord`
+per CAV per frame, written by the edge), `quality.jsonl` (the map's quality per frame, where the
+source has ground truth), `refused.jsonl` (every refused message, by any process), each
+process's log, and `summary.json` (computed from the records at the end of the run).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+RECORDS = "records.jsonl"
+QUALITY = "quality.jsonl"
+REFUSED = "refused.jsonl"
+SUMMARY = "summary.json"
+CONFIG = "config.toml"
+
+
+@dataclass
+class LatencyRecord:
+    """End-to-end latency of one CAV in one frame, and its parts (milliseconds, bytes).
+
+    total_ms = vehicle_ms + transmission_ms + edge_queue_ms + edge_ms. `lost` reports have no
+    edge part and count as not within the budget.
+    """
+
+    frame: int
+    vehicle_id: int
+    policy: str
+    vehicle_ms: float
+    size_bytes: int
+    transmission_ms: float
+    edge_queue_ms: float
+    edge_ms: float
+    total_ms: float
+    lost: bool
+    objects_detected: int
+    objects_sent: int
+    objects_with_latent: int
+    rf_counts: dict = field(default_factory=dict)
+    vehicle_parts_ms: dict = field(default_factory=dict)
+    transmission_parts_ms: dict = field(default_factory=dict)
+    cd_m_mean: float | None = None
+    compute_clock: str = "thread_cpu"
+    used_tracking: bool = False
+
+
+def new_run_dir(out_dir: str | Path, *, label: str = "run") -> Path:
+    """A fresh run folder under `out_dir`, named by time and label."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(out_dir) / f"{stamp}-{label}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = Path(f"{base}-{n}")
+    path.mkdir(parents=True)
+    return path
+
+
+class JsonLines:
+    """An append-only JSON-lines file, flushed per line so that readers see whole lines."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "a", buffering=1)
+
+    def write(self, row) -> None:
+        if hasattr(row, "__dataclass_fields__"):
+            row = asdict(row)
+        self._file.write(json.dumps(row, default=_plain) + "\n")
+
+    def close(self) -> None:
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _plain(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot write {type(value).__name__} to a record")
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+    """Every whole line of a JSON-lines file (a torn last line is skipped)."""
+    rows = []
+    path = Path(path)
+    if not path.exists():
+        return rows
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
+def read_records(run_dir: str | Path) -> list[LatencyRecord]:
+    """The latency records of a run."""
+    return [LatencyRecord(**row) for row in read_jsonl(Path(run_dir) / RECORDS)]
+
+
+def percentile(values, q: float) -> float | None:
+    values = np.asarray(list(values), dtype=float)
+    return float(np.percentile(values, q)) if values.size else None
+
+
+def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality: list[dict] | None = None) -> dict:
+    """The figures of a run, computed from its records (and quality rows, when given)."""
+    if not records:
+        return {"records": 0}
+    totals = [r.total_ms for r in records if not r.lost]
+    within = sum(1 for r in records if not r.lost and r.total_ms <= budget_ms)
+    rf_hist: dict[str, int] = {}
+    for r in records:
+        for rf, n in r.rf_counts.items():
+            rf_hist[str(rf)] = rf_hist.get(str(rf), 0) + int(n)
+    detected = sum(r.objects_detected for r in records)
+    cds = [r.cd_m_mean for r in records if r.cd_m_mean is not None]
+    summary = {
+        "records": len(records),
+        "cavs": len({r.vehicle_id for r in records}),
+        "frames": len({r.frame for r in records}),
+        "lost": sum(r.lost for r in records),
+        "latency_ms": {
+            "mean": float(np.mean(totals)) if totals else None,
+            "p50": percentile(totals, 50),
+            "p90": percentile(totals, 90),
+            "p99": percentile(totals, 99),
+        },
+        "within_h": within / len(records),
+        "budget_ms": budget_ms,
+        "bytes_per_cav_frame_mean": float(np.mean([r.size_bytes for r in records])),
+        "selected_share": (sum(r.objects_sent for r in records) / detected) if detected else None,
+        "rf_histogram": dict(sorted(rf_hist.items(), key=lambda kv: int(kv[0]) if kv[0].isdigit() else 1e9)),
+        "loss": {"cd_m_mean": float(np.mean(cds)) if cds else None, "cd_m_p95": percentile(cds, 95)},
+        "parts_ms_mean": {
+            "vehicle": float(np.mean([r.vehicle_ms for r in records])),
+            "transmission": float(np.mean([r.transmission_ms for r in records if not r.lost] or [0.0])),
+            "edge_queue": float(np.mean([r.edge_queue_ms for r in records if not r.lost] or [0.0])),
+            "edge": float(np.mean([r.edge_ms for r in records if not r.lost] or [0.0])),
+        },
+        "tracking_share": float(np.mean([r.used_tracking for r in records])),
+        "compute_clock": sorted({r.compute_clock for r in records}),
+    }
+    if quality:
+        completeness = [q["completeness"] for q in quality if q.get("completeness") is not None]
+        errors = [q["position_error_m_mean"] for q in quality if q.get("position_error_m_mean") is not None]
+        summary["map_completeness"] = float(np.mean(completeness)) if completeness else None
+        summary["map_position_error_m_mean"] = float(np.mean(errors)) if errors else None
+    return summary

@@ -1,0 +1,198 @@
+"""Launching a fleet: the router and emulator, the edge and the vehicle agents, and the clock.
+
+Processes are started with subprocess before this process opens its own Zenoh session (never
+fork after opening Zenoh). The launcher then waits for every vehicle's liveliness token, drives
+the frames with the chosen clock, shows progress, stops everything cleanly at the end or on
+Ctrl-C, and writes the run's summary from its records.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from adamap import keys
+from adamap.clock import FleetClock
+from adamap.config import AdaMapConfig, save_config
+from adamap.records import CONFIG, QUALITY, SUMMARY, new_run_dir, read_jsonl, read_records, summarize
+from adamap.testing.ports import free_port
+from adamap.transport import Bus, transport_config
+
+console = Console(stderr=True)
+
+
+@dataclass
+class FleetProcesses:
+    """The subprocesses of a fleet, by role."""
+
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    logs: dict[str, object] = field(default_factory=dict)
+
+    def start(self, name: str, args: list[str], run_dir: Path) -> subprocess.Popen:
+        log = open(run_dir / f"{name}.out", "w")
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "launch", *args], stdout=log, stderr=subprocess.STDOUT,
+                                env=env, start_new_session=True)
+        self.procs[name], self.logs[name] = proc, log
+        return proc
+
+    def failed(self) -> list[str]:
+        return [name for name, p in self.procs.items() if p.poll() not in (None, 0)]
+
+    def wait(self, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+    def stop(self, *, grace_s: float = 10.0) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        self.wait(grace_s)
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        for log in self.logs.values():
+            log.close()
+
+
+def vehicle_groups(cav_ids: list[int], per_process: int) -> list[list[int]]:
+    """CAV ids split into consecutive groups of at most `per_process`."""
+    return [cav_ids[i : i + per_process] for i in range(0, len(cav_ids), per_process)]
+
+
+def id_ranges(ids: list[int]) -> str:
+    """[0, 1, 2, 5] -> '0-2,5'."""
+    parts, start = [], None
+    for i, value in enumerate(ids):
+        if start is None:
+            start = value
+        if i + 1 == len(ids) or ids[i + 1] != value + 1:
+            parts.append(f"{start}-{value}" if value != start else f"{start}")
+            start = None
+    return ",".join(parts)
+
+
+def cav_ids_of(config: AdaMapConfig) -> list[int]:
+    """The CAVs of the run: the first `fleet.cavs` CAVs of the source."""
+    from adamap.world.sources import open_source
+
+    source = open_source(config.fleet.source, seed=config.town.seed, cavs=config.fleet.cavs,
+                         frames=config.fleet.frames, town=config.town, lidar=config.lidar)
+    return list(source.cav_ids)[: config.fleet.cavs]
+
+
+def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False, quiet: bool = False) -> Path:
+    """Run a whole fleet to the end; returns its run folder (with summary.json)."""
+    run_dir = new_run_dir(config.fleet.out_dir, label=label)
+    save_config(config, run_dir / CONFIG)
+    port = config.fleet.router_port or free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cav_ids = cav_ids_of(config)
+    groups = vehicle_groups(cav_ids, config.fleet.vehicles_per_process)
+    common = ["--config", str(run_dir / CONFIG), "--run-dir", str(run_dir)]
+    procs = FleetProcesses()
+    procs.start("emulator", ["emulator", "--listen", endpoint, "--clock", config.fleet.clock, *common], run_dir)
+    procs.start("edge", ["edge", "--connect", endpoint, "--score", config.fleet.source, *common], run_dir)
+    for i, group in enumerate(groups):
+        procs.start(f"vehicles-{i}", ["vehicle", "--connect", endpoint, "--vehicles", id_ranges(group),
+                                       "--agent", f"vehicles-{i}", "--clock", config.fleet.clock, *common], run_dir)
+    if view:
+        procs.start("viewer", ["view", "--connect", endpoint, "--save", str(run_dir / "map.rrd")], run_dir)
+    started = time.monotonic()
+    interrupted = False
+    try:
+        with Bus(transport_config(connect=(endpoint,))) as bus:
+            _wait_for_fleet(bus, cav_ids, procs, quiet=quiet)
+            _drive(bus, config, run_dir, procs, quiet=quiet)
+    except KeyboardInterrupt:
+        interrupted = True
+        console.print("[yellow]interrupted: stopping the fleet[/yellow]")
+    finally:
+        procs.wait(30.0)
+        procs.stop()
+    wall_s = time.monotonic() - started
+    summary = summarize(read_records(run_dir), budget_ms=config.control.latency_budget_ms,
+                        quality=read_jsonl(run_dir / QUALITY))
+    summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir),
+                    "processes": {name: p.returncode for name, p in procs.procs.items()}})
+    summary["vehicle_diagnostics"] = _vehicle_diagnostics(run_dir)
+    (run_dir / SUMMARY).write_text(json.dumps(summary, indent=2))
+    return run_dir
+
+
+def _wait_for_fleet(bus: Bus, cav_ids: list[int], procs: FleetProcesses, *, quiet: bool, timeout_s: float = 300.0) -> None:
+    presence = bus.watch_presence(keys.all_vehicle_presence())
+    edge = bus.watch_presence(keys.edge_presence(0))
+    live: set[int] = set()
+    edge_up = False
+    end = time.monotonic() + timeout_s
+    with Progress(TextColumn("waiting for vehicles"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, disable=quiet, transient=True) as progress:
+        task = progress.add_task("vehicles", total=len(cav_ids))
+        while not (live >= set(cav_ids) and edge_up):
+            if time.monotonic() > end:
+                raise RuntimeError(f"only {len(live)} of {len(cav_ids)} vehicles came up in {timeout_s:.0f} s")
+            failed = procs.failed()
+            if failed:
+                raise RuntimeError(f"processes failed at start: {', '.join(failed)} (see their .out files)")
+            for item in presence.drain():
+                vid = keys.vehicle_id_of(item.key)
+                (live.discard if item.deleted else live.add)(vid)
+            edge_up = edge_up or any(not item.deleted for item in edge.drain())
+            progress.update(task, completed=len(live & set(cav_ids)))
+            time.sleep(0.05)
+
+
+def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses, *, quiet: bool) -> None:
+    clock = FleetClock(bus, run_id=run_dir.name, rate_hz=config.town.rate_hz, mode=config.fleet.clock)
+    deadline_s = config.fleet.tick_deadline_ms / 1e3
+    time.sleep(0.3)  # let every subscription settle
+    with Progress(TextColumn("frame"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+                  TimeElapsedColumn(), console=console, disable=quiet) as progress:
+        task = progress.add_task("frames", total=config.fleet.frames, status="")
+        for frame in range(config.fleet.frames):
+            if config.fleet.clock == "realtime":
+                clock.wait_until(frame)
+                clock.tick(frame)
+            else:
+                clock.tick(frame)
+                if not clock.wait_update(frame, deadline_s=deadline_s * 1.5):
+                    console.print(f"[yellow]frame {frame}: no map update within the deadline[/yellow]")
+                    if procs.failed():
+                        raise RuntimeError(f"processes failed: {', '.join(procs.failed())}")
+            p99 = clock.stats.p99_ms()
+            mean_bytes = (sum(clock.stats.bytes_per_frame) / len(clock.stats.bytes_per_frame)) if clock.stats.bytes_per_frame else 0
+            progress.update(task, completed=frame + 1,
+                            status=f"p99 {p99:.1f} ms, {mean_bytes / 1024:.1f} kB/frame" if p99 is not None else "")
+        if config.fleet.clock == "realtime":
+            clock.wait_until(config.fleet.frames + 5)
+        else:
+            clock.wait_update(config.fleet.frames - 1, deadline_s=deadline_s)
+    clock.stop()
+
+
+def _vehicle_diagnostics(run_dir: Path) -> dict:
+    rows = []
+    for path in sorted(run_dir.glob("vehicle-diagnostics-*.jsonl")):
+        rows.extend(read_jsonl(path))
+    cds = [r["cd_m_mean"] for r in rows if r.get("cd_m_mean") is not None]
+    return {"rows": len(rows), "cd_m_mean": (sum(cds) / len(cds)) if cds else None}
+
+
+def new_run_id() -> str:
+    return uuid.uuid4().hex[:8]

@@ -1,0 +1,104 @@
+"""The vehicle-agent process: hosts one or more CAVs.
+
+Ports:
+    subscribes  adamap/clock                         Tick
+                adamap/map/updates                   MapUpdate (into the agent's local map)
+    puts        adamap/vehicle/{vid}/descriptors     VehicleReport, per hosted vehicle per frame
+                adamap/clock/done/{agent}            FrameDone (lock-step)
+    queries     adamap/cell/0/map/snapshot           MapUpdate snapshot, when it joins late
+    tokens      adamap/presence/vehicle/{vid}        one per hosted vehicle
+
+Per tick, each hosted vehicle in turn: sense, localize, transform, decide (control plane against
+the local map), encode, publish; its compute is measured on its own (thread CPU time, one thread).
+In lock-step the agent first waits (bounded) for the map update of the previous frame, so every
+vehicle decides on the same map; in real time it takes the latest tick and never waits.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from adamap import keys
+from adamap.mapping.local_map import LocalMap
+from adamap.records import JsonLines
+from adamap.refusals import Refusals
+from adamap.schema import FrameDone, MapUpdate, Tick
+
+log = logging.getLogger(__name__)
+
+PORTS = {
+    "subscribes": {keys.clock(): "Tick", keys.map_updates(): "MapUpdate"},
+    "puts": {keys.vehicle_descriptors("{vid}"): "VehicleReport", keys.frame_done("{agent}"): "FrameDone"},
+    "queries": {keys.map_snapshot(0): "MapUpdate"},
+}
+
+
+def apply_updates(inbox, local_map: LocalMap, refusals: Refusals) -> int:
+    """Apply every waiting map update; the newest frame seen (-1 if none)."""
+    newest = -1
+    for item in inbox.drain():
+        update = refusals.decode(MapUpdate, item.key, item.payload)
+        if update is not None:
+            local_map.apply(update)
+            newest = max(newest, update.frame)
+    return newest
+
+
+def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) -> bool:
+    """Ask the edge for a snapshot (a late joiner); True when one was applied."""
+    for payload in bus.query(keys.map_snapshot(cell_id), timeout_s=2.0):
+        update = refusals.decode(MapUpdate, keys.map_snapshot(cell_id), payload)
+        if update is not None:
+            local_map.apply(update)
+            return True
+    return False
+
+
+def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, refusals: Refusals,
+        diagnostics: JsonLines | None = None, map_wait_s: float = 5.0) -> int:
+    """Serve ticks until a stop tick; returns the number of frames processed."""
+    ticks = bus.subscribe(keys.clock(), latest_only=1 if clock == "realtime" else None)
+    updates = bus.subscribe(keys.map_updates())
+    for vehicle_id in runtimes:
+        bus.declare_token(keys.vehicle_presence(vehicle_id))
+    catch_up(bus, local_map, refusals)
+    newest_update, frames = -1, 0
+    while True:
+        item = ticks.get(timeout_s=1.0)
+        newest_update = max(newest_update, apply_updates(updates, local_map, refusals))
+        if item is None:
+            continue
+        tick = refusals.decode(Tick, item.key, item.payload)
+        if tick is None:
+            continue
+        if tick.stop:
+            break
+        if clock == "lockstep" and tick.frame > 0:
+            newest_update = _wait_for_update(updates, local_map, refusals, newest_update, tick.frame - 1, map_wait_s)
+        for vehicle_id, runtime in runtimes.items():
+            if tick.frame >= runtime.num_frames:
+                continue
+            report, diagnostic = runtime.step(tick.frame, stamp_ns=tick.stamp_ns, local_map=local_map)
+            bus.put(keys.vehicle_descriptors(vehicle_id), report.encode())
+            if diagnostics is not None:
+                diagnostics.write(diagnostic)
+        bus.put(keys.frame_done(agent), FrameDone(agent=agent, frame=tick.frame, vehicle_ids=list(runtimes)).encode())
+        frames += 1
+    log.info("%s stops after %d frames; %d messages refused", agent, frames, refusals.total)
+    return frames
+
+
+def _wait_for_update(updates, local_map, refusals, newest: int, frame: int, wait_s: float) -> int:
+    deadline = time.monotonic() + wait_s
+    while newest < frame and time.monotonic() < deadline:
+        item = updates.get(timeout_s=max(0.0, deadline - time.monotonic()))
+        if item is None:
+            break
+        update = refusals.decode(MapUpdate, item.key, item.payload)
+        if update is not None:
+            local_map.apply(update)
+            newest = max(newest, update.frame)
+    if newest < frame:
+        log.warning("no map update of frame %d within %.1f s; deciding on the map of frame %d", frame, wait_s, newest)
+    return newest
