@@ -157,6 +157,22 @@ class ChannelConfig:
     """Retransmissions before the message is lost."""
     loss_rate: float = 0.0
     """Extra share of reports dropped at random (fault injection)."""
+    rician_k_db: float = 9.0
+    """Rician K factor of the fast fading in LOS, dB (TR 38.901 Table 7.5-6 UMi); NLOS is Rayleigh."""
+    los_corr_m: float = 50.0
+    """Correlation distance of the LOS state as a UE moves, metres (TR 38.901 Table 7.6.3.1-2)."""
+    sf_corr_los_m: float = 10.0
+    """Decorrelation distance of LOS shadow fading, metres (Gudmundson)."""
+    sf_corr_nlos_m: float = 13.0
+    """Decorrelation distance of NLOS shadow fading, metres (Gudmundson)."""
+    environment_speed_mps: float = 1.0
+    """Speed of the moving scatterers: the Doppler floor of a UE that stands still, m/s."""
+    cqi_gap_db: float = 2.0
+    """CQI i is used when SINR >= 10 log10(2^SE_i - 1) + this gap, dB."""
+    shannon_attenuation: float = 0.6
+    """Attenuation of the truncated Shannon mapping (TR 36.942 A.1)."""
+    pf_window_slots: float = 100.0
+    """Averaging window of the proportional-fair scheduler's throughput, slots."""
 
 
 @dataclass

@@ -1,0 +1,52 @@
+"""Real-time holding of delayed messages: a heap keyed by delivery time, order kept per UE.
+
+The emulator pushes each message with the `Delivery` the model gave it and pops what is due on
+its clock. A UE's messages never overtake each other: a message is held at least until the
+same UE's previous message is out (its channel already delivers in order; this guards against
+rounding and against callers that mix delays). Pure: the clock is the caller's `now_s`.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(order=True)
+class _Held:
+    deliver_at_s: float
+    seq: int
+    ue_id: int = field(compare=False)
+    payload: Any = field(compare=False)
+
+
+class DelayLine:
+    """Messages held until their delivery time; `pop_due(now_s)` releases them in order."""
+
+    def __init__(self) -> None:
+        self._heap: list[_Held] = []
+        self._seq = 0
+        self._last_at_s: dict[int, float] = {}
+
+    def push(self, *, ue_id: int, deliver_at_s: float, payload: Any) -> float:
+        """Hold `payload`; returns the time it will be released (not before the UE's previous)."""
+        at_s = max(deliver_at_s, self._last_at_s.get(ue_id, float("-inf")))
+        self._last_at_s[ue_id] = at_s
+        heapq.heappush(self._heap, _Held(at_s, self._seq, ue_id, payload))
+        self._seq += 1
+        return at_s
+
+    def pop_due(self, now_s: float) -> list[Any]:
+        """The payloads due at `now_s`, by delivery time, ties in push order."""
+        due = []
+        while self._heap and self._heap[0].deliver_at_s <= now_s:
+            due.append(heapq.heappop(self._heap).payload)
+        return due
+
+    def next_due_s(self) -> float | None:
+        """When the next message is due (for the emulator's sleep); None when empty."""
+        return self._heap[0].deliver_at_s if self._heap else None
+
+    def __len__(self) -> int:
+        return len(self._heap)

@@ -1,0 +1,71 @@
+"""Large- and small-scale fading processes: Gudmundson shadowing and Doppler-correlated fading.
+
+Shadowing (and the LOS state's latent Gaussian) follow a Gudmundson AR(1) in distance moved:
+z' = R z + sqrt(1 - R^2) N(0, 1), R = exp(-moved / d_corr). Fast fading is a complex Gaussian
+h ~ CN(0, 1) with the AR(1) correlation rho = J0(2 pi f_D dt) of Clarke/Jakes between samples dt
+apart; its power gain is |sqrt(K/(K+1)) + sqrt(1/(K+1)) h|^2 (Rician with factor K in LOS,
+Rayleigh with K = 0 in NLOS), mean 1.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.signal import lfilter
+from scipy.special import j0
+from scipy.stats import rice
+
+from adamap.channel.pathloss import SPEED_OF_LIGHT_MPS
+
+
+def gudmundson_step(z: np.ndarray, *, moved_m: float, corr_m: float, rng: np.random.Generator) -> np.ndarray:
+    """Advance standard-normal shadowing states `z` (any shape) after moving `moved_m` metres."""
+    r = np.exp(-moved_m / corr_m)
+    return r * z + np.sqrt(1.0 - r * r) * rng.standard_normal(np.shape(z))
+
+
+def doppler_hz(*, speed_mps: float, carrier_hz: float) -> float:
+    """Maximum Doppler shift v fc / c."""
+    return speed_mps * carrier_hz / SPEED_OF_LIGHT_MPS
+
+
+def jakes_rho(*, doppler_hz: float, dt_s):
+    """Correlation J0(2 pi f_D dt) of the fading between samples dt apart."""
+    return j0(2.0 * np.pi * doppler_hz * np.asarray(dt_s, dtype=float))
+
+
+def complex_normal(rng: np.random.Generator, size) -> np.ndarray:
+    """CN(0, 1) samples."""
+    return (rng.standard_normal(size) + 1j * rng.standard_normal(size)) * np.sqrt(0.5)
+
+
+def ar1_path(h_prev: complex, *, rho_first: float, rho: float, count: int, rng: np.random.Generator) -> np.ndarray:
+    """`count` fading samples after state `h_prev`: the first `rho_first` away, then `rho` apart."""
+    w = complex_normal(rng, count)
+    w[0] = rho_first * h_prev + np.sqrt(max(0.0, 1.0 - rho_first**2)) * w[0]
+    if count == 1:
+        return w
+    w[1:] *= np.sqrt(max(0.0, 1.0 - rho**2))
+    head = w[:1]
+    tail, _ = lfilter([1.0], [1.0, -rho], w[1:], zi=np.array([rho * w[0]]))
+    return np.concatenate([head, tail])
+
+
+def rician_gain(h: np.ndarray, *, k_linear: float) -> np.ndarray:
+    """Power gain |sqrt(K/(K+1)) + sqrt(1/(K+1)) h|^2 of scattered components `h` (mean 1)."""
+    specular = np.sqrt(k_linear / (k_linear + 1.0))
+    return np.abs(specular + np.sqrt(1.0 / (k_linear + 1.0)) * h) ** 2
+
+
+@lru_cache(maxsize=16)
+def gain_quantiles_db(k_linear: float, count: int = 64) -> np.ndarray:
+    """`count` equal-probability quantiles of the fading power gain in dB, for expectations."""
+    u = (np.arange(count) + 0.5) / count
+    if k_linear <= 0.0:
+        gain = -np.log1p(-u)
+    else:
+        scale = np.sqrt(0.5 / (k_linear + 1.0))
+        nu = np.sqrt(k_linear / (k_linear + 1.0))
+        gain = rice.ppf(u, nu / scale, scale=scale) ** 2
+    return 10.0 * np.log10(gain)
