@@ -21,7 +21,7 @@ import numpy as np
 
 from adamap import keys
 from adamap.channel.model import ChannelModel, Delivery
-from adamap.channel.realtime import DelayLine
+from adamap.channel.delayline import DelayLine
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
 from adamap.schema import DeliveredReport, Tick, VehicleReport
@@ -106,7 +106,8 @@ def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> None:
     while True:
         if _stopped(ticks, emulator.refusals):
             break
-        timeout = poll_s if clock == "lockstep" else min(poll_s, max(0.0, line.next_due_s(default=time.time() + poll_s) - time.time()))
+        due = line.next_due_s()
+        timeout = poll_s if due is None else min(poll_s, max(0.0, due - time.time()))
         sample = raw.get(timeout_s=timeout)
         samples = ([sample] if sample else []) + raw.drain()
         for item in samples:
@@ -117,7 +118,7 @@ def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> None:
             else:
                 routed = emulator.route(item.key, item.payload, sent_s=time.time())
                 if routed:
-                    line.push(routed[0], keys.vehicle_id_of(routed[1]), routed[1:])
+                    line.push(ue_id=keys.vehicle_id_of(routed[1]), deliver_at_s=routed[0], payload=routed[1:])
         if clock != "lockstep":
             for key, payload in line.pop_due(time.time()):
                 bus.put(key, payload)
