@@ -1,0 +1,154 @@
+"""`adamap bench representation`: the VAE's levels beside general-purpose point-cloud codecs.
+
+All figures are measured on held-out objects (vehicles never seen in training): by default the
+sample shipped beside the weights. Baselines compress each object's raw points in true scale:
+zstd on float32 xyz, zstd on int16 xyz quantised to 1 cm, and Draco at 1 cm.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import zstandard
+
+from adamap.representation.codec import PRECISIONS, latent_size_bytes, quantize
+from adamap.representation.dataset import ObjectClouds, load_objects
+from adamap.representation.frames import to_metric_box_frame
+from adamap.representation.losses import cd_l1, emd_exact
+from adamap.representation.runtime import WEIGHTS_DIR, Representation
+
+DEFAULT_HOLDOUT = WEIGHTS_DIR / "holdout.npz"
+HOLDOUT_SEED = 2
+"""Seed of the resampling of the shipped held-out sample to 1024 points."""
+STEP_M = 0.01
+
+
+def _raw_metric(objects: ObjectClouds, index: int) -> np.ndarray:
+    return to_metric_box_frame(objects.raw(index), size=objects.sizes[index]).astype(np.float32)
+
+
+def zstd_float32(points: np.ndarray) -> tuple[int, np.ndarray]:
+    """Compressed size in bytes and the decoded points."""
+    data = zstandard.ZstdCompressor(level=19).compress(points.astype("<f4").tobytes())
+    return len(data), np.frombuffer(zstandard.ZstdDecompressor().decompress(data), "<f4").reshape(-1, 3)
+
+
+def zstd_int16(points: np.ndarray, *, step_m: float = STEP_M) -> tuple[int, np.ndarray]:
+    codes = np.round(points / step_m).astype("<i2")
+    data = zstandard.ZstdCompressor(level=19).compress(codes.tobytes())
+    decoded = np.frombuffer(zstandard.ZstdDecompressor().decompress(data), "<i2").reshape(-1, 3)
+    return len(data), decoded.astype(np.float32) * step_m
+
+
+def draco(points: np.ndarray, *, step_m: float = STEP_M) -> tuple[int, np.ndarray]:
+    import DracoPy
+
+    origin = points.min(axis=0)
+    extent = float(max((points.max(axis=0) - origin).max(), step_m))
+    bits = int(np.clip(np.ceil(np.log2(extent / step_m + 1)), 1, 30))
+    data = DracoPy.encode(points, quantization_bits=bits, quantization_range=extent, quantization_origin=origin.tolist(), compression_level=10)
+    return len(data), np.asarray(DracoPy.decode(data).points, np.float32).reshape(-1, 3)
+
+
+BASELINES = {"zstd_float32": zstd_float32, "zstd_int16_1cm": zstd_int16, "draco_1cm": draco}
+
+
+def bench_baselines(objects: ObjectClouds) -> dict:
+    """Mean compression ratio, bytes and CD of each baseline over `objects`."""
+    result = {}
+    for name, codec in BASELINES.items():
+        sizes, ratios, cds = [], [], []
+        for i in range(len(objects)):
+            points = _raw_metric(objects, i)
+            size, decoded = codec(points)
+            sizes.append(size)
+            ratios.append(points.size * 4 / size)
+            cds.append(cd_l1(points, decoded))
+        result[name] = {"bytes_per_object": float(np.mean(sizes)), "compression_ratio_mean": float(np.mean(ratios)), "cd_m_mean": float(np.mean(cds))}
+    return result
+
+
+def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, with_emd: bool = True) -> dict:
+    """Per level: CD (mean, p95) and EMD in metres, bytes, compression ratio, ms per object."""
+    result = {}
+    raw_bytes = objects.num_points * 12
+    truth_m = to_metric_box_frame(clouds, size=objects.sizes)
+    for rf in rep.rfs:
+        rfs = [rf] * len(clouds)
+        rep.decode(rep.encode(clouds[:8], rfs[:8]), rfs[:8])
+        start = time.perf_counter()
+        latents = rep.encode(clouds, rfs)
+        encode_ms = (time.perf_counter() - start) * 1e3 / len(clouds)
+        for precision in PRECISIONS:
+            wire = list(quantize(np.stack(latents), precision=precision))
+            start = time.perf_counter()
+            recon = rep.decode(wire, rfs)
+            decode_ms = (time.perf_counter() - start) * 1e3 / len(clouds)
+            recon_m = to_metric_box_frame(recon, size=objects.sizes)
+            cd = np.array([cd_l1(truth_m[i], recon_m[i]) for i in range(len(clouds))])
+            cd_raw = np.array([cd_l1(_raw_metric(objects, i), recon_m[i]) for i in range(len(clouds))])
+            emd = [emd_exact(truth_m[i], recon_m[i]) for i in range(len(clouds))] if with_emd else [np.nan]
+            size = latent_size_bytes(rf, precision)
+            result[f"rf{rf}_{precision}"] = {
+                "rf": rf, "precision": precision,
+                "cd_m_mean": float(cd.mean()), "cd_m_p95": float(np.percentile(cd, 95)),
+                "cd_vs_raw_m_mean": float(cd_raw.mean()), "emd_m_mean": float(np.mean(emd)),
+                "bytes_per_object": size, "compression_ratio_mean": float(np.mean(raw_bytes / size)),
+                "encode_ms_per_object": encode_ms, "decode_ms_per_object": decode_ms,
+            }
+    return result
+
+
+def holdout_clouds(objects: ObjectClouds, *, num_points: int = 1024) -> np.ndarray:
+    """The held-out objects resampled to `num_points` with the fixed HOLDOUT_SEED."""
+    return objects.resampled(num_points, rng=np.random.default_rng(HOLDOUT_SEED))
+
+
+def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1) -> dict:
+    """Measure every level and the baselines on held-out objects; optionally draw the figure."""
+    torch.set_num_threads(threads)
+    rep = Representation.load(weights, threads=threads)
+    objects = load_objects(holdout or DEFAULT_HOLDOUT)
+    clouds = holdout_clouds(objects, num_points=rep.num_points)
+    result = {
+        "objects": len(objects),
+        "raw_points_mean": float(objects.num_points.mean()),
+        "threads": threads,
+        "levels": bench_levels(rep, objects, clouds, with_emd=with_emd),
+        "baselines": bench_baselines(objects),
+    }
+    if figure:
+        result["figure"] = str(draw_figure(rep, objects, clouds, path=figure))
+    return result
+
+
+def draw_figure(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, path: str | Path, rfs=(4, 64)) -> Path:
+    """PNG of one object's input cloud beside its reconstructions at `rfs`, in metres."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    index = int(np.argmax(objects.num_points))
+    size = objects.sizes[index]
+    panels = [("input", to_metric_box_frame(objects.raw(index), size=size))]
+    for rf in rfs:
+        recon = rep.decode(rep.encode(clouds[index : index + 1], [rf]), [rf])[0]
+        panels.append((f"RF {rf} ({latent_size_bytes(rf, 'float16')} B)", to_metric_box_frame(recon, size=size)))
+    fig = plt.figure(figsize=(4 * len(panels), 4))
+    for k, (title, points) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1, projection="3d")
+        ax.scatter(points[:, 0], points[:, 1], points[:, 2], s=1, c=points[:, 2], cmap="viridis")
+        ax.set_title(title)
+        half = size / 2
+        ax.set_xlim(-half[0], half[0]); ax.set_ylim(-half[0], half[0]); ax.set_zlim(-half[0], half[0])
+        ax.view_init(elev=25, azim=-60)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,173 @@
+"""The VAE with early-exit tunnels (paper Sec. 3.2).
+
+    cloud (B, N, 3) -> base encoder (PointNet) -> feature (B, F)
+      -> tail[0] -> latent dims[0]  -> tail[1] -> latent dims[1] -> ... (encoding to RF k stops at tail k)
+    latent dims[k] -> head[k] -> dims[k-1] -> ... -> head[0] -> (B, F) -> base decoder (FC) -> (B, N, 3)
+
+Tunnel k is the pair (tail[k], head[k]); tunnel 0 is the outermost (largest latent, smallest RF).
+Each tail outputs a mean and a log-variance (VAE); the mean is what a vehicle sends and what the
+next tail takes as input. Tunnels are trained one after another (`freeze_all`, then train only
+the new tunnel); see `train.py`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class ModelShape:
+    """Sizes of a TunnelVAE; stored beside the weights so that `load` rebuilds the same model."""
+
+    num_points: int = 1024
+    rfs: tuple[int, ...] = (4, 8, 16, 32, 64)
+    conv: tuple[int, ...] = (64, 128, 256)
+    decoder: tuple[int, ...] = (512,)
+
+    @property
+    def latent_dims(self) -> tuple[int, ...]:
+        return tuple(self.num_points // rf for rf in self.rfs)
+
+    @property
+    def feature_dim(self) -> int:
+        return self.conv[-1]
+
+
+class PointNetEncoder(nn.Module):
+    """Shared per-point layers (a 1x1 convolution written as Linear) with batch norm, then max
+    pooling: (B, N, 3) -> (B, F)."""
+
+    def __init__(self, channels: tuple[int, ...]):
+        super().__init__()
+        self.linears = nn.ModuleList()
+        self.norms = nn.ModuleList()
+        width = 3
+        for out in channels:
+            self.linears.append(nn.Linear(width, out))
+            self.norms.append(nn.BatchNorm1d(out))
+            width = out
+
+    def forward(self, clouds: torch.Tensor) -> torch.Tensor:
+        batch, count, _ = clouds.shape
+        features = clouds.reshape(batch * count, 3)
+        for linear, norm in zip(self.linears, self.norms):
+            features = torch.relu(norm(linear(features)))
+        return features.view(batch, count, -1).amax(dim=1)
+
+    def fuse_norms(self) -> None:
+        """Fold eval-mode batch norm into the linear layers (inference only; same outputs)."""
+        for linear, norm in zip(self.linears, self.norms):
+            scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+            with torch.no_grad():
+                linear.weight.mul_(scale[:, None])
+                linear.bias.copy_((linear.bias - norm.running_mean) * scale + norm.bias)
+        self.norms = nn.ModuleList(nn.Identity() for _ in self.norms)
+
+
+class Tail(nn.Module):
+    """One tail layer: input (B, in) -> mean (B, out), log-variance (B, out)."""
+
+    def __init__(self, width_in: int, width_out: int):
+        super().__init__()
+        self.hidden = nn.Sequential(nn.Linear(width_in, width_in), nn.ReLU())
+        self.mean = nn.Linear(width_in, width_out)
+        self.logvar = nn.Linear(width_in, width_out)
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        hidden = self.hidden(features)
+        return self.mean(hidden), self.logvar(hidden).clamp(-12.0, 8.0)
+
+
+def head(width_in: int, width_out: int) -> nn.Sequential:
+    """One head layer: latent (B, in) -> (B, out), the input of the next head out or the decoder."""
+    return nn.Sequential(nn.Linear(width_in, width_out), nn.ReLU(), nn.Linear(width_out, width_out))
+
+
+class FCDecoder(nn.Module):
+    """Fully connected base decoder: (B, F) -> (B, N, 3) box-frame points."""
+
+    def __init__(self, feature_dim: int, hidden: tuple[int, ...], num_points: int):
+        super().__init__()
+        layers, width = [], feature_dim
+        for out in hidden:
+            layers += [nn.Linear(width, out), nn.ReLU()]
+            width = out
+        layers.append(nn.Linear(width, num_points * 3))
+        self.layers = nn.Sequential(*layers)
+        self.num_points = num_points
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.layers(features).view(-1, self.num_points, 3)
+
+
+class TunnelVAE(nn.Module):
+    """Base encoder, tails, heads and base decoder; latents of `shape.latent_dims` per RF."""
+
+    def __init__(self, shape: ModelShape = ModelShape()):
+        super().__init__()
+        self.shape = shape
+        dims = shape.latent_dims
+        widths = (shape.feature_dim, *dims)
+        self.encoder = PointNetEncoder(shape.conv)
+        self.tails = nn.ModuleList(Tail(widths[k], widths[k + 1]) for k in range(len(dims)))
+        self.heads = nn.ModuleList(head(widths[k + 1], widths[k]) for k in range(len(dims)))
+        self.decoder = FCDecoder(shape.feature_dim, shape.decoder, shape.num_points)
+
+    def tunnel_of(self, rf: int) -> int:
+        """Index of the tunnel of representation factor `rf`."""
+        if rf not in self.shape.rfs:
+            raise ValueError(f"RF {rf} is not one of {self.shape.rfs}")
+        return self.shape.rfs.index(rf)
+
+    def tails_from(self, features: torch.Tensor, start: int, stop: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run tails start..stop (inclusive) on `features`, the input of tail `start`; (mu, logvar)."""
+        mu, logvar = self.tails[start](features)
+        for k in range(start + 1, stop + 1):
+            mu, logvar = self.tails[k](mu)
+        return mu, logvar
+
+    def heads_to(self, latent: torch.Tensor, start: int, stop: int) -> torch.Tensor:
+        """Run heads start, start-1, ..., stop on a latent of tunnel `start`."""
+        for k in range(start, stop - 1, -1):
+            latent = self.heads[k](latent)
+        return latent
+
+    def encode(self, clouds: torch.Tensor, *, rf: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log-variance (B, 1024 / rf) of clouds (B, N, 3)."""
+        return self.tails_from(self.encoder(clouds), 0, self.tunnel_of(rf))
+
+    def decode(self, latent: torch.Tensor, *, rf: int) -> torch.Tensor:
+        """Box-frame clouds (B, N, 3) from latents (B, 1024 / rf)."""
+        return self.decoder(self.heads_to(latent, self.tunnel_of(rf), 0))
+
+    def forward(self, clouds: torch.Tensor, *, rf: int, sample: bool = True):
+        """Reconstruction (B, N, 3), mean and log-variance of the RF's latent."""
+        mu, logvar = self.encode(clouds, rf=rf)
+        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp() if sample else mu
+        return self.decode(z, rf=rf), mu, logvar
+
+    def stage_modules(self, tunnel: int) -> list[nn.Module]:
+        """The modules trained in stage `tunnel`: base + tunnel 0 first, then one tunnel each."""
+        pair = [self.tails[tunnel], self.heads[tunnel]]
+        return [self.encoder, self.decoder, *pair] if tunnel == 0 else pair
+
+
+def freeze(module: nn.Module) -> None:
+    """No gradients, and batch norm in eval mode so its running statistics stay put."""
+    for parameter in module.parameters():
+        parameter.requires_grad_(False)
+    module.eval()
+
+
+def set_stage(model: TunnelVAE, tunnel: int) -> list[nn.Parameter]:
+    """Freeze everything but stage `tunnel`'s modules; return the parameters to train."""
+    freeze(model)
+    trained = model.stage_modules(tunnel)
+    for module in trained:
+        module.train()
+        for parameter in module.parameters():
+            parameter.requires_grad_(True)
+    return [p for module in trained for p in module.parameters()]

@@ -1,0 +1,68 @@
+"""Commands of the representation module: `train vae` and `bench representation`."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+from launch import common
+
+
+def register(app: typer.Typer, bench: typer.Typer, train: typer.Typer) -> None:
+    train.command("vae")(train_vae_command)
+    bench.command("representation")(bench_representation_command)
+
+
+def train_vae_command(
+    steps: int = typer.Option(1500, "--steps", min=1, help="Steps of the base stage (encoder, RF 4 tunnel, decoder)."),
+    tunnel_steps: int = typer.Option(300, "--tunnel-steps", min=1, help="Steps of each later tunnel's stage."),
+    batch: int = typer.Option(32, "--batch", min=2, help="Objects per step."),
+    out: str = typer.Option("runs/vae", "--out", help="Folder for vae.npz, metrics.json, train_config.json, holdout.npz, profile.npz."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Town seeds whose scans make the dataset."),
+    cavs: int = typer.Option(30, "--cavs", min=1, help="CAVs whose scans are used per town."),
+    frames: int = typer.Option(60, "--frames", min=1, help="Frames per town."),
+    frame_step: int = typer.Option(6, "--frame-step", min=1, help="Use every this many frame."),
+    cache: str = typer.Option("runs/cache", "--cache", help="Folder of the cached object dataset (.npz)."),
+    eval_objects: int = typer.Option(256, "--eval-objects", min=1, help="Held-out objects scored in metrics.json."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the split, batches and initial weights."),
+    config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
+) -> None:
+    """Train the VAE with early-exit tunnels stage by stage on town scans and write its files."""
+    from adamap.representation.dataset import TownDatasetSpec
+    from adamap.representation.release import train_release
+    from adamap.representation.train import TrainSettings
+
+    resolved = common.load(config)
+    spec = TownDatasetSpec(seeds=tuple(int(s) for s in seeds.split(",") if s.strip()), cavs=cavs, frames=frames, frame_step=frame_step)
+    settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed)
+    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, log=typer.echo)
+    for rf, row in result.metrics["per_rf"].items():
+        typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
+
+
+def bench_representation_command(
+    json_out: bool = typer.Option(False, "--json", help="Print JSON."),
+    figure: str = typer.Option(None, "--figure", help="Write a PNG of one object's input beside its RF 4 and RF 64 reconstructions."),
+    weights: str = typer.Option(None, "--weights", help="Weights .npz; default the shipped ones."),
+    holdout: str = typer.Option(None, "--holdout", help="Held-out objects .npz; default the sample shipped with the weights."),
+    no_emd: bool = typer.Option(False, "--no-emd", help="Skip the exact EMD (the slow part)."),
+) -> None:
+    """Every level (RF x precision) beside zstd and Draco, on held-out objects, one thread."""
+    from adamap.representation.bench import bench_representation
+
+    result = bench_representation(weights=weights, holdout=holdout, with_emd=not no_emd, figure=figure)
+    if json_out:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    typer.echo(f"{result['objects']} held-out objects, {result['raw_points_mean']:.0f} raw points on average, {result['threads']} thread")
+    typer.echo(f"{'level':<16}{'CD mean m':>10}{'CD p95 m':>10}{'EMD m':>9}{'bytes':>7}{'ratio':>8}{'enc ms':>8}{'dec ms':>8}")
+    for name, row in result["levels"].items():
+        typer.echo(
+            f"{name:<16}{row['cd_m_mean']:>10.4f}{row['cd_m_p95']:>10.4f}{row['emd_m_mean']:>9.4f}{row['bytes_per_object']:>7}"
+            f"{row['compression_ratio_mean']:>8.1f}{row['encode_ms_per_object']:>8.3f}{row['decode_ms_per_object']:>8.3f}"
+        )
+    for name, row in result["baselines"].items():
+        typer.echo(f"{name:<16}{row['cd_m_mean']:>10.4f}{'':>19}{row['bytes_per_object']:>7.0f}{row['compression_ratio_mean']:>8.2f}")
+    if figure:
+        typer.echo(f"figure: {result['figure']}")

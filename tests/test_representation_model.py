@@ -1,0 +1,121 @@
+"""The VAE with early-exit tunnels: shapes, chaining, freezing, batched runtime, weights files."""
+
+import numpy as np
+import pytest
+import torch
+
+from adamap.representation.model import ModelShape, TunnelVAE, set_stage
+from adamap.representation.runtime import Representation, load_model, save_weights
+from adamap.representation.train import TrainSettings, step_loss
+from adamap.config import RepresentationConfig
+
+TINY = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+
+
+def test_full_size_tunnels_have_the_papers_latent_sizes():
+    model = TunnelVAE()
+    assert model.shape.latent_dims == (256, 128, 64, 32, 16)
+    clouds = torch.rand(3, 1024, 3)
+    model.eval()
+    for rf, dim in zip((4, 8, 16, 32, 64), (256, 128, 64, 32, 16)):
+        mu, logvar = model.encode(clouds, rf=rf)
+        assert mu.shape == logvar.shape == (3, dim)
+        assert model.decode(mu, rf=rf).shape == (3, 1024, 3)
+    assert [t.mean.out_features for t in model.tails] == [256, 128, 64, 32, 16]
+    assert [h[-1].out_features for h in model.heads] == [256, 256, 128, 64, 32]
+
+
+def test_rf8_chains_tail256_then_tail128_and_head128_then_head256():
+    torch.manual_seed(0)
+    model = TunnelVAE(TINY).eval()
+    clouds = torch.rand(2, 64, 3)
+    features = model.encoder(clouds)
+    mu0, _ = model.tails[0](features)
+    mu1, _ = model.tails[1](mu0)
+    assert torch.allclose(model.encode(clouds, rf=8)[0], mu1)
+    expected = model.decoder(model.heads[0](model.heads[1](mu1)))
+    assert torch.allclose(model.decode(mu1, rf=8), expected)
+
+
+def test_unknown_rf_is_refused():
+    with pytest.raises(ValueError):
+        TunnelVAE(TINY).tunnel_of(12)
+
+
+def _train_steps(model, tunnel, steps, rng):
+    params = set_stage(model, tunnel)
+    optimizer = torch.optim.Adam(params, lr=1e-2)
+    for _ in range(steps):
+        clouds = torch.rand(4, 64, 3) * 2 - 1
+        half = torch.ones(4, 1, 3)
+        loss = step_loss(model, clouds, half, rf=model.shape.rfs[tunnel], config=RepresentationConfig(), emd_points=16, rng=rng)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+
+def test_training_a_later_tunnel_leaves_earlier_stages_and_batch_norm_unchanged():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 3, rng)
+    before = {name: value.clone() for name, value in model.state_dict().items()}
+    _train_steps(model, 1, 3, rng)
+    after = model.state_dict()
+    trained = {name for name in after if name.startswith(("tails.1.", "heads.1."))}
+    assert trained
+    for name in after:
+        changed = not torch.equal(before[name], after[name])
+        assert changed == (name in trained and not name.endswith("num_batches_tracked")), name
+    assert not model.encoder.training
+    assert all(not norm.training for norm in model.encoder.norms)
+
+
+def test_stage_zero_trains_encoder_decoder_and_outermost_tunnel_only():
+    model = TunnelVAE(TINY)
+    params = {id(p) for p in set_stage(model, 0)}
+    for name, parameter in model.named_parameters():
+        expected = name.startswith(("encoder.", "decoder.", "tails.0.", "heads.0."))
+        assert (id(parameter) in params) == expected == parameter.requires_grad, name
+
+
+def test_batched_mixed_rf_encode_decode_equals_one_rf_at_a_time():
+    torch.manual_seed(1)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 2, np.random.default_rng(0))
+    rep = Representation(model)
+    clouds = np.random.default_rng(0).uniform(-1, 1, (7, 64, 3)).astype(np.float32)
+    rfs = [64, 4, 16, 4, 8, 32, 64]
+    latents = rep.encode(clouds, rfs)
+    assert [len(z) for z in latents] == [64 // rf for rf in rfs]
+    recon = rep.decode(latents, rfs)
+    assert recon.shape == (7, 64, 3)
+    model.eval()
+    with torch.no_grad():
+        for i, rf in enumerate(rfs):
+            mu, _ = model.encode(torch.from_numpy(clouds[i : i + 1]), rf=rf)
+            np.testing.assert_allclose(latents[i], mu[0].numpy(), atol=1e-4)
+            np.testing.assert_allclose(recon[i], model.decode(mu, rf=rf)[0].numpy(), atol=1e-4)
+
+
+def test_runtime_refuses_wrong_shapes():
+    rep = Representation(TunnelVAE(TINY))
+    with pytest.raises(ValueError):
+        rep.encode(np.zeros((2, 63, 3), np.float32), [4, 4])
+    with pytest.raises(ValueError):
+        rep.encode(np.zeros((2, 64, 3), np.float32), [4])
+    with pytest.raises(ValueError):
+        rep.decode([np.zeros(5, np.float32)], [4])
+
+
+def test_weights_round_trip_through_npz(tmp_path):
+    torch.manual_seed(2)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 2, np.random.default_rng(0))
+    path = save_weights(model, tmp_path / "vae.npz", dtype=np.float32)
+    loaded = load_model(path)
+    assert loaded.shape == TINY
+    model.eval()
+    clouds = torch.rand(2, 64, 3)
+    with torch.no_grad():
+        assert torch.allclose(loaded.decode(loaded.encode(clouds, rf=16)[0], rf=16), model.decode(model.encode(clouds, rf=16)[0], rf=16), atol=1e-5)
