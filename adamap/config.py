@@ -77,22 +77,50 @@ class LidarConfig:
 class PerceptionConfig:
     """Hybrid object localization: detector, Kalman tracker and the RLE switch."""
 
+    mode: str = "hybrid"
+    """hybrid (RLE switch), detection (detector every frame, the No_Track ablation) or tracking."""
     rle_threshold_m: float = 0.5
     """Relative localization error under which the tracker's output is used next frame."""
-    voxel_m: float = 0.2
-    """Voxel size of the down-sampling before clustering, metres."""
-    cluster_eps_m: float = 0.6
-    """Neighbour distance of the clustering, metres."""
-    min_cluster_points: int = 8
-    """Smallest cluster (after down-sampling) that becomes a detection."""
+    rle_share: float = 0.9
+    """Share of the matched objects whose RLE must be under the threshold to use the tracker."""
+    cell_m: float = 0.3
+    """Cell of the bird's-eye-view grid the clustering joins points on, metres."""
+    min_cluster_points: int = 10
+    """Fewest scan points of a cluster that becomes a detection."""
+    ground_cell_m: float = 4.0
+    """Without an HD map: cell of the lowest-point ground estimate, metres."""
+    ground_clearance_m: float = 0.25
+    """Without an HD map: points this far above the ground estimate or less are ground, metres."""
+    max_object_height_m: float = 4.5
+    """Without an HD map: points higher above the ground are scenery, metres."""
+    ego_half_length_m: float = 2.8
+    """Points within this distance ahead or behind the sensor and ... , metres."""
+    ego_half_width_m: float = 1.3
+    """... within this distance to the side are the ego vehicle itself, metres."""
+    max_floating_m: float = 1.2
+    """A cluster whose lowest point is higher above the ground is no vehicle (a tree crown), metres."""
+    min_object_height_m: float = 0.6
+    """A cluster whose highest point is lower above the ground is no vehicle (a kerb), metres."""
+    max_length_m: float = 14.0
+    """Longest fitted box that is a vehicle, metres."""
+    max_width_m: float = 3.2
+    """Widest fitted box that is a vehicle, metres."""
     gate_m: float = 3.0
-    """Largest centre distance at which a detection may be associated with a track."""
+    """Largest centre distance at which a detection may be associated with a track, metres."""
+    confirm_hits: int = 2
+    """Detections before a new track is confirmed and reported by the tracker."""
     track_max_misses: int = 3
     """Frames a track survives without a detection."""
-    process_noise: float = 1.0
+    process_noise: float = 2.0
     """Acceleration noise of the constant-velocity Kalman model, m/s^2."""
     measurement_noise_m: float = 0.15
     """Standard deviation of a detected centre, metres."""
+    smoothing: float = 0.3
+    """Weight of a new detection in the running box size, height and yaw of a track."""
+    extract_margin_m: float = 0.3
+    """Margin around a predicted box within which its points are taken from a new scan, metres."""
+    refit_min_points: int = 10
+    """Tracking mode: fewest extracted points to re-fit a box as the measurement."""
 
 
 @dataclass

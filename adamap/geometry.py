@@ -67,3 +67,26 @@ def yaw_rotation(yaw: float) -> np.ndarray:
     """2x2 rotation matrix of a heading."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s], [s, c]])
+
+
+def lidar_from_world(world_from_lidar_matrix: np.ndarray) -> np.ndarray:
+    """The inverse of T_l2g: maps world points into the LiDAR frame."""
+    return invert(world_from_lidar_matrix)
+
+
+def transform_boxes(
+    transform: np.ndarray, centers: np.ndarray, yaws: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Box centres (N, 3) and headings (N,) moved by a 4x4 transform; sizes are unchanged.
+
+    Returns (centers (N, 3), yaws (N,)), the yaws wrapped to [-pi, pi).
+    """
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    yaws = np.asarray(yaws, dtype=np.float64).reshape(-1)
+    return transform_points(transform, centers), wrap_angle(transform_yaw(transform, yaws))
+
+
+def box_corners_2d(center_xy: np.ndarray, length_m: float, width_m: float, yaw: float) -> np.ndarray:
+    """(4, 2) footprint corners of a box, counter-clockwise from front-left."""
+    half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [length_m / 2, width_m / 2]
+    return half @ yaw_rotation(yaw).T + np.asarray(center_xy)[:2]

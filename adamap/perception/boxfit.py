@@ -1,0 +1,144 @@
+"""Oriented box fitting of a vehicle's points, with class size priors for partly seen vehicles.
+
+A LiDAR sees a vehicle from one side: the points lie on the one or two faces that face the
+sensor. The heading comes from L-shape fitting (the closeness criterion of Zhang et al., 2017,
+evaluated for all candidate angles at once); the visible extents along the two box axes then
+say how much of the vehicle was seen. Where an extent is clearly shorter than the size prior of
+the vehicle's class, the face nearest the sensor is kept and the box is grown away from the
+sensor, so that the centre of a half-seen car lands where the car's centre is.
+
+Everything here works in the LiDAR frame with the sensor at the origin, z up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from adamap.world.source import VEHICLE_TYPES
+
+SIZE_PRIORS_M: dict[str, tuple[float, float, float]] = {
+    "sedan": (4.65, 1.82, 1.46),
+    "suv": (4.7, 1.92, 1.75),
+    "van": (5.2, 1.98, 2.12),
+    "truck": (6.4, 2.22, 2.6),
+    "bus": (11.0, 2.52, 3.1),
+}
+"""Typical full length, width, height of each body type in VEHICLE_TYPES, metres."""
+
+MAX_WIDTH_M = 2.8
+"""No vehicle is wider than this: a longer visible side is the vehicle's length."""
+
+COMPLETE_SHARE = 0.85
+"""A visible extent at least this share of the prior counts as fully seen."""
+
+FIT_POINTS = 256
+"""Points used for the heading search (a strided subset of larger clusters)."""
+
+
+@dataclass
+class FittedBox:
+    """An oriented box in the LiDAR frame.
+
+    `center_m` (3,) metres, `size_m` (3,) full length, width, height, `yaw_rad` heading of the
+    length axis (modulo pi: a box has no front), `label` one of VEHICLE_TYPES, `seen_share` (3,)
+    visible extent over fitted size per axis (1 = fully seen).
+    """
+
+    center_m: np.ndarray
+    size_m: np.ndarray
+    yaw_rad: float
+    label: str
+    seen_share: np.ndarray
+
+
+def lshape_yaw(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) -> float:
+    """Heading in [0, pi/2) that best explains the points (n, 2) as a rectangle's L.
+
+    All `steps` candidate angles are scored at once; the best is refined at 1/10 of the step.
+    """
+    coarse = np.arange(steps) * (np.pi / 2 / steps)
+    best = coarse[int(np.argmax(_closeness(xy, coarse, floor_m)))]
+    fine = best + np.linspace(-0.5, 0.5, 11) * (np.pi / 2 / steps)
+    return float(np.mod(fine[int(np.argmax(_closeness(xy, fine, floor_m)))], np.pi / 2))
+
+
+def _closeness(xy: np.ndarray, angles: np.ndarray, floor_m: float) -> np.ndarray:
+    """The closeness criterion of every candidate angle (A,): sum of 1 / distance to the L."""
+    cos, sin = np.cos(angles), np.sin(angles)
+    along = xy[:, :1] * cos + xy[:, 1:2] * sin
+    across = -xy[:, :1] * sin + xy[:, 1:2] * cos
+    d_along = np.minimum(along - along.min(axis=0), along.max(axis=0) - along)
+    d_across = np.minimum(across - across.min(axis=0), across.max(axis=0) - across)
+    distance = np.maximum(np.minimum(d_along, d_across), floor_m)
+    return (1.0 / distance).sum(axis=0)
+
+
+def classify(length_m: float, width_m: float, height_m: float, *, slack: float = 1.15) -> str:
+    """The smallest body type whose prior holds the visible extents (each a lower bound)."""
+    for label in VEHICLE_TYPES:
+        prior_l, prior_w, prior_h = SIZE_PRIORS_M[label]
+        if length_m <= prior_l * slack and width_m <= prior_w * slack and height_m <= prior_h + 0.15:
+            return label
+    return VEHICLE_TYPES[-1]
+
+
+def complete_extent(lo: float, hi: float, prior: float, *, sensor: float = 0.0) -> tuple[float, float]:
+    """Interval [lo, hi] along one box axis, grown to `prior` away from the sensor if short.
+
+    The face nearest the sensor (coordinate `sensor` on this axis) is the one that was seen;
+    when the sensor lies within [lo, hi] the interval is grown on both sides.
+    """
+    if hi - lo >= COMPLETE_SHARE * prior:
+        return lo, hi
+    if sensor <= lo:
+        return lo, lo + prior
+    if sensor >= hi:
+        return hi - prior, hi
+    middle = (lo + hi) / 2
+    return middle - prior / 2, middle + prior / 2
+
+
+def length_axis_first(extents: np.ndarray, axes: np.ndarray, centroid_xy: np.ndarray) -> bool:
+    """Whether the first of two box axes (rows of `axes` (2, 2)) is the vehicle's length axis.
+
+    A visible side longer than any vehicle's width is the length. Otherwise (a vehicle seen
+    end-on) the vehicle extends away from the sensor: the axis nearer the viewing ray is the
+    length, unless the view is diagonal, where the longer visible side is taken.
+    """
+    if extents.max() >= MAX_WIDTH_M:
+        return bool(extents[0] >= extents[1])
+    ray = centroid_xy / max(float(np.linalg.norm(centroid_xy)), 1e-6)
+    alignment = np.abs(axes @ ray)
+    if alignment.max() > 0.8:
+        return bool(alignment[0] >= alignment[1])
+    return bool(extents[0] >= extents[1])
+
+
+def fit_box(points: np.ndarray, *, ground_z: float, label: str | None = None) -> FittedBox:
+    """The oriented box (LiDAR frame) of one vehicle's points (n, 3), ground at `ground_z`.
+
+    `label` forces the body type (a tracker that knows it); otherwise it comes from the
+    visible extents.
+    """
+    xy = points[:, :2].astype(np.float64)
+    stride = max(1, len(xy) // FIT_POINTS)
+    theta = lshape_yaw(xy[::stride])
+    axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
+    projected = xy @ axes.T
+    lo, hi = projected.min(axis=0), projected.max(axis=0)
+    if not length_axis_first(hi - lo, axes, xy.mean(axis=0)):
+        axes, lo, hi = axes[::-1] * [[1.0], [-1.0]], lo[::-1] * [1, -1], hi[::-1] * [1, -1]
+        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    top = float(points[:, 2].max())
+    visible = np.array([hi[0] - lo[0], hi[1] - lo[1], max(top - ground_z, 0.1)])
+    label = label or classify(*visible)
+    prior = np.array(SIZE_PRIORS_M[label])
+    (l0, l1), (w0, w1) = (complete_extent(lo[i], hi[i], prior[i]) for i in range(2))
+    height = visible[2] if visible[2] >= COMPLETE_SHARE * prior[2] else prior[2]
+    size = np.array([l1 - l0, w1 - w0, height])
+    center_xy = axes.T @ np.array([(l0 + l1) / 2, (w0 + w1) / 2])
+    yaw = float(np.arctan2(axes[0, 1], axes[0, 0]))
+    center = np.array([center_xy[0], center_xy[1], ground_z + height / 2])
+    return FittedBox(center, size, yaw, label, visible / size)

@@ -1,0 +1,220 @@
+"""The hybrid localizer (paper Sec. 3.1): detector and Kalman tracker side by side, RLE switch.
+
+Every frame both run: the tracker predicts every box for the new time, the detector finds the
+vehicles in the scan, and the tracker is corrected with the detections (world frame, T_l2g).
+The relative localization error (RLE) of a track is the distance between its predicted and its
+detected centre. When at least `rle_share` of this frame's matched tracks have an RLE under
+`rle_threshold_m`, the NEXT frame uses the tracker's output (predicted boxes, points taken
+from the new scan inside them) and only the tracker's time counts in that frame's latency; the
+detector still runs in that frame, off the latency path, to keep the tracker honest and to
+give the next RLE. Otherwise the next frame uses the detector's output and its time counts.
+
+Modes: "hybrid" (above), "detection" (the detector's output every frame: the No_Track
+ablation) and "tracking" (the tracker alone: seeded by the detector at the first frame, then
+each track measures itself by re-fitting a box to the points inside its predicted box; no
+detector runs afterwards, so vehicles that come into view later are never found).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from adamap.config import PerceptionConfig
+from adamap.geometry import lidar_from_world, transform_boxes, transform_points
+from adamap.perception.boxfit import fit_box
+from adamap.perception.detection import ClusterDetector, Detection, Detector
+from adamap.perception.extraction import points_in_boxes
+from adamap.perception.timing import now_ms
+from adamap.perception.tracker import Boxes, MultiObjectTracker, TrackSet
+from adamap.world.source import SensorFrame, StaticBackground
+
+MODES = ("hybrid", "detection", "tracking")
+
+
+@dataclass
+class LocalizedObject:
+    """One localized vehicle, in the WORLD frame.
+
+    `center_m` (3,), `size_m` (3,) length, width, height, `yaw_rad`, `velocity_mps` (3,),
+    `kalman_state` (4,) [X, Y, dX, dY], `kalman_covariance` (4, 4), `point_indices` (K,) rows
+    of the frame's `points_in_lidar`, `source` "detection" or "tracking".
+    """
+
+    track_id: int
+    center_m: np.ndarray
+    size_m: np.ndarray
+    yaw_rad: float
+    label: str
+    confidence: float
+    velocity_mps: np.ndarray
+    kalman_state: np.ndarray
+    kalman_covariance: np.ndarray
+    point_indices: np.ndarray
+    source: str
+
+    def points_in_world(self, frame: SensorFrame) -> np.ndarray:
+        """(K, 3) this object's points of `frame`, moved into the world frame with T_l2g."""
+        return transform_points(frame.world_from_lidar, frame.points_in_lidar[self.point_indices, :3])
+
+
+@dataclass
+class LocalizationResult:
+    """One frame of one CAV's localization.
+
+    Times are thread CPU milliseconds: `detect_ms` (nan where the detector did not run),
+    `track_ms` (predict + associate + update), `extract_ms` (points from the predicted boxes, and
+    in tracking mode the re-fit; 0 where not done). `latency_ms` is what counts on the data
+    plane: track_ms + extract_ms where `used_tracking`, else detect_ms + track_ms. `rle_m` (P,)
+    holds the RLE of every matched track; `next_uses_tracking` is the switch for the next frame.
+    """
+
+    vehicle_id: int
+    frame: int
+    stamp_ns: int
+    objects: list[LocalizedObject]
+    used_tracking: bool
+    detect_ms: float
+    track_ms: float
+    extract_ms: float
+    latency_ms: float
+    rle_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    next_uses_tracking: bool = False
+
+
+class HybridLocalizer:
+    """Per-CAV localization; call `step` once per frame, in order."""
+
+    def __init__(
+        self, config: PerceptionConfig | None = None, *, detector: Detector | None = None, rate_hz: float = 10.0
+    ):
+        self.config = config or PerceptionConfig()
+        if self.config.mode not in MODES:
+            raise ValueError(f"perception mode {self.config.mode!r} is not one of {', '.join(MODES)}")
+        self.detector = detector or ClusterDetector(self.config)
+        self.tracker = MultiObjectTracker(self.config, rate_hz=rate_hz)
+        self.use_tracking = False
+        self.frames_seen = 0
+
+    def step(self, frame: SensorFrame, *, background: StaticBackground | None = None) -> LocalizationResult:
+        """Localize the vehicles of `frame` (world frame)."""
+        tracking_alone = self.config.mode == "tracking" and self.frames_seen > 0
+        result = self._track_alone(frame) if tracking_alone else self._detect_and_track(frame, background)
+        self.frames_seen += 1
+        return result
+
+    def _detect_and_track(self, frame: SensorFrame, background) -> LocalizationResult:
+        used_tracking = self.use_tracking and self.config.mode == "hybrid"
+        start = now_ms()
+        predicted = self.tracker.predict(frame.stamp_ns)
+        track_ms = now_ms() - start
+        extract_ms, tracked = 0.0, []
+        if used_tracking:
+            start = now_ms()
+            tracked = self._tracked_objects(frame, predicted)
+            extract_ms = now_ms() - start
+        start = now_ms()
+        detections = self.detector.detect(frame, background=background)
+        boxes = Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar)
+        detect_ms = now_ms() - start
+        start = now_ms()
+        update = self.tracker.update(boxes)
+        pairs = update.association.pairs
+        rle_m = np.linalg.norm(predicted.centers[pairs[:, 0]] - boxes.centers[pairs[:, 1]], axis=1)
+        track_ms += now_ms() - start
+        self.use_tracking = self._switch(rle_m, len(boxes))
+        if used_tracking:
+            objects, latency_ms = tracked, track_ms + extract_ms
+        else:
+            objects = _detected_objects(detections, boxes, update.detection_track_ids, self.tracker.snapshot())
+            latency_ms = detect_ms + track_ms
+        return LocalizationResult(
+            frame.vehicle_id, frame.frame, frame.stamp_ns, objects, used_tracking,
+            detect_ms, track_ms, extract_ms, latency_ms, rle_m, self.use_tracking,
+        )
+
+    def _switch(self, rle_m: np.ndarray, detected: int) -> bool:
+        """Whether the next frame may use the tracker's output."""
+        if len(rle_m) == 0:
+            return detected == 0
+        agreeing = float(np.mean(rle_m < self.config.rle_threshold_m))
+        return agreeing >= self.config.rle_share and len(rle_m) >= 0.5 * detected
+
+    def _tracked_objects(self, frame: SensorFrame, predicted: TrackSet) -> list[LocalizedObject]:
+        """The tracker's output for this frame: confirmed tracks seen last frame, with their points."""
+        rows = np.flatnonzero((predicted.hits >= self.config.confirm_hits) & (predicted.misses == 0))
+        indices = self._extract(frame, predicted, rows)
+        return [_tracked_object(predicted, row, idx) for row, idx in zip(rows, indices)]
+
+    def _extract(self, frame: SensorFrame, tracks: TrackSet, rows: np.ndarray) -> list[np.ndarray]:
+        """Rows of the scan inside each predicted box (boxes moved into the LiDAR frame)."""
+        centers, yaws = transform_boxes(lidar_from_world(frame.world_from_lidar), tracks.centers[rows], tracks.yaws[rows])
+        return points_in_boxes(
+            frame.points_in_lidar[:, :3], centers, tracks.sizes[rows], yaws, margin_m=self.config.extract_margin_m
+        )
+
+    def _track_alone(self, frame: SensorFrame) -> LocalizationResult:
+        """Tracking mode after the seed frame: predict, take the points, re-fit, correct."""
+        start = now_ms()
+        predicted = self.tracker.predict(frame.stamp_ns)
+        track_ms = now_ms() - start
+        start = now_ms()
+        rows = np.arange(len(predicted))
+        indices = self._extract(frame, predicted, rows)
+        refits, kept = self._refit(frame, predicted, indices)
+        extract_ms = now_ms() - start
+        start = now_ms()
+        update = self.tracker.update(refits)
+        track_ms += now_ms() - start
+        after = self.tracker.snapshot()
+        objects = []
+        for box_row, track_id in enumerate(update.detection_track_ids):
+            row = after.row_of(int(track_id))
+            objects.append(_tracked_object(after, row, indices[kept[box_row]], center=refits.centers[box_row]))
+        return LocalizationResult(
+            frame.vehicle_id, frame.frame, frame.stamp_ns, objects, True,
+            float("nan"), track_ms, extract_ms, track_ms + extract_ms, np.zeros(0), True,
+        )
+
+    def _refit(self, frame: SensorFrame, tracks: TrackSet, indices: list[np.ndarray]) -> tuple[Boxes, list[int]]:
+        """A box fitted to each track's extracted points (world frame) and the tracks it fits."""
+        points = frame.points_in_lidar[:, :3]
+        detections, kept = [], []
+        to_lidar = lidar_from_world(frame.world_from_lidar)
+        ground_world = tracks.centers - np.column_stack([np.zeros((len(tracks), 2)), tracks.sizes[:, 2] / 2])
+        ground_lidar = transform_points(to_lidar, ground_world)[:, 2]
+        for row, idx in enumerate(indices):
+            if len(idx) < self.config.refit_min_points:
+                continue
+            box = fit_box(points[idx], ground_z=float(ground_lidar[row]), label=tracks.labels[row])
+            detections.append(Detection(box.center_m, box.size_m, box.yaw_rad, box.label, tracks.confidences[row], idx))
+            kept.append(row)
+        return Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar), kept
+
+
+def _tracked_object(tracks: TrackSet, row: int, indices: np.ndarray, *, center=None) -> LocalizedObject:
+    return LocalizedObject(
+        int(tracks.track_ids[row]),
+        tracks.centers[row].copy() if center is None else np.array([*tracks.states[row, :2], center[2]]),
+        tracks.sizes[row].copy(), float(tracks.yaws[row]), tracks.labels[row], float(tracks.confidences[row]),
+        tracks.velocities[row].copy(), tracks.states[row].copy(), tracks.covariances[row].copy(),
+        indices, "tracking",
+    )
+
+
+def _detected_objects(
+    detections: list[Detection], boxes: Boxes, track_ids: np.ndarray, tracks: TrackSet
+) -> list[LocalizedObject]:
+    """The detector's output for this frame, with the tracks' ids, velocities and states."""
+    objects = []
+    for m, detection in enumerate(detections):
+        row = tracks.row_of(int(track_ids[m]))
+        objects.append(
+            LocalizedObject(
+                int(track_ids[m]), boxes.centers[m], boxes.sizes[m], float(boxes.yaws[m]), boxes.labels[m],
+                float(boxes.confidences[m]), tracks.velocities[row].copy(), tracks.states[row].copy(),
+                tracks.covariances[row].copy(), detection.point_indices, "detection",
+            )
+        )
+    return objects

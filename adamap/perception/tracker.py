@@ -1,0 +1,208 @@
+"""The multi-object Kalman tracker, in the world frame.
+
+Each track holds a constant-velocity Kalman state [X, Y, dX, dY] (see `kalman.py`) and running
+averages of its box height above the centre, size and yaw. Every frame: `predict(stamp_ns)`
+moves all tracks to the new time (their boxes for this frame), then `update(boxes)` associates
+the frame's detections with the predictions (Hungarian on centre distance, gated), corrects
+the matched tracks, starts a track for each unmatched detection and ends tracks that went
+unmatched too long.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from adamap.config import PerceptionConfig
+from adamap.geometry import transform_boxes, wrap_angle
+from adamap.perception import kalman
+from adamap.perception.association import Association, associate
+from adamap.perception.detection import Detection
+
+
+@dataclass
+class Boxes:
+    """Oriented boxes in one frame of reference.
+
+    `centers` (N, 3) metres, `sizes` (N, 3) length, width, height, `yaws` (N,) radians,
+    `labels` N body types, `confidences` (N,).
+    """
+
+    centers: np.ndarray
+    sizes: np.ndarray
+    yaws: np.ndarray
+    labels: list[str]
+    confidences: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.centers)
+
+    @classmethod
+    def of_detections(cls, detections: list[Detection], *, world_from_lidar: np.ndarray) -> "Boxes":
+        """The detections' boxes moved from their LiDAR frame into the world frame (T_l2g)."""
+        centers = np.array([d.center_m for d in detections]).reshape(-1, 3)
+        yaws = np.array([d.yaw_rad for d in detections], dtype=np.float64)
+        centers, yaws = transform_boxes(world_from_lidar, centers, yaws)
+        sizes = np.array([d.size_m for d in detections]).reshape(-1, 3)
+        confidences = np.array([d.confidence for d in detections], dtype=np.float64)
+        return cls(centers, sizes, yaws, [d.label for d in detections], confidences)
+
+
+@dataclass
+class TrackSet:
+    """Every live track at one time, world frame.
+
+    `track_ids` (K,), `centers` (K, 3), `sizes` (K, 3), `yaws` (K,), `labels` K body types,
+    `confidences` (K,), `velocities` (K, 3) m/s, `states` (K, 4) Kalman [X, Y, dX, dY],
+    `covariances` (K, 4, 4), `hits` (K,) detections so far, `misses` (K,) frames unmatched in a row.
+    """
+
+    track_ids: np.ndarray
+    centers: np.ndarray
+    sizes: np.ndarray
+    yaws: np.ndarray
+    labels: list[str]
+    confidences: np.ndarray
+    velocities: np.ndarray
+    states: np.ndarray
+    covariances: np.ndarray
+    hits: np.ndarray
+    misses: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.track_ids)
+
+    def row_of(self, track_id: int) -> int:
+        return int(np.flatnonzero(self.track_ids == track_id)[0])
+
+
+@dataclass
+class UpdateResult:
+    """What one update did: the association (rows of the predicted TrackSet and of the
+    boxes), and `detection_track_ids` (M,) the track each box now belongs to."""
+
+    association: Association
+    detection_track_ids: np.ndarray
+
+
+@dataclass
+class _Tracks:
+    """Column storage of the live tracks (see TrackSet for the fields)."""
+
+    track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    P: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    z: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sizes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    yaws: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    labels: list = field(default_factory=list)
+    confidences: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    misses: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def keep(self, rows: np.ndarray) -> None:
+        for name in ("track_ids", "x", "P", "z", "sizes", "yaws", "confidences", "hits", "misses"):
+            setattr(self, name, getattr(self, name)[rows])
+        self.labels = [self.labels[i] for i in rows]
+
+
+class MultiObjectTracker:
+    """Kalman tracks of every vehicle a CAV sees; see the module docstring."""
+
+    def __init__(self, config: PerceptionConfig | None = None, *, rate_hz: float = 10.0):
+        self.config = config or PerceptionConfig()
+        self.default_dt_s = 1.0 / rate_hz
+        self.stamp_ns: int | None = None
+        self.next_track_id = 0
+        self._tracks = _Tracks()
+
+    def __len__(self) -> int:
+        return len(self._tracks.track_ids)
+
+    def predict(self, stamp_ns: int) -> TrackSet:
+        """Move every track to time `stamp_ns` and return the predicted tracks."""
+        dt_s = self.default_dt_s if self.stamp_ns is None else (stamp_ns - self.stamp_ns) * 1e-9
+        self.stamp_ns = stamp_ns
+        if dt_s > 0 and len(self):
+            model = self._model(dt_s)
+            self._tracks.x, self._tracks.P = kalman.predict(self._tracks.x, self._tracks.P, model.F, model.Q)
+        return self.snapshot()
+
+    def update(self, boxes: Boxes) -> UpdateResult:
+        """Correct the tracks with this frame's boxes (world frame), start and end tracks."""
+        tracks = self._tracks
+        association = associate(tracks.x[:, :2], boxes.centers[:, :2], gate_m=self.config.gate_m)
+        rows, cols = association.pairs[:, 0], association.pairs[:, 1]
+        if len(rows):
+            self._correct(rows, cols, boxes)
+        tracks.misses[association.unmatched_tracks] += 1
+        detection_track_ids = np.full(len(boxes), -1, dtype=np.int64)
+        detection_track_ids[cols] = tracks.track_ids[rows]
+        new_ids = self._birth(boxes, association.unmatched_detections)
+        detection_track_ids[association.unmatched_detections] = new_ids
+        self._tracks.keep(np.flatnonzero(self._tracks.misses <= self.config.track_max_misses))
+        return UpdateResult(association, detection_track_ids)
+
+    def snapshot(self) -> TrackSet:
+        """The live tracks now."""
+        t = self._tracks
+        velocities = np.column_stack([t.x[:, 2:4], np.zeros(len(t.x))])
+        centers = np.column_stack([t.x[:, :2], t.z])
+        return TrackSet(
+            t.track_ids.copy(), centers, t.sizes.copy(), t.yaws.copy(), list(t.labels),
+            t.confidences.copy(), velocities, t.x.copy(), t.P.copy(), t.hits.copy(), t.misses.copy(),
+        )
+
+    def _model(self, dt_s: float) -> kalman.MotionModel:
+        config = self.config
+        return kalman.constant_velocity(
+            dt_s, accel_noise=config.process_noise, measurement_noise_m=config.measurement_noise_m
+        )
+
+    def _correct(self, rows: np.ndarray, cols: np.ndarray, boxes: Boxes) -> None:
+        t, alpha = self._tracks, self.config.smoothing
+        model = self._model(self.default_dt_s)
+        t.x[rows], t.P[rows] = kalman.update(t.x[rows], t.P[rows], boxes.centers[cols, :2], model.H, model.R)
+        t.z[rows] += alpha * (boxes.centers[cols, 2] - t.z[rows])
+        t.sizes[rows] += alpha * (boxes.sizes[cols] - t.sizes[rows])
+        t.yaws[rows] = smooth_yaw(t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha)
+        t.confidences[rows] = boxes.confidences[cols]
+        for row, col in zip(rows, cols):
+            t.labels[row] = boxes.labels[col]
+        t.hits[rows] += 1
+        t.misses[rows] = 0
+
+    def _birth(self, boxes: Boxes, cols: np.ndarray) -> np.ndarray:
+        t = self._tracks
+        new_ids = np.arange(self.next_track_id, self.next_track_id + len(cols), dtype=np.int64)
+        self.next_track_id += len(cols)
+        x, P = kalman.initial_state(boxes.centers[cols, :2], position_std_m=self.config.measurement_noise_m)
+        t.track_ids = np.concatenate([t.track_ids, new_ids])
+        t.x, t.P = np.concatenate([t.x, x]), np.concatenate([t.P, P])
+        t.z = np.concatenate([t.z, boxes.centers[cols, 2]])
+        t.sizes = np.concatenate([t.sizes, boxes.sizes[cols]])
+        t.yaws = np.concatenate([t.yaws, boxes.yaws[cols]])
+        t.labels = t.labels + [boxes.labels[c] for c in cols]
+        t.confidences = np.concatenate([t.confidences, boxes.confidences[cols]])
+        t.hits = np.concatenate([t.hits, np.ones(len(cols), np.int64)])
+        t.misses = np.concatenate([t.misses, np.zeros(len(cols), np.int64)])
+        return new_ids
+
+
+def smooth_yaw(
+    track_yaw: np.ndarray, measured_yaw: np.ndarray, velocity: np.ndarray, *, weight: float, moving_mps: float = 1.5
+) -> np.ndarray:
+    """Running heading of tracks (K,) from box headings (K,) known modulo pi.
+
+    A measurement more than 45 degrees off (a box whose length and width were swapped) is
+    ignored. The result points along the velocity where the track moves faster than
+    `moving_mps`.
+    """
+    delta = wrap_angle(2 * (measured_yaw - track_yaw)) / 2
+    delta = np.where(np.abs(delta) < np.pi / 4, delta, 0.0)
+    yaw = wrap_angle(track_yaw + weight * delta)
+    heading = np.arctan2(velocity[:, 1], velocity[:, 0])
+    moving = np.hypot(velocity[:, 0], velocity[:, 1]) > moving_mps
+    flipped = np.abs(wrap_angle(yaw - heading)) > np.pi / 2
+    return np.where(moving & flipped, wrap_angle(yaw + np.pi), yaw)
