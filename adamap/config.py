@@ -94,9 +94,10 @@ class PerceptionConfig:
     max_object_height_m: float = 4.5
     """Without an HD map: points higher above the ground are scenery, metres."""
     ego_half_length_m: float = 2.8
-    """Points within this distance ahead or behind the sensor and ... , metres."""
+    """Points closer than this ahead of or behind the sensor, and closer than ego_half_width_m
+    to its side, are the ego vehicle's own, metres."""
     ego_half_width_m: float = 1.3
-    """... within this distance to the side are the ego vehicle itself, metres."""
+    """Half width of the ego vehicle's box around the sensor (see ego_half_length_m), metres."""
     max_floating_m: float = 1.2
     """A cluster whose lowest point is higher above the ground is no vehicle (a tree crown), metres."""
     min_object_height_m: float = 0.6
@@ -108,7 +109,7 @@ class PerceptionConfig:
     gate_m: float = 3.0
     """Largest centre distance at which a detection may be associated with a track, metres."""
     confirm_hits: int = 2
-    """Detections before a new track is confirmed and reported by the tracker."""
+    """Detections before a new track is confirmed: reported by the tracker, counted in the RLE."""
     track_max_misses: int = 3
     """Frames a track survives without a detection."""
     process_noise: float = 2.0

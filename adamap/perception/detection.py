@@ -66,18 +66,22 @@ class ClusterDetector:
         points = frame.points_in_lidar[:, :3]
         foreground = self.foreground(frame, background=background)
         xy = points[foreground.indices, :2]
-        clusters = cluster_bev(xy, cell_m=self.config.cell_m, min_points=self.config.min_cluster_points)
+        clusters = cluster_bev(xy, cell_m=self.config.cell_m, min_points=1)
         if not clusters:
             return []
         centroids = np.array([xy[c].mean(axis=0) for c in clusters])
         rows = [foreground.indices[c] for c in clusters]
         ground = foreground.ground_z_of(centroids, rows)
-        detections = []
-        for indices, ground_z in zip(rows, ground):
-            detection = self._box(points[indices], indices, float(ground_z))
-            if detection is not None:
+        detections, fragments = [], []
+        for number, (indices, ground_z) in enumerate(zip(rows, ground)):
+            detection = None
+            if len(indices) >= self.config.min_cluster_points:
+                detection = self._box(points[indices], indices, float(ground_z))
+            if detection is None:
+                fragments.append(number)
+            else:
                 detections.append(detection)
-        return detections
+        return _attach_fragments(detections, [rows[f] for f in fragments], centroids[fragments])
 
     def foreground(self, frame: SensorFrame, *, background: StaticBackground | None) -> Foreground:
         """The scan's points above the ground, off the static scenery and off the ego vehicle."""
@@ -109,6 +113,32 @@ class ClusterDetector:
             return None
         confidence = float(1.0 - np.exp(-len(points) / 40.0))
         return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices)
+
+
+def _attach_fragments(
+    detections: list[Detection], fragments: list[np.ndarray], centroids: np.ndarray, *, margin_m: float = 0.3
+) -> list[Detection]:
+    """Give each detection the left-over clusters whose centroid lies in its footprint.
+
+    From a roof-mounted LiDAR, the rings on a vehicle's roof lie a metre or more apart in the
+    bird's-eye view beyond about 10 m, so they come out as clusters of their own, too high off
+    the ground to be a vehicle; they belong to the vehicle whose box holds them.
+    """
+    if not detections or not fragments:
+        return detections
+    centers = np.array([d.center_m[:2] for d in detections])
+    yaws = np.array([d.yaw_rad for d in detections])
+    half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
+    offset = centroids[:, None, :] - centers[None, :, :]
+    along = offset[..., 0] * np.cos(yaws) + offset[..., 1] * np.sin(yaws)
+    across = -offset[..., 0] * np.sin(yaws) + offset[..., 1] * np.cos(yaws)
+    inside = (np.abs(along) <= half[:, 0]) & (np.abs(across) <= half[:, 1])
+    extra: dict[int, list[np.ndarray]] = {}
+    for fragment in np.flatnonzero(inside.any(axis=1)):
+        extra.setdefault(int(np.argmax(inside[fragment])), []).append(fragments[fragment])
+    for owner, parts in extra.items():
+        detections[owner].point_indices = np.concatenate([detections[owner].point_indices, *parts])
+    return detections
 
 
 def _map_ground(world_from_lidar: np.ndarray, background: StaticBackground):

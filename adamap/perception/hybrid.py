@@ -3,7 +3,8 @@
 Every frame both run: the tracker predicts every box for the new time, the detector finds the
 vehicles in the scan, and the tracker is corrected with the detections (world frame, T_l2g).
 The relative localization error (RLE) of a track is the distance between its predicted and its
-detected centre. When at least `rle_share` of this frame's matched tracks have an RLE under
+detected centre; it is taken over the tracks the tracker would report (confirmed by
+`confirm_hits` detections and detected last frame). When at least `rle_share` of this frame's matched tracks have an RLE under
 `rle_threshold_m`, the NEXT frame uses the tracker's output (predicted boxes, points taken
 from the new scan inside them) and only the tracker's time counts in that frame's latency; the
 detector still runs in that frame, off the latency path, to keep the tracker honest and to
@@ -121,6 +122,7 @@ class HybridLocalizer:
         start = now_ms()
         update = self.tracker.update(boxes)
         pairs = update.association.pairs
+        pairs = pairs[self._reportable(predicted)[pairs[:, 0]]]
         rle_m = np.linalg.norm(predicted.centers[pairs[:, 0]] - boxes.centers[pairs[:, 1]], axis=1)
         track_ms += now_ms() - start
         self.use_tracking = self._switch(rle_m, len(boxes))
@@ -139,11 +141,15 @@ class HybridLocalizer:
         if len(rle_m) == 0:
             return detected == 0
         agreeing = float(np.mean(rle_m < self.config.rle_threshold_m))
-        return agreeing >= self.config.rle_share and len(rle_m) >= 0.5 * detected
+        return agreeing >= self.config.rle_share
+
+    def _reportable(self, tracks: TrackSet) -> np.ndarray:
+        """(K,) bool: confirmed tracks detected last frame, the ones the tracker reports."""
+        return (tracks.hits >= self.config.confirm_hits) & (tracks.misses == 0)
 
     def _tracked_objects(self, frame: SensorFrame, predicted: TrackSet) -> list[LocalizedObject]:
-        """The tracker's output for this frame: confirmed tracks seen last frame, with their points."""
-        rows = np.flatnonzero((predicted.hits >= self.config.confirm_hits) & (predicted.misses == 0))
+        """The tracker's output for this frame: reportable tracks, with their points."""
+        rows = np.flatnonzero(self._reportable(predicted))
         indices = self._extract(frame, predicted, rows)
         return [_tracked_object(predicted, row, idx) for row, idx in zip(rows, indices)]
 

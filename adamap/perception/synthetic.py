@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adamap.geometry import invert, transform_points, world_from_lidar
+from adamap.geometry import transform_points, world_from_lidar
 from adamap.world.source import VEHICLE_TYPES, GroundTruthBoxes, SensorFrame
 
 
@@ -90,4 +90,64 @@ def points_in_world(frame: SensorFrame) -> np.ndarray:
     return transform_points(frame.world_from_lidar, frame.points_in_lidar[:, :3])
 
 
-__all__ = ["FlatGround", "truth_boxes", "scan_boxes", "points_in_world", "invert"]
+class BoxWorldSource:
+    """A sensor source of box vehicles driving on flat ground, some turning, for tests.
+
+    Vehicle i starts at a seeded position and heading with a speed of 3 to 15 m/s; a third of
+    them turn at a constant yaw rate. The first `cavs` vehicles carry a LiDAR 1 m above their
+    roof. `background()` returns the flat ground as an HD map.
+    """
+
+    def __init__(self, *, seed: int = 0, vehicles: int = 30, cavs: int = 4, frames: int = 20,
+                 rate_hz: float = 10.0, half_extent_m: float = 40.0, channels: int = 32, azimuth_steps: int = 1024):
+        rng = np.random.default_rng(seed)
+        self._start = rng.uniform(-half_extent_m, half_extent_m, size=(vehicles, 2))
+        self._heading = rng.uniform(-np.pi, np.pi, size=vehicles)
+        self._speed = rng.uniform(3.0, 15.0, size=vehicles)
+        self._turn = np.where(rng.random(vehicles) < 1 / 3, rng.uniform(-0.3, 0.3, size=vehicles), 0.0)
+        self._sizes = np.column_stack(
+            [rng.uniform(4.3, 5.0, vehicles), rng.uniform(1.75, 1.95, vehicles), rng.uniform(1.4, 1.8, vehicles)]
+        )
+        self._cavs, self._frames, self._rate_hz = cavs, frames, rate_hz
+        self._channels, self._azimuth_steps = channels, azimuth_steps
+
+    @property
+    def cav_ids(self) -> list[int]:
+        return list(range(self._cavs))
+
+    @property
+    def num_frames(self) -> int:
+        return self._frames
+
+    @property
+    def rate_hz(self) -> float:
+        return self._rate_hz
+
+    def background(self) -> FlatGround:
+        return FlatGround()
+
+    def truth(self, index: int) -> GroundTruthBoxes:
+        t = index / self._rate_hz
+        turning = np.abs(self._turn) > 1e-9
+        yaw = self._heading + self._turn * t
+        safe_turn = np.where(turning, self._turn, 1.0)
+        arc_x = self._speed / safe_turn * (np.sin(yaw) - np.sin(self._heading))
+        arc_y = -self._speed / safe_turn * (np.cos(yaw) - np.cos(self._heading))
+        dx = np.where(turning, arc_x, self._speed * t * np.cos(self._heading))
+        dy = np.where(turning, arc_y, self._speed * t * np.sin(self._heading))
+        velocity = np.column_stack([self._speed * np.cos(yaw), self._speed * np.sin(yaw), np.zeros(len(yaw))])
+        return truth_boxes(self._start + np.column_stack([dx, dy]), self._sizes, yaw, velocities=velocity)
+
+    def frame(self, vehicle_id: int, index: int) -> SensorFrame:
+        truth = self.truth(index)
+        others = truth.vehicle_ids != vehicle_id
+        scene = GroundTruthBoxes(*(getattr(truth, f)[others] for f in
+                                   ("vehicle_ids", "centers", "sizes", "yaws", "velocities", "type_codes")))
+        row = truth.index_of(vehicle_id)
+        scan = scan_boxes(
+            scene, sensor_xy=truth.centers[row, :2], sensor_yaw=float(truth.yaws[row]),
+            sensor_height_m=float(truth.sizes[row, 2] + 1.0), channels=self._channels,
+            azimuth_steps=self._azimuth_steps, frame=index, rate_hz=self._rate_hz,
+        )
+        scan.vehicle_id, scan.truth, scan.ego_velocity = vehicle_id, truth, truth.velocities[row]
+        return scan
