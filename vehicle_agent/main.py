@@ -102,3 +102,30 @@ def _wait_for_update(updates, local_map, refusals, newest: int, frame: int, wait
     if newest < frame:
         log.warning("no map update of frame %d within %.1f s; deciding on the map of frame %d", frame, wait_s, newest)
     return newest
+
+
+def main(config, transport, *, vehicle_ids: list[int], agent: str, clock: str, run_dir=None, score: bool = True) -> None:
+    """Build the hosted vehicles from the resolved config, open the transport and serve."""
+    import torch
+
+    from adamap.representation.runtime import Representation
+    from adamap.transport import Bus
+    from adamap.vehicle import VehicleRuntime
+    from adamap.world.sources import open_source
+
+    torch.set_num_threads(1)
+    source = open_source(config.fleet.source, seed=config.town.seed, cavs=config.fleet.cavs,
+                         frames=config.fleet.frames, town=config.town, lidar=config.lidar)
+    unknown = sorted(set(vehicle_ids) - set(source.cav_ids))
+    if unknown:
+        raise SystemExit(f"vehicles {unknown} are not CAVs of source {config.fleet.source!r} (CAVs: {source.cav_ids[:5]}...)")
+    representation = Representation.load(config.representation.weights or None)
+    runtimes = {vid: VehicleRuntime(vid, source=source, config=config, representation=representation, score=score)
+                for vid in vehicle_ids}
+    refusals = Refusals(agent, run_dir)
+    diagnostics = JsonLines(f"{run_dir}/vehicle-diagnostics-{agent}.jsonl") if run_dir else None
+    with Bus(transport) as bus:
+        run(bus, runtimes, agent=agent, clock=clock, local_map=LocalMap(), refusals=refusals, diagnostics=diagnostics)
+    if diagnostics is not None:
+        diagnostics.close()
+    refusals.close()

@@ -1,0 +1,190 @@
+"""One CAV's work on one frame: localize, transform, decide, encode, and build its report.
+
+`VehicleRuntime.step` is the pure core of the vehicle agent: the same function runs in-process in
+tests and behind Zenoh in the agent. Each stage's compute is measured as thread CPU time on one
+thread; the localization counts only what the hybrid rule counts (the tracker's time on frames
+that use it, the detector's otherwise), and sensing (the LiDAR ray casting) is not the vehicle's
+compute.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from adamap.config import AdaMapConfig
+from adamap.mapping.local_map import LocalMap
+from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
+from adamap.policies import Decision, DecisionContext, make_policy
+from adamap.control.rate import RatePredictor
+from adamap.schema import ObjectDescriptor, VehicleReport
+from adamap.shapes import ShapeEncoder, ShapeRequest
+from adamap.world.source import SensorFrame, background_of
+
+LABEL_OF = {"sedan": "sedan", "suv": "suv", "van": "van", "truck": "truck", "bus": "bus"}
+
+
+def _ms(start: float) -> float:
+    return (time.thread_time() - start) * 1e3
+
+
+def ego_pose(frame: SensorFrame) -> np.ndarray:
+    """[x, y, z, roll, pitch, yaw] of the LiDAR from T_l2g."""
+    t = frame.world_from_lidar
+    yaw = np.arctan2(t[1, 0], t[0, 0])
+    pitch = -np.arcsin(np.clip(t[2, 0], -1.0, 1.0))
+    roll = np.arctan2(t[2, 1], t[2, 2])
+    return np.array([t[0, 3], t[1, 3], t[2, 3], roll, pitch, yaw])
+
+
+@dataclass
+class StepOutput:
+    """A frame's report and what the vehicle learned about it (for the run's diagnostics)."""
+
+    report: VehicleReport
+    diagnostic: dict
+
+
+class VehicleRuntime:
+    """The per-CAV state across frames: localizer, rate predictor, policy and shape encoder."""
+
+    def __init__(self, vehicle_id: int, *, source, config: AdaMapConfig, representation, score: bool = False):
+        self.vehicle_id = vehicle_id
+        self.source = source
+        self.config = config
+        self.representation = representation
+        self.background = background_of(source)
+        self.localizer = HybridLocalizer(config.perception, rate_hz=source.rate_hz)
+        self.rates = RatePredictor(config.control)
+        self.policy = make_policy(config.fleet.policy, config=config)
+        self.encoder = ShapeEncoder(representation, seed=vehicle_id)
+        self.score = score
+        self._rng = np.random.default_rng(config.control.seed * 100_003 + vehicle_id)
+        self._seen_feedback = -1
+
+    @property
+    def num_frames(self) -> int:
+        return self.source.num_frames
+
+    def step(self, frame_index: int, *, stamp_ns: int, local_map: LocalMap) -> tuple[VehicleReport, dict]:
+        frame = self.source.frame(self.vehicle_id, frame_index)
+        self._learn(local_map)
+        start = time.thread_time()
+        localized = self.localizer.step(frame, background=self.background)
+        localize_cpu_ms = _ms(start)
+        start = time.thread_time()
+        decision = self._decide(localized, frame, local_map, stamp_ns)
+        control_ms = _ms(start)
+        start = time.thread_time()
+        descriptors = self._describe(localized, frame, decision, stamp_ns)
+        encode_ms = _ms(start)
+        timings = {
+            "localize_ms": localized.latency_ms,
+            "detect_ms": 0.0 if np.isnan(localized.detect_ms) else localized.detect_ms,
+            "track_ms": localized.track_ms + localized.extract_ms,
+            "localize_cpu_ms": localize_cpu_ms,
+            "control_ms": control_ms,
+            "select_ms": decision.select_ms,
+            "optimise_ms": decision.optimise_ms,
+            "encode_ms": encode_ms,
+            "compute_ms": localized.latency_ms + control_ms + encode_ms,
+            "objects_detected": float(len(localized.objects)),
+            "used_tracking": float(localized.used_tracking),
+        }
+        report = VehicleReport(
+            vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=ego_pose(frame),
+            ego_velocity_mps=np.asarray(frame.ego_velocity, dtype=np.float64), timings_ms=timings,
+            compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors,
+        )
+        diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
+                      "objects_sent": len(descriptors), "predicted_p": decision.predicted_p}
+        if self.score:
+            diagnostic.update(self._score(descriptors, localized, frame))
+        return report, diagnostic
+
+    def _learn(self, local_map: LocalMap) -> None:
+        state = local_map.vehicle(self.vehicle_id)
+        if state is not None and state.frame > self._seen_feedback and state.size_bytes > 0:
+            self._seen_feedback = state.frame
+            self.rates.observe(rate_bps=state.rate_bps, size_bytes=state.size_bytes,
+                               transmission_ms=state.transmission_ms, edge_ms=state.edge_ms)
+
+    def _decide(self, localized: LocalizationResult, frame: SensorFrame, local_map: LocalMap, stamp_ns: int) -> Decision:
+        objects = localized.objects
+        centers = np.array([o.center_m for o in objects]).reshape(-1, 3)
+        context = DecisionContext(
+            vehicle_id=self.vehicle_id,
+            lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
+            centers_m=centers,
+            sizes_m=np.array([o.size_m for o in objects]).reshape(-1, 3),
+            yaws_rad=np.array([o.yaw_rad for o in objects]),
+            num_points=np.array([len(o.point_indices) for o in objects], dtype=np.int64),
+            viewers=_viewers(local_map, exclude=self.vehicle_id),
+            has_good_shape=_good_shapes(local_map, centers, stamp_ns, self.config),
+            rates=self.rates,
+            localize_ms=localized.latency_ms,
+            rng=self._rng,
+        )
+        return self.policy.decide(context)
+
+    def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision, stamp_ns: int) -> list[ObjectDescriptor]:
+        chosen = [i for i, send in enumerate(decision.send) if send]
+        requests = [
+            ShapeRequest(points_world=localized.objects[i].points_in_world(frame), center_m=localized.objects[i].center_m,
+                         size_m=localized.objects[i].size_m, yaw_rad=localized.objects[i].yaw_rad,
+                         codec=decision.codecs[i], rf=int(decision.rfs[i]))
+            for i in chosen
+        ]
+        shapes = self.encoder.encode(requests)
+        descriptors = []
+        for i, request, shape in zip(chosen, requests, shapes):
+            obj = localized.objects[i]
+            codec = request.codec if shape else "none"
+            descriptors.append(ObjectDescriptor(
+                track_id=int(obj.track_id), center_m=np.asarray(obj.center_m, float), yaw_rad=float(obj.yaw_rad),
+                size_m=np.asarray(obj.size_m, float), label=LABEL_OF.get(obj.label, "unknown"),
+                label_probability=float(np.clip(obj.confidence, 0, 1)), existence_probability=float(np.clip(obj.confidence, 0, 1)),
+                velocity_mps=np.asarray(obj.velocity_mps, float), kalman_covariance=np.asarray(obj.kalman_covariance, float),
+                shape_codec=codec, rf=request.rf if codec.startswith("vae") else 0, shape=shape,
+                num_points=int(len(obj.point_indices)), stamp_ns=stamp_ns,
+            ))
+        return descriptors
+
+    def _score(self, descriptors: list[ObjectDescriptor], localized: LocalizationResult, frame: SensorFrame) -> dict:
+        """Reconstruction CD (metres, true scale) of what was sent; not part of the timed work."""
+        from adamap.representation.codec import decode_latent
+        from adamap.representation.frames import to_box_frame, to_metric_box_frame
+        from adamap.representation.losses import cd_l1
+
+        by_track = {o.track_id: o for o in localized.objects}
+        vae = [d for d in descriptors if d.shape_codec.startswith("vae")]
+        if not vae:
+            return {"cd_m_mean": None, "cd_m": []}
+        latents = [decode_latent(d.shape, rf=d.rf, precision=d.shape_codec.removeprefix("vae-")) for d in vae]
+        clouds = self.representation.decode(latents, [d.rf for d in vae])
+        cds = []
+        for d, cloud in zip(vae, clouds):
+            obj = by_track[d.track_id]
+            original = to_box_frame(obj.points_in_world(frame), center=obj.center_m, size=obj.size_m, yaw=obj.yaw_rad)
+            cds.append(cd_l1(to_metric_box_frame(original, size=obj.size_m),
+                                     to_metric_box_frame(cloud, size=obj.size_m)))
+        return {"cd_m_mean": float(np.mean(cds)), "cd_m": [float(c) for c in cds], "rfs": [d.rf for d in vae]}
+
+
+def _viewers(local_map: LocalMap, *, exclude: int) -> dict[int, np.ndarray]:
+    """Other CAVs' LiDAR positions as the shared map knows them."""
+    return {v.vehicle_id: np.asarray(v.pose[:3]) for v in local_map.vehicles() if v.vehicle_id != exclude}
+
+
+def _good_shapes(local_map: LocalMap, centers: np.ndarray, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
+    """(K,) whether the map already holds a fresh, good shape of each detected object."""
+    if len(centers) == 0:
+        return np.zeros(0, bool)
+    ids = local_map.match(centers, gate_m=config.mapping.match_gate_m, now_ns=stamp_ns)
+    return np.array([
+        object_id >= 0 and local_map.has_good_shape(int(object_id), now_ns=stamp_ns, max_age_s=config.mapping.reuse_max_age_s,
+                                                    min_points=config.mapping.reuse_min_points)
+        for object_id in ids
+    ], dtype=bool)
