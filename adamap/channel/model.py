@@ -137,16 +137,10 @@ class ChannelModel:
         if ue_id < 0 or size_bytes < 0:
             raise ValueError(f"deliver: ue_id and size_bytes must be >= 0, got {ue_id}, {size_bytes}")
         gen = rng if rng is not None else self._ue_rng(ue_id)
-        ue = self._moved(ue_id, position_m, gen)
-        budget = link_budget(ue.link, config=self.config)
-        radio = RadioState(
-            sinr_db=mean_sinr_db(budget, bandwidth_hz=self.config.bandwidth_hz, config=self.config),
-            k_linear=10.0 ** (self.config.rician_k_db / 10.0) if budget.los else 0.0,
-            doppler_hz=doppler_hz(speed_mps=max(speed_mps, self.config.environment_speed_mps), carrier_hz=self.config.carrier_hz),
-        )
+        ue, budget, radio = self._update(ue_id, position_m, speed_mps, gen)
         ready_slot = math.ceil((now_s + self.config.access_delay_ms * 1e-3) / self._slot_s - 1e-9)
         start_slot = max(ready_slot, ue.busy_until_slot)
-        grants = self._grants(ue_id, ue, budget.cell_id, radio, start_slot, rng)
+        grants = self._grants(ue_id, ue, budget.cell_id, radio, start_slot, rng, gen)
         result = self._transmit(grants, size_bytes * 8, radio, gen)
         ue.busy_until_slot = result["last_slot"] + 1
         lost = result["lost"] or (self.config.loss_rate > 0 and gen.random() < self.config.loss_rate)
@@ -157,10 +151,26 @@ class ChannelModel:
             ue_id=ue_id, deliver_at_s=deliver_at_s, lost=bool(lost), delay_ms=(deliver_at_s - now_s) * 1e3,
             access_ms=(ready_slot * self._slot_s - now_s) * 1e3, queue_ms=(start_slot - ready_slot) * self.config.slot_ms,
             transmission_ms=tx_s * 1e3, harq_ms=(result["done_s"] - result["clean_end_s"]) * 1e3,
-            backhaul_ms=self.config.backhaul_delay_ms, sinr_db=radio.sinr_db,
+            backhaul_ms=self.config.backhaul_delay_ms, sinr_db=float(radio.sinr_db),
             rate_bps=size_bytes * 8 / tx_s if tx_s > 0 else math.inf,
             cell_id=budget.cell_id, los=budget.los, slots=result["slots"],
         )
+
+    def attach(self, *, ue_id: int, position_m, speed_mps: float = 0.0, rng: np.random.Generator | None = None) -> int:
+        """Make the UE known at `position_m` before it sends; returns its serving cell.
+
+        In a shared cell a UE takes part in the schedule from the first slot not yet scheduled
+        after it is attached; attach the fleet's UEs when they appear (before their first message)
+        so that the first frame is not scheduled among the few UEs that happened to send first.
+        Lock-step and real-time agree when both attach the same UEs in the same order.
+        """
+        gen = rng if rng is not None else self._ue_rng(ue_id)
+        ue, budget, radio = self._update(ue_id, position_m, speed_mps, gen)
+        if self.config.mode == "shared":
+            self._join(ue_id, ue, budget.cell_id, radio, rng)
+        else:
+            ue.cell_id = budget.cell_id
+        return budget.cell_id
 
     def deliver_batch(self, messages: list[Message], now_s: float, rng: np.random.Generator | None = None) -> list[Delivery]:
         """Route a frame's messages of all UEs, in list order; equal to calling `deliver` on each."""
@@ -204,6 +214,18 @@ class ChannelModel:
             self._ue_rngs[ue_id] = np.random.default_rng([self.config.seed, 1, ue_id])
         return self._ue_rngs[ue_id]
 
+    def _update(self, ue_id: int, position_m, speed_mps: float, gen):
+        """Move the UE and return its state, large-scale link and radio state."""
+        ue = self._moved(ue_id, position_m, gen)
+        budget = link_budget(ue.link, config=self.config)
+        speed = max(speed_mps, self.config.environment_speed_mps)
+        radio = RadioState(
+            sinr_db=mean_sinr_db(budget, bandwidth_hz=self.config.bandwidth_hz, config=self.config),
+            k_linear=10.0 ** (self.config.rician_k_db / 10.0) if budget.los else 0.0,
+            doppler_hz=doppler_hz(speed_mps=speed, carrier_hz=self.config.carrier_hz),
+        )
+        return ue, budget, radio
+
     def _moved(self, ue_id: int, position_m, gen) -> _UeState:
         ue = self._ues.get(ue_id)
         num_bs = len(self.config.bs_positions)
@@ -214,18 +236,22 @@ class ChannelModel:
             ue.link = moved_state(ue.link, position_m=position_m, config=self.config, rng=gen)
         return ue
 
-    def _grants(self, ue_id, ue: _UeState, cell_id: int, radio: RadioState, start_slot: int, rng):
+    def _grants(self, ue_id, ue: _UeState, cell_id: int, radio: RadioState, start_slot: int, rng, gen):
         if self.config.mode == "dedicated":
             ue.cell_id = cell_id
-            gen = rng if rng is not None else self._ue_rng(ue_id)
             return DedicatedGrants(fading=ue.fading, radio=radio, start_slot=start_slot, config=self.config, rng=gen)
+        cell, cell_rng = self._join(ue_id, ue, cell_id, radio, rng)
+        return _SharedGrants(cell, ue_id=ue_id, start_slot=start_slot, rng=cell_rng)
+
+    def _join(self, ue_id, ue: _UeState, cell_id: int, radio: RadioState, rng):
+        """Attach the UE to its shared cell (handing over from the old one); the cell and its rng."""
         if ue.cell_id != cell_id and ue.cell_id in self._cells:
             self._cells[ue.cell_id].detach(ue_id)
         ue.cell_id = cell_id
         cell_rng = rng if rng is not None else self._cell_rng(cell_id)
         cell = self._cells.setdefault(cell_id, SharedCell(cell_id=cell_id, config=self.config))
         cell.attach(ue_id, radio, rng=cell_rng)
-        return _SharedGrants(cell, ue_id=ue_id, start_slot=start_slot, rng=cell_rng)
+        return cell, cell_rng
 
     def _cell_rng(self, cell_id: int) -> np.random.Generator:
         if cell_id not in self._cell_rngs:

@@ -1,0 +1,71 @@
+"""Shadow fading (Gudmundson) and fast fading (Rician/Rayleigh with Jakes correlation)."""
+
+import numpy as np
+import pytest
+
+from adamap.channel import fading, pathloss
+from adamap.channel.link import link_budget, moved_state, new_link_state
+from adamap.config import ChannelConfig
+
+
+def _walk(config, *, radius_m, steps, rng):
+    """Shadowing (dB) and latents along a circle walked in about 1 m steps."""
+    state = new_link_state(position_m=(radius_m, 0.0), num_bs=1, rng=rng)
+    sf, nlos_z = [], []
+    for step in range(1, steps):
+        angle = step / radius_m
+        state = moved_state(state, position_m=(radius_m * np.cos(angle), radius_m * np.sin(angle)), config=config, rng=rng)
+        sf.append(link_budget(state, config=config).shadowing_db)
+        nlos_z.append(state.sf_nlos_z[0])
+    return np.array(sf), np.array(nlos_z)
+
+
+def _decorrelation_m(x, step_m):
+    """Lag (m) where the autocorrelation first falls below 1/e, interpolated."""
+    x = x - x.mean()
+    lags = np.arange(0, 60)
+    corr = np.array([np.dot(x[: len(x) - k], x[k:]) / np.dot(x, x) for k in lags])
+    k = int(np.argmax(corr < np.exp(-1)))
+    frac = (corr[k - 1] - np.exp(-1)) / (corr[k - 1] - corr[k])
+    return (k - 1 + frac) * step_m
+
+
+def test_los_shadowing_std_and_decorrelation_over_a_long_walk():
+    config = ChannelConfig()
+    radius = 15.0  # always LOS: P(LOS) = 1 under 18 m
+    sf, _ = _walk(config, radius_m=radius, steps=30000, rng=np.random.default_rng(3))
+    step_m = 2 * radius * np.sin(0.5 / radius)
+    assert sf.std() == pytest.approx(pathloss.SIGMA_SF_LOS_DB, rel=0.1)
+    assert _decorrelation_m(sf, step_m) == pytest.approx(config.sf_corr_los_m, rel=0.1)
+
+
+def test_nlos_shadowing_process_decorrelates_at_13_m():
+    config = ChannelConfig()
+    _, z = _walk(config, radius_m=15.0, steps=30000, rng=np.random.default_rng(4))
+    step_m = 2 * 15.0 * np.sin(0.5 / 15.0)
+    assert (pathloss.SIGMA_SF_NLOS_DB * z).std() == pytest.approx(pathloss.SIGMA_SF_NLOS_DB, rel=0.1)
+    assert _decorrelation_m(z, step_m) == pytest.approx(config.sf_corr_nlos_m, rel=0.1)
+
+
+def test_fast_fading_has_unit_mean_and_jakes_correlation():
+    rng = np.random.default_rng(5)
+    f_d = fading.doppler_hz(speed_mps=10.0, carrier_hz=3.5e9)
+    dt = 0.5e-3
+    rho = float(fading.jakes_rho(doppler_hz=f_d, dt_s=dt))
+    h = fading.ar1_path(0j, rho_first=0.0, rho=rho, count=200000, rng=rng)
+    assert np.mean(np.abs(h) ** 2) == pytest.approx(1.0, rel=0.03)
+    lag1 = np.real(np.vdot(h[:-1], h[1:])) / np.vdot(h, h).real
+    assert lag1 == pytest.approx(rho, abs=0.01)
+    k = 10 ** 0.9
+    assert np.mean(fading.rician_gain(h, k_linear=k)) == pytest.approx(1.0, rel=0.03)
+
+
+def test_rician_fades_less_than_rayleigh():
+    rng = np.random.default_rng(6)
+    h = fading.complex_normal(rng, 100000)
+    rayleigh = 10 * np.log10(fading.rician_gain(h, k_linear=0.0))
+    rician = 10 * np.log10(fading.rician_gain(h, k_linear=10 ** 0.9))
+    assert np.percentile(rician, 1) > np.percentile(rayleigh, 1) + 10
+    quantiles = fading.gain_quantiles_db(0.0)
+    assert np.mean(10 ** (quantiles / 10)) == pytest.approx(1.0, rel=0.05)
+    assert np.mean(10 ** (fading.gain_quantiles_db(10 ** 0.9) / 10)) == pytest.approx(1.0, rel=0.02)
