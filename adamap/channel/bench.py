@@ -1,0 +1,76 @@
+"""The channel benchmark: model cost per message, per-UE rates and message delays in a town.
+
+UEs are spread uniformly over a square town centred on (0, 0) and drive straight at 10 m/s,
+bouncing off the town's edges. Every UE sends `messages` messages of each size, `spacing_s`
+apart (long enough that a message rarely queues behind the previous one); each size runs on a
+fresh model with the same seed. Per-UE rates are `link_estimate` at the UEs' starting positions
+after they are attached (so they include shadowing and the LOS state).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from adamap.channel.model import ChannelModel
+from adamap.config import ChannelConfig
+
+SIZES_BYTES = (1000, 10000, 50000)
+
+
+def town_walk(*, ues: int, town_size_m: float, speed_mps: float, times_s: np.ndarray, seed: int) -> np.ndarray:
+    """Positions (len(times_s), ues, 2) of UEs driving straight and bouncing off the town edges."""
+    rng = np.random.default_rng([seed, 77])
+    half = town_size_m / 2
+    start = rng.uniform(-half, half, (ues, 2))
+    heading = rng.uniform(0, 2 * np.pi, ues)
+    velocity = speed_mps * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    raw = start[None] + times_s[:, None, None] * velocity[None] + half
+    folded = np.mod(raw, 2 * town_size_m)
+    return np.where(folded > town_size_m, 2 * town_size_m - folded, folded) - half
+
+
+def _percentiles(values, qs) -> dict[str, float]:
+    values = np.asarray(values, dtype=float)
+    return {f"p{q}": float(np.percentile(values, q)) if values.size else float("nan") for q in qs}
+
+
+def run_bench(config: ChannelConfig, *, ues: int = 150, messages: int = 10, town_size_m: float = 400.0,
+              speed_mps: float = 10.0, spacing_s: float = 2.0) -> dict:
+    """Measure the model; returns plain figures (rates in bit/s, delays in ms, cost in us)."""
+    times = np.arange(messages) * spacing_s
+    positions = town_walk(ues=ues, town_size_m=town_size_m, speed_mps=speed_mps, times_s=times, seed=config.seed)
+    rates, costs_ns, delays, lost = [], [], {}, {}
+    for size in SIZES_BYTES:
+        model = ChannelModel(config)
+        for ue in range(ues):
+            model.attach(ue_id=ue, position_m=positions[0, ue], speed_mps=speed_mps)
+        if size == SIZES_BYTES[0]:
+            rates = [model.link_estimate(ue, positions[0, ue])[0] for ue in range(ues)]
+        got = []
+        for step, now_s in enumerate(times):
+            for ue in range(ues):
+                start = time.perf_counter_ns()
+                d = model.deliver(ue_id=ue, size_bytes=size, position_m=positions[step, ue], speed_mps=speed_mps, now_s=float(now_s))
+                costs_ns.append(time.perf_counter_ns() - start)
+                got.append(d)
+        delays[f"{size // 1000}kB"] = _percentiles([d.delay_ms for d in got if not d.lost], (50, 90, 99))
+        lost[f"{size // 1000}kB"] = float(np.mean([d.lost for d in got]))
+    return {
+        "bandwidth_hz": config.bandwidth_hz,
+        "mode": config.mode,
+        "ues": ues,
+        "messages_per_ue_per_size": messages,
+        "rate_bps": _percentiles(rates, (10, 50, 90)),
+        "delay_ms": delays,
+        "lost_share": lost,
+        "cost_us": {key: value / 1e3 for key, value in _percentiles(costs_ns, (50, 99)).items()},
+        "deliveries": len(costs_ns),
+    }
+
+
+def bench_config(config: ChannelConfig, *, bandwidth_hz: float | None) -> ChannelConfig:
+    """`config`, with another bandwidth when one is given."""
+    return config if bandwidth_hz is None else dataclasses.replace(config, bandwidth_hz=bandwidth_hz)

@@ -1,0 +1,59 @@
+"""CLI of the channel model: `adamap channel plot` and `adamap bench channel`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from adamap.channel.bench import bench_config, run_bench
+from adamap.channel.plots import plot_channel
+from adamap.config import ChannelConfig, load_config
+
+
+def _config(config_path: Path | None, bandwidth_khz: float | None) -> ChannelConfig:
+    if bandwidth_khz is not None and not bandwidth_khz > 0:
+        raise typer.BadParameter(f"must be > 0, got {bandwidth_khz}", param_hint="--bandwidth-khz")
+    channel = load_config(config_path).channel
+    return bench_config(channel, bandwidth_hz=None if bandwidth_khz is None else bandwidth_khz * 1e3)
+
+
+def plot(
+    out: Path = typer.Option(..., "--out", help="Folder to write the PNG figures into."),
+    bandwidth_khz: float = typer.Option(None, "--bandwidth-khz", help="Radio bandwidth in kHz (default: the config's, 200)."),
+    config: Path = typer.Option(None, "--config", help="TOML config file whose [channel] section is used."),
+) -> None:
+    """Plot path loss and rate against distance, and the rate of a moving UE."""
+    for path in plot_channel(out, _config(config, bandwidth_khz)):
+        typer.echo(str(path))
+
+
+def bench_channel(
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object."),
+    ues: int = typer.Option(150, "--ues", help="UEs spread over the 400 x 400 m town."),
+    messages: int = typer.Option(10, "--messages", help="Messages per UE of each size (1, 10, 50 kB)."),
+    bandwidth_khz: float = typer.Option(None, "--bandwidth-khz", help="Radio bandwidth in kHz (default: the config's, 200)."),
+    config: Path = typer.Option(None, "--config", help="TOML config file whose [channel] section is used."),
+) -> None:
+    """Cost per message of the channel model, per-UE rates and 1/10/50 kB delays."""
+    if ues < 1:
+        raise typer.BadParameter(f"must be >= 1, got {ues}", param_hint="--ues")
+    if messages < 1:
+        raise typer.BadParameter(f"must be >= 1, got {messages}", param_hint="--messages")
+    result = run_bench(_config(config, bandwidth_khz), ues=ues, messages=messages)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    typer.echo(f"channel model, {result['ues']} UEs, {result['bandwidth_hz'] / 1e3:g} kHz {result['mode']}, {result['deliveries']} deliveries")
+    typer.echo("  cost per message: p50 {p50:.0f} us, p99 {p99:.0f} us".format(**result["cost_us"]))
+    typer.echo("  per-UE rate: p10 {p10:.3g}, p50 {p50:.3g}, p90 {p90:.3g} bit/s".format(**result["rate_bps"]))
+    for size, stats in result["delay_ms"].items():
+        lost = result["lost_share"][size]
+        typer.echo(f"  {size:>4} delay: p50 {stats['p50']:.1f}, p90 {stats['p90']:.1f}, p99 {stats['p99']:.1f} ms (lost {lost:.2%})")
+
+
+def register(app: typer.Typer, bench: typer.Typer, channel: typer.Typer) -> None:
+    """Add `channel plot` to the `channel` app and `channel` to the `bench` app (`app` is unused)."""
+    channel.command("plot")(plot)
+    bench.command("channel")(bench_channel)
