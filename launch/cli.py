@@ -44,9 +44,11 @@ def config_show(
 
 
 def _register_parts() -> None:
-    from launch import cmd_foundation
+    from launch import cmd_channel, cmd_fleet, cmd_foundation
 
     cmd_foundation.register(app, bench)
+    cmd_channel.register(app, bench, channel)
+    cmd_fleet.register(app, fleet)
 
 
 _register_parts()

@@ -16,11 +16,11 @@ CLOCKS = ("lockstep", "realtime")
 
 
 def register(app: typer.Typer, fleet: typer.Typer) -> None:
-    app.command("emulator")(emulator)
-    app.command("edge")(edge)
-    app.command("vehicle")(vehicle)
     app.command("demo")(demo)
     fleet.command("up")(fleet_up)
+    app.command("vehicle")(vehicle)
+    app.command("edge")(edge)
+    app.command("emulator")(emulator)
 
 
 def _clock(value: str) -> str:
