@@ -112,7 +112,7 @@ class PerceptionConfig:
     """Detections before a new track is confirmed: reported by the tracker, counted in the RLE."""
     track_max_misses: int = 3
     """Frames a track survives without a detection."""
-    process_noise: float = 2.0
+    process_noise: float = 4.0
     """Acceleration noise of the constant-velocity Kalman model, m/s^2."""
     measurement_noise_m: float = 0.15
     """Standard deviation of a detected centre, metres."""

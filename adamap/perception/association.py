@@ -35,9 +35,13 @@ def associate(track_xy: np.ndarray, detection_xy: np.ndarray, *, gate_m: float) 
     rows, cols = linear_sum_assignment(cost)
     inside = distance[rows, cols] <= gate_m
     rows, cols = rows[inside], cols[inside]
+    track_free = np.ones(len(track_xy), dtype=bool)
+    track_free[rows] = False
+    detection_free = np.ones(len(detection_xy), dtype=bool)
+    detection_free[cols] = False
     return Association(
         np.column_stack([rows, cols]).astype(np.int64),
         distance[rows, cols],
-        np.setdiff1d(np.arange(len(track_xy)), rows),
-        np.setdiff1d(np.arange(len(detection_xy)), cols),
+        np.flatnonzero(track_free),
+        np.flatnonzero(detection_free),
     )

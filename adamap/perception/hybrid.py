@@ -11,7 +11,8 @@ detector still runs in that frame, off the latency path, to keep the tracker hon
 give the next RLE. Otherwise the next frame uses the detector's output and its time counts.
 
 Modes: "hybrid" (above), "detection" (the detector's output every frame: the No_Track
-ablation) and "tracking" (the tracker alone: seeded by the detector at the first frame, then
+ablation) and "tracking" (the tracker alone: seeded by the detector over the first
+`confirm_hits` frames, so that the tracks have a velocity, then
 each track measures itself by re-fitting a box to the points inside its predicted box; no
 detector runs afterwards, so vehicles that come into view later are never found).
 """
@@ -100,7 +101,7 @@ class HybridLocalizer:
 
     def step(self, frame: SensorFrame, *, background: StaticBackground | None = None) -> LocalizationResult:
         """Localize the vehicles of `frame` (world frame)."""
-        tracking_alone = self.config.mode == "tracking" and self.frames_seen > 0
+        tracking_alone = self.config.mode == "tracking" and self.frames_seen >= self.config.confirm_hits
         result = self._track_alone(frame) if tracking_alone else self._detect_and_track(frame, background)
         self.frames_seen += 1
         return result

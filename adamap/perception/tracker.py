@@ -116,6 +116,7 @@ class MultiObjectTracker:
         self.stamp_ns: int | None = None
         self.next_track_id = 0
         self._tracks = _Tracks()
+        self._models: dict[int, kalman.MotionModel] = {}
 
     def __len__(self) -> int:
         return len(self._tracks.track_ids)
@@ -155,10 +156,14 @@ class MultiObjectTracker:
         )
 
     def _model(self, dt_s: float) -> kalman.MotionModel:
-        config = self.config
-        return kalman.constant_velocity(
-            dt_s, accel_noise=config.process_noise, measurement_noise_m=config.measurement_noise_m
-        )
+        """The motion model for a step of dt_s, built once per step length (to the microsecond)."""
+        key = round(dt_s * 1e6)
+        if key not in self._models:
+            config = self.config
+            self._models[key] = kalman.constant_velocity(
+                dt_s, accel_noise=config.process_noise, measurement_noise_m=config.measurement_noise_m
+            )
+        return self._models[key]
 
     def _correct(self, rows: np.ndarray, cols: np.ndarray, boxes: Boxes) -> None:
         t, alpha = self._tracks, self.config.smoothing
@@ -175,6 +180,8 @@ class MultiObjectTracker:
 
     def _birth(self, boxes: Boxes, cols: np.ndarray) -> np.ndarray:
         t = self._tracks
+        if len(cols) == 0:
+            return np.zeros(0, np.int64)
         new_ids = np.arange(self.next_track_id, self.next_track_id + len(cols), dtype=np.int64)
         self.next_track_id += len(cols)
         x, P = kalman.initial_state(boxes.centers[cols, :2], position_std_m=self.config.measurement_noise_m)
