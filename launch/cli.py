@@ -44,11 +44,12 @@ def config_show(
 
 
 def _register_parts() -> None:
-    from launch import cmd_channel, cmd_fleet, cmd_foundation
+    from launch import cmd_channel, cmd_fleet, cmd_foundation, cmd_perception
 
     cmd_foundation.register(app, bench)
     cmd_channel.register(app, bench, channel)
     cmd_fleet.register(app, fleet)
+    cmd_perception.register(app, bench)
 
 
 _register_parts()
