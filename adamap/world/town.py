@@ -1,0 +1,241 @@
+"""The built-in synthetic town as a `SensorSource`: layout, traffic, meshes and LiDAR together.
+
+Traffic is simulated from frame 0 on first use and cached for all vehicles (cheap); each scan is
+cast on demand. Everything follows from the seed, so any process serves identical frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from adamap.config import LidarConfig, TownConfig
+from adamap.geometry import world_from_lidar
+from adamap.world.lanes import LaneGraph, build_lane_graph
+from adamap.world.layout import Layout, build_layout
+from adamap.world.lidar import FrameScene, Obstacles, build_scene, cast_scan, own_body_rays, ray_pattern
+from adamap.world.meshes import vehicle_mesh
+from adamap.world.scenery import StaticBoxes, TownBackground, build_scenery, scenery_mesh
+from adamap.world.source import GroundTruthBoxes, SensorFrame
+from adamap.world.traffic import TrafficHistory, TrafficSim
+
+
+@dataclass
+class VehiclePoses:
+    """Every vehicle at one frame: `bases` (N, 3) ground point under the box centre,
+    `rotations` (N, 3, 3) body-to-world, `rolls`, `pitches`, `yaws`, `speeds` (N,)."""
+
+    bases: np.ndarray
+    rotations: np.ndarray
+    rolls: np.ndarray
+    pitches: np.ndarray
+    yaws: np.ndarray
+    speeds: np.ndarray
+
+
+def _rotations(rolls, pitches, yaws) -> np.ndarray:
+    """(N, 3, 3) Rz(yaw) Ry(pitch) Rx(roll), the rotation of the paper's T_l2g."""
+    cr, sr, cp, sp, cy, sy = np.cos(rolls), np.sin(rolls), np.cos(pitches), np.sin(pitches), np.cos(yaws), np.sin(yaws)
+    return np.stack([
+        np.stack([cp * cy, -cr * sy + cy * sp * sr, cr * cy * sp + sr * sy], -1),
+        np.stack([cp * sy, cr * cy + sp * sr * sy, cr * sp * sy - cy * sr], -1),
+        np.stack([-sp, cp * sr, cp * cr], -1),
+    ], -2)
+
+
+class TownSource:
+    """The synthetic town: `frame(vehicle_id, index)` casts that CAV's scan on demand.
+
+    `cavs`: how many driving vehicles are connected (the first ids), or the list of their ids;
+    None takes `town.num_cavs`. `frames`: frames served; None takes `town.num_frames`.
+    """
+
+    def __init__(self, town: TownConfig | None = None, lidar: LidarConfig | None = None, *,
+                 cavs: int | list[int] | None = None, frames: int | None = None, scene_cache: int = 2):
+        self.town = town or TownConfig()
+        self.lidar = lidar or LidarConfig()
+        self._num_frames = int(self.town.num_frames if frames is None else frames)
+        if self._num_frames < 1:
+            raise ValueError(f"frames must be at least 1, got {self._num_frames}")
+        self.layout: Layout = build_layout(self.town)
+        self.graph: LaneGraph = build_lane_graph(self.layout)
+        self.scenery: StaticBoxes = build_scenery(self.layout, seed=self.town.seed)
+        self.history = TrafficHistory(TrafficSim(
+            layout=self.layout, graph=self.graph, num_vehicles=self.town.num_vehicles,
+            num_parked=self.town.num_parked, seed=self.town.seed, dt_s=1.0 / self.town.rate_hz,
+        ))
+        self.specs = self.history.specs
+        self._cav_ids = self._choose_cavs(cavs)
+        self._static_mesh = scenery_mesh(self.layout, self.scenery)
+        self._templates = [vehicle_mesh(spec) for spec in self.specs]
+        self.pattern = ray_pattern(self.lidar)
+        self._own_rays: dict[int, np.ndarray] = {}
+        lows, highs = self.scenery.lows, self.scenery.highs
+        self._static_footprints = np.stack([
+            np.stack([lows[:, 0], lows[:, 1]], 1), np.stack([highs[:, 0], lows[:, 1]], 1),
+            np.stack([highs[:, 0], highs[:, 1]], 1), np.stack([lows[:, 0], highs[:, 1]], 1),
+        ], axis=1)
+        self.fast_cast = True
+        self._scenes: OrderedDict[int, FrameScene] = OrderedDict()
+        self._scene_cache = scene_cache
+        self._background = TownBackground(self.layout, self.scenery)
+
+    def _choose_cavs(self, cavs) -> list[int]:
+        driving = [spec.vehicle_id for spec in self.specs[: self.town.num_vehicles]]
+        if cavs is None:
+            cavs = self.town.num_cavs
+        if isinstance(cavs, (int, np.integer)):
+            if not 0 <= cavs <= len(driving):
+                raise ValueError(f"cavs must be between 0 and {len(driving)} (the driving vehicles), got {cavs}")
+            return driving[: int(cavs)]
+        unknown = sorted(set(cavs) - set(driving))
+        if unknown:
+            raise ValueError(f"vehicles {unknown} are not driving vehicles of this town (0..{len(driving) - 1})")
+        return [int(v) for v in cavs]
+
+    # --- the SensorSource interface ------------------------------------------------------------
+    @property
+    def cav_ids(self) -> list[int]:
+        return list(self._cav_ids)
+
+    @property
+    def num_frames(self) -> int:
+        return self._num_frames
+
+    @property
+    def rate_hz(self) -> float:
+        return float(self.town.rate_hz)
+
+    @property
+    def vehicle_ids(self) -> list[int]:
+        """Every vehicle of the town (driving, then parked)."""
+        return [spec.vehicle_id for spec in self.specs]
+
+    def _check_index(self, index: int) -> None:
+        if not 0 <= index < self._num_frames:
+            raise IndexError(f"frame {index} is outside 0..{self._num_frames - 1}")
+
+    def poses(self, index: int) -> VehiclePoses:
+        """Every vehicle's pose at frame `index`, on the (possibly sloped) ground."""
+        self._check_index(index)
+        centers, yaws, speeds = self.history.at(index)
+        ground = self.layout.ground
+        gradient = ground.gradient(centers)
+        forward = gradient[:, 0] * np.cos(yaws) + gradient[:, 1] * np.sin(yaws)
+        left = -gradient[:, 0] * np.sin(yaws) + gradient[:, 1] * np.cos(yaws)
+        pitches, rolls = -np.arctan(forward), np.arctan(left)
+        bases = np.concatenate([centers, ground.height(centers)[:, None]], axis=1)
+        return VehiclePoses(bases, _rotations(rolls, pitches, yaws), rolls, pitches, yaws.copy(), speeds.copy())
+
+    def truth(self, index: int) -> GroundTruthBoxes:
+        poses = self.poses(index)
+        sizes = np.array([spec.size for spec in self.specs])
+        up = poses.rotations[:, :, 2]
+        centers = poses.bases + up * (sizes[:, 2:3] / 2)
+        forward = poses.rotations[:, :, 0]
+        return GroundTruthBoxes(
+            vehicle_ids=np.array(self.vehicle_ids, np.int64),
+            centers=centers,
+            sizes=sizes,
+            yaws=poses.yaws,
+            velocities=forward * poses.speeds[:, None],
+            type_codes=np.array([spec.type_code for spec in self.specs], np.int64),
+        )
+
+    def world_from_lidar(self, vehicle_id: int, index: int) -> np.ndarray:
+        """The paper's T_l2g of the LiDAR on vehicle `vehicle_id` at frame `index`."""
+        poses = self.poses(index)
+        k = self.vehicle_ids.index(vehicle_id)
+        spec = self.specs[k]
+        origin = poses.bases[k] + poses.rotations[k, :, 2] * (spec.height_m + self.lidar.mount_above_roof_m)
+        return world_from_lidar(*origin, roll=poses.rolls[k], pitch=poses.pitches[k], yaw=poses.yaws[k])
+
+    def frame(self, vehicle_id: int, index: int) -> SensorFrame:
+        if vehicle_id not in self._cav_ids:
+            raise KeyError(f"vehicle {vehicle_id} is not a CAV of this source")
+        self._check_index(index)
+        transform = self.world_from_lidar(vehicle_id, index)
+        rng = np.random.default_rng([self.town.seed, 606, vehicle_id, index])
+        scan = self.cast(vehicle_id, index, rng=rng)
+        truth = self.truth(index)
+        k = truth.index_of(vehicle_id)
+        return SensorFrame(
+            vehicle_id=vehicle_id,
+            frame=index,
+            stamp_ns=int(round(index * 1e9 / self.rate_hz)),
+            points_in_lidar=scan.points_in_lidar,
+            world_from_lidar=transform,
+            ego_velocity=truth.velocities[k].copy(),
+            truth=truth,
+            hit_vehicle=scan.hit_vehicle,
+        )
+
+    def background(self) -> TownBackground:
+        """The HD map of ground and static scenery."""
+        return self._background
+
+    def cast(self, vehicle_id: int, index: int, *, rng: np.random.Generator, nthreads: int = 1):
+        """The LiDAR scan (a `lidar.Scan`) of `vehicle_id` at frame `index`."""
+        transform = self.world_from_lidar(vehicle_id, index)
+        fast = dict(ground=self.layout.ground, obstacles=self.obstacles(index),
+                    own_rays=self.own_rays(vehicle_id)) if self.fast_cast else {}
+        return cast_scan(self.scene(index), world_from_lidar=transform, pattern=self.pattern,
+                         config=self.lidar, own_vehicle_id=vehicle_id, rng=rng, nthreads=nthreads, **fast)
+
+    def own_rays(self, vehicle_id: int) -> np.ndarray:
+        """(R,) rays of this vehicle's LiDAR that pass through its own body (cached)."""
+        if vehicle_id not in self._own_rays:
+            spec = self.specs[self.vehicle_ids.index(vehicle_id)]
+            self._own_rays[vehicle_id] = own_body_rays(
+                self.pattern.directions, length_m=spec.length_m, width_m=spec.width_m,
+                height_m=spec.height_m, mount_m=self.lidar.mount_above_roof_m)
+        return self._own_rays[vehicle_id]
+
+    def obstacles(self, index: int) -> Obstacles:
+        """Footprints of every vehicle (at frame `index`) and every static object."""
+        poses = self.poses(index)
+        sizes = np.array([spec.size for spec in self.specs])
+        half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], float)
+        local = half[None] * sizes[:, None, :2] / 2
+        rot = poses.rotations[:, :2, :2]
+        vehicles = np.einsum("nij,nkj->nki", rot, local) + poses.bases[:, None, :2]
+        return Obstacles(
+            footprints=np.concatenate([vehicles, self._static_footprints]),
+            owners=np.concatenate([np.array(self.vehicle_ids, np.int64), np.full(len(self._static_footprints), -1)]),
+        )
+
+    # --- scenes --------------------------------------------------------------------------------
+    def vehicle_mesh_at(self, index: int):
+        """All vehicles posed at frame `index` as one mesh, and the vehicle id of each triangle."""
+        poses = self.poses(index)
+        vertices, triangles, reflect, owners, base = [], [], [], [], 0
+        for k, (v, t, r) in enumerate(self._templates):
+            vertices.append(v @ poses.rotations[k].T + poses.bases[k])
+            triangles.append(t + base)
+            reflect.append(r)
+            owners.append(np.full(len(t), self.specs[k].vehicle_id, np.int64))
+            base += len(v)
+        mesh = (np.concatenate(vertices), np.concatenate(triangles), np.concatenate(reflect))
+        return mesh, np.concatenate(owners)
+
+    def scene(self, index: int) -> FrameScene:
+        """The ray-casting scene of frame `index` (the last few are cached)."""
+        if index in self._scenes:
+            self._scenes.move_to_end(index)
+            return self._scenes[index]
+        mesh, owners = self.vehicle_mesh_at(index)
+        built = build_scene(self._static_mesh, mesh, owners)
+        self._scenes[index] = built
+        while len(self._scenes) > self._scene_cache:
+            self._scenes.popitem(last=False)
+        return built
+
+
+def town_source(*, seed: int = 0, cavs=None, frames=None, town: TownConfig | None = None,
+                lidar: LidarConfig | None = None) -> TownSource:
+    """A `TownSource` whose town config takes `seed`."""
+    town = dataclasses.replace(town or TownConfig(), seed=seed)
+    return TownSource(town, lidar, cavs=cavs, frames=frames)
