@@ -42,7 +42,7 @@ def bench_control(
     if json_output:
         typer.echo(json.dumps(figures, indent=2))
         return
-    typer.echo(f"{figures['trials']} scenes, {figures['scene']}, up to {objects} objects (mean {figures['mean_objects']:.1f}, mean selected {figures['mean_selected']:.1f})")
+    typer.echo(f"{figures['trials']} scenes, {figures['scene']}, {figures['profile']}, up to {objects} objects (mean {figures['mean_objects']:.1f}, mean selected {figures['mean_selected']:.1f})")
     for part in ("select", "optimise", "total"):
         row = figures[part]
         typer.echo(f"{part:9s} wall p50 {row['wall_p50_ms']:.2f} ms  p99 {row['wall_p99_ms']:.2f} ms   thread-cpu p50 {row['cpu_p50_ms']:.2f} ms  p99 {row['cpu_p99_ms']:.2f} ms")
@@ -53,7 +53,8 @@ def measure_decisions(*, objects: int, trials: int, vehicles: int = 150, seed: i
     rng = np.random.default_rng(seed)
     town = grid_town(vehicles=max(vehicles, 150), cavs=150, size_m=400.0, seed=seed)
     viewers = {int(vehicle_id): town.lidar_m[vehicle_id] for vehicle_id in town.cav_ids}
-    profile, control, lidar = synthetic_profile(seed=seed), ControlConfig(), LidarConfig()
+    profile, profile_name = _profile(seed)
+    control, lidar = ControlConfig(), LidarConfig()
     times = {part: {"wall": [], "cpu": []} for part in ("select", "optimise", "total")}
     counts, selected = [], []
     for _ in range(trials):
@@ -72,11 +73,22 @@ def measure_decisions(*, objects: int, trials: int, vehicles: int = 150, seed: i
     summary = {part: _percentiles(values) for part, values in times.items()}
     return {
         "trials": trials,
-        "scene": f"synthetic grid town, {len(town.boxes)} vehicles of which 150 CAVs, 400 m, synthetic profile",
+        "scene": f"synthetic grid town, {len(town.boxes)} vehicles of which 150 CAVs, 400 m",
+        "profile": profile_name,
         "mean_objects": float(np.mean(counts)),
         "mean_selected": float(np.mean(selected)),
         **summary,
     }
+
+
+def _profile(seed: int):
+    """The shipped profile D when there is one, else the synthetic stand-in (said in the output)."""
+    try:
+        from adamap.representation.profile import load_profile
+
+        return load_profile(), "shipped profile"
+    except (ImportError, OSError):
+        return synthetic_profile(seed=seed), "synthetic profile (no shipped profile found)"
 
 
 def _detected(town, ego: int, limit: int, lidar: LidarConfig):
