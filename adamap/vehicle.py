@@ -9,6 +9,7 @@ compute.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ from adamap.mapping.local_map import LocalMap
 from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
 from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
+from adamap.control.visibility import ObjectBoxes
 from adamap.schema import ObjectDescriptor, VehicleReport
 from adamap.shapes import ShapeEncoder, ShapeRequest
 from adamap.world.source import SensorFrame, background_of
@@ -56,9 +58,14 @@ class VehicleRuntime:
         self.config = config
         self.representation = representation
         self.background = background_of(source)
-        self.localizer = HybridLocalizer(config.perception, rate_hz=source.rate_hz)
-        self.rates = RatePredictor(config.control)
         self.policy = make_policy(config.fleet.policy, config=config)
+        perception = config.perception
+        if self.policy.localization == "detector":
+            perception = dataclasses.replace(perception, mode="detection")
+        self.localizer = HybridLocalizer(perception, rate_hz=source.rate_hz)
+        self.rates = RatePredictor(config.control)
+        self._previous: dict[int, float] = {}
+        self._previous_lambda = 0.0
         self.encoder = ShapeEncoder(representation, seed=vehicle_id)
         self.score = score
         self._rng = np.random.default_rng(config.control.seed * 100_003 + vehicle_id)
@@ -113,21 +120,26 @@ class VehicleRuntime:
 
     def _decide(self, localized: LocalizationResult, frame: SensorFrame, local_map: LocalMap, stamp_ns: int) -> Decision:
         objects = localized.objects
-        centers = np.array([o.center_m for o in objects]).reshape(-1, 3)
+        boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
+        track_ids = [o.track_id for o in objects]
         context = DecisionContext(
             vehicle_id=self.vehicle_id,
             lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
-            centers_m=centers,
-            sizes_m=np.array([o.size_m for o in objects]).reshape(-1, 3),
-            yaws_rad=np.array([o.yaw_rad for o in objects]),
+            objects=boxes,
+            occluders=occluders,
             num_points=np.array([len(o.point_indices) for o in objects], dtype=np.int64),
             viewers=_viewers(local_map, exclude=self.vehicle_id),
-            has_good_shape=_good_shapes(local_map, centers, stamp_ns, self.config),
+            has_good_shape=_good_shapes(local_map, map_ids, stamp_ns, self.config),
             rates=self.rates,
             localize_ms=localized.latency_ms,
+            previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
+            previous_lambda=self._previous_lambda,
             rng=self._rng,
         )
-        return self.policy.decide(context)
+        decision = self.policy.decide(context)
+        self._previous = {t: float(x) for t, x in zip(track_ids, decision.log2_rf) if np.isfinite(x)}
+        self._previous_lambda = float(decision.final_lambda) if np.isfinite(decision.final_lambda) else 0.0
+        return decision
 
     def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision, stamp_ns: int) -> list[ObjectDescriptor]:
         chosen = [i for i, send in enumerate(decision.send) if send]
@@ -178,11 +190,40 @@ def _viewers(local_map: LocalMap, *, exclude: int) -> dict[int, np.ndarray]:
     return {v.vehicle_id: np.asarray(v.pose[:3]) for v in local_map.vehicles() if v.vehicle_id != exclude}
 
 
-def _good_shapes(local_map: LocalMap, centers: np.ndarray, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
+def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
+    """The boxes the control plane decides on, and the occluders, as every CAV sees them.
+
+    A detected object that matches a map object takes the map's box (predicted to this frame),
+    so that every CAV viewing it runs the selection on the same box; the occluders are every
+    map object plus the unmatched detections. Returns (boxes, occluders, map ids (K,), -1 where
+    unmatched).
+    """
+    centers = np.array([o.center_m for o in objects], dtype=np.float64).reshape(-1, 3)
+    sizes = np.array([o.size_m for o in objects], dtype=np.float64).reshape(-1, 3)
+    yaws = np.array([o.yaw_rad for o in objects], dtype=np.float64)
+    ids = local_map.match(centers, gate_m=gate_m, now_ns=stamp_ns) if len(centers) else np.zeros(0, np.int64)
+    map_ids, map_centers = local_map.predicted_centers(now_ns=stamp_ns)
+    index = {int(object_id): row for row, object_id in enumerate(map_ids)}
+    map_objects = {int(object_id): local_map.object(int(object_id)) for object_id in map_ids}
+    for k, object_id in enumerate(ids):
+        mapped = map_objects.get(int(object_id))
+        if object_id >= 0 and mapped is not None and mapped.size_m is not None and mapped.yaw_rad is not None:
+            centers[k], sizes[k], yaws[k] = map_centers[index[int(object_id)]], mapped.size_m, mapped.yaw_rad
+    usable = [i for i, object_id in enumerate(map_ids)
+              if map_objects[int(object_id)].size_m is not None and map_objects[int(object_id)].yaw_rad is not None]
+    unmatched = ids < 0
+    occluders = ObjectBoxes(
+        np.vstack([map_centers[usable].reshape(-1, 3), centers[unmatched]]),
+        np.vstack([np.array([map_objects[int(map_ids[i])].size_m for i in usable]).reshape(-1, 3), sizes[unmatched]]),
+        np.concatenate([np.array([map_objects[int(map_ids[i])].yaw_rad for i in usable]), yaws[unmatched]]),
+    )
+    return ObjectBoxes(centers, sizes, yaws), occluders, ids
+
+
+def _good_shapes(local_map: LocalMap, ids: np.ndarray, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
     """(K,) whether the map already holds a fresh, good shape of each detected object."""
-    if len(centers) == 0:
+    if len(ids) == 0:
         return np.zeros(0, bool)
-    ids = local_map.match(centers, gate_m=config.mapping.match_gate_m, now_ns=stamp_ns)
     return np.array([
         object_id >= 0 and local_map.has_good_shape(int(object_id), now_ns=stamp_ns, max_age_s=config.mapping.reuse_max_age_s,
                                                     min_points=config.mapping.reuse_min_points)

@@ -57,13 +57,13 @@ def test_the_family_differs_as_named():
     assert not adamap.send[0] and adamap.send[1]  # redundant views of object 0 are left to others
     lite = make_policy("adamap-lite").decide(context)
     assert lite.send.all() and (lite.rfs == 64).all()
-    assert make_policy("no_select").decide(context).send.all()
-    no_adapt = make_policy("no_adapt").decide(context)
+    assert make_policy("no-select").decide(context).send.all()
+    no_adapt = make_policy("no-adapt").decide(context)
     assert (no_adapt.send == adamap.send).all() and (no_adapt.rfs[no_adapt.send] == 4).all()
-    raw = make_policy("no_represent").decide(context)
+    raw = make_policy("no-represent").decide(context)
     assert [c for c, s in zip(raw.codecs, raw.send) if s] == ["zstd-float32"] * int(raw.send.sum())
     assert make_policy("vips").decide(context).codecs == ["zstd-float32"] * 3
-    assert make_policy("no_track").localization == "detector" and make_policy("adamap").localization == "hybrid"
+    assert make_policy("no-track").localization == "detector" and make_policy("adamap").localization == "hybrid"
 
 
 def test_reuse_sends_box_only_for_good_shapes():

@@ -7,10 +7,10 @@
 | adamap-reuse | selection | as adamap; box only where the map has a good shape |
 | vips | all | raw points, zstd |
 | where2comm | neighbours' blind spots | raw points, zstd |
-| no_select | all | as adamap |
-| no_adapt | selection | VAE latents at RF 4 |
-| no_represent | selection | raw points, zstd |
-| no_track | as adamap | as adamap; the vehicle localizes with the detector alone |
+| no-select | all | as adamap |
+| no-adapt | selection | VAE latents at RF 4 |
+| no-represent | selection | raw points, zstd |
+| no-track | as adamap | as adamap; the vehicle localizes with the detector alone |
 """
 
 from __future__ import annotations

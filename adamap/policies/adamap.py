@@ -110,22 +110,22 @@ class AdaMapReuse(AdaMapFamily):
 class NoSelect(AdaMapFamily):
     """Ablation: the RF optimiser on every detected object, no selection."""
 
-    name, selection = "no_select", "all"
+    name, selection = "no-select", "all"
 
 
 class NoAdapt(AdaMapFamily):
     """Ablation: selection, then always RF 4 (the largest latents)."""
 
-    name, rf = "no_adapt", 4
+    name, rf = "no-adapt", 4
 
 
 class NoRepresent(AdaMapFamily):
     """Ablation: selection, then raw points compressed with zstd instead of VAE latents."""
 
-    name, codec = "no_represent", "zstd"
+    name, codec = "no-represent", "zstd"
 
 
 class NoTrack(AdaMapFamily):
     """Ablation: AdaMap's decisions; the vehicle localizes with the detector alone."""
 
-    name, localization = "no_track", "detector"
+    name, localization = "no-track", "detector"
