@@ -205,6 +205,42 @@ class MappingConfig:
     """A shape younger than this may be reused (AdaMap-Reuse)."""
     reuse_min_points: int = 1024
     """Fused points an object needs before its shape counts as good."""
+    process_noise_mps2: float = 2.0
+    """Standard deviation of the white-noise acceleration of the constant-velocity model, m/s^2."""
+    min_position_std_m: float = 0.1
+    """Floor on a descriptor's position standard deviation (added to its covariance), metres."""
+    min_velocity_std_mps: float = 0.3
+    """Floor on a descriptor's velocity standard deviation (added to its covariance), m/s."""
+    merge_distance_m: float = 1.0
+    """Two objects whose updated centres come closer than this are merged (the younger goes)..."""
+    merge_velocity_mps: float = 1.0
+    """...when their velocities also differ by less than this and no CAV saw both this frame."""
+    attribute_smoothing: float = 0.3
+    """Weight of a frame's observations in the running size, yaw, height and existence."""
+    fuse_grid: int = 20
+    """Voxels per axis of the box-frame grid an object's clouds are fused into."""
+    fuse_points_per_view: int = 64
+    """Points of each received cloud that are fused (evenly strided); bounds the fusion cost."""
+    shape_downlink_points: int = 256
+    """Points of the fused cloud sent on the downlink (float16, box frame)."""
+    shape_resend_growth: float = 0.15
+    """Relative growth of an object's fused point count after which its shape is sent again."""
+    delta_position_m: float = 0.02
+    """A centre or Kalman position that moved less than this is not sent in a delta, metres."""
+    delta_velocity_mps: float = 0.05
+    """A velocity that changed less than this is not sent in a delta, m/s."""
+    delta_yaw_rad: float = 0.01
+    """A heading that changed less than this is not sent in a delta, radians."""
+    delta_size_m: float = 0.02
+    """A box size that changed less than this is not sent in a delta, metres."""
+    delta_probability: float = 0.02
+    """An existence probability that changed less than this is not sent in a delta."""
+    delta_covariance_rel: float = 0.1
+    """A covariance whose relative (Frobenius) change is below this is not sent in a delta."""
+    quality_range_m: float = 50.0
+    """Map quality counts the vehicles within this distance of any CAV, metres."""
+    quality_match_m: float = 1.0
+    """A vehicle counts as in the map when an object lies within this distance, metres."""
 
 
 @dataclass

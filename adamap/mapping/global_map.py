@@ -1,0 +1,360 @@
+"""The edge's global map (paper Sec. 3.6): predictive matching, trajectory update, multi-view fusion.
+
+Each frame, `GlobalMap.ingest` predicts every object's constant-velocity Kalman trajectory to the
+frame's stamp, matches every received descriptor to the object whose *predicted* centre is
+nearest within `match_gate_m` (several CAVs' descriptors merge into one object; unmatched ones
+start new objects), updates the matched trajectories with all their descriptors at once, fuses
+the reconstructed box-frame clouds into each object's shape, and runs the lifecycle
+tentative -> confirmed (`confirm_hits` frames seen) -> lost (unseen `lost_after_s`) -> removed
+(unseen `remove_after_s`; a tentative object unseen `lost_after_s` is removed at once).
+
+`delta` and `snapshot` turn the map into `MapUpdate`s; the map keeps a mirror `LocalMap` of all
+it published, against which deltas are computed and which equals any subscriber's local map.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from adamap.config import MappingConfig
+from adamap.mapping import kalman
+from adamap.mapping.fusion import ShapeGrids, downsample
+from adamap.mapping.local_map import LocalMap
+from adamap.mapping.matching import cluster_unmatched, match_to_objects
+from adamap.mapping.table import CONFIRMED, LOST, STATE_NAMES, TENTATIVE, ObjectTable
+from adamap.mapping.updates import object_delta, vehicle_changed
+from adamap.schema import LABELS, MapObject, MapUpdate, ObjectDescriptor, VehicleState
+
+
+@dataclass
+class Observation:
+    """One received descriptor with its decoded cloud.
+
+    `cloud_box` (N, 3): the reconstruction in the object's box frame (centred, yaw-aligned,
+    divided by the half-sizes), None for a box-only descriptor (codec "none").
+    `vehicle_position_m` (3,) or (2,): where the reporting CAV was.
+    """
+
+    vehicle_id: int
+    descriptor: ObjectDescriptor
+    cloud_box: np.ndarray | None
+    vehicle_position_m: np.ndarray
+
+
+@dataclass
+class IngestStats:
+    """What one `ingest` did and how long it took (thread CPU time of the calling thread, ms)."""
+
+    frame: int
+    descriptors: int
+    matched: int
+    new_objects: int
+    merged: int
+    removed: int
+    objects: int
+    clouds_fused: int
+    match_ms: float
+    fuse_ms: float
+
+
+@dataclass
+class _Batch:
+    """A frame's descriptors as arrays: vehicle ids (K,), measurements z (K, 4) and R (K, 4, 4)
+    at the frame stamp, heights, yaws, sizes (K, 3), existence, label index and probability."""
+
+    vehicle_ids: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+    height_m: np.ndarray
+    yaw_rad: np.ndarray
+    size_m: np.ndarray
+    existence: np.ndarray
+    label: np.ndarray
+    label_probability: np.ndarray
+
+
+class GlobalMap:
+    """The edge's map of every object the CAVs report."""
+
+    def __init__(self, config: MappingConfig):
+        self.config = config
+        self.table = ObjectTable()
+        self.grids = ShapeGrids(grid=config.fuse_grid, budget_points=config.fused_points)
+        self.published = LocalMap()
+        self._next_object_id = 0
+        self._removed: list[int] = []
+        self._vehicles: dict[int, VehicleState] = {}
+        self._downlink: dict[int, tuple[int, np.ndarray]] = {}
+        self._fusions = 0
+
+    # -- ingest ---------------------------------------------------------------------------------
+
+    def ingest(self, *, frame: int, stamp_ns: int, observations: list[Observation]) -> IngestStats:
+        """Match, update, fuse and age the map with one frame's observations."""
+        start = time.thread_time()
+        batch = _batch(observations, stamp_ns=stamp_ns, config=self.config)
+        rows, matched, new_objects = self._associate(batch, stamp_ns=stamp_ns)
+        touched = self._update(rows, batch, stamp_ns=stamp_ns)
+        fuse_start = time.thread_time()
+        clouds_fused = self._fuse(rows, observations, stamp_ns=stamp_ns)
+        fuse_ms = (time.thread_time() - fuse_start) * 1e3
+        merged = self._merge_duplicates(touched)
+        removed = self._age(stamp_ns=stamp_ns)
+        match_ms = (time.thread_time() - start) * 1e3 - fuse_ms
+        return IngestStats(frame, len(observations), matched, new_objects, merged, removed, len(self.table),
+                           clouds_fused, match_ms, fuse_ms)
+
+    def _associate(self, batch: _Batch, *, stamp_ns: int) -> tuple[np.ndarray, int, int]:
+        """(K,) map row of each descriptor (new rows appended), matched count, new objects."""
+        table = self.table
+        x_pred, _ = kalman.predict(table.x, table.P, (stamp_ns - table.updated_ns) / 1e9,
+                                   accel_std_mps2=self.config.process_noise_mps2)
+        rows = match_to_objects(x_pred[:, :2], batch.z[:, :2], batch.vehicle_ids, gate_m=self.config.match_gate_m)
+        matched = int(np.count_nonzero(rows >= 0))
+        unmatched = np.flatnonzero(rows < 0)
+        labels = cluster_unmatched(batch.z[unmatched, :2], batch.vehicle_ids[unmatched], gate_m=self.config.match_gate_m)
+        new_count = int(labels.max(initial=-1)) + 1
+        if new_count:
+            new_rows = self._create(new_count, stamp_ns=stamp_ns)
+            rows[unmatched] = new_rows[labels]
+        return rows, matched, new_count
+
+    def _create(self, count: int, *, stamp_ns: int) -> np.ndarray:
+        table = self.table
+        new_rows = table.append(count)
+        table.object_id[new_rows] = np.arange(self._next_object_id, self._next_object_id + count)
+        self._next_object_id += count
+        table.first_seen_ns[new_rows] = stamp_ns
+        table.updated_ns[new_rows] = stamp_ns
+        table.P[new_rows] = np.eye(4) * 1e6
+        table.slot[new_rows] = [self.grids.allocate() for _ in range(count)]
+        return new_rows
+
+    def _update(self, rows: np.ndarray, batch: _Batch, *, stamp_ns: int) -> np.ndarray:
+        """Kalman update and attributes of every object seen this frame; returns their rows."""
+        table, config = self.table, self.config
+        touched, group = np.unique(rows, return_inverse=True)
+        if len(touched) == 0:
+            return touched
+        z, R = kalman.fuse_measurements(batch.z, batch.R, group, num_groups=len(touched))
+        fresh = table.hits[touched] == 0
+        x_pred, P_pred = kalman.predict(table.x[touched], table.P[touched], (stamp_ns - table.updated_ns[touched]) / 1e9,
+                                        accel_std_mps2=config.process_noise_mps2)
+        x_post, P_post = kalman.update(x_pred, P_pred, z, R)
+        x_post[fresh], P_post[fresh] = z[fresh], R[fresh]
+        table.x[touched], table.P[touched], table.updated_ns[touched] = x_post, P_post, stamp_ns
+        self._update_attributes(touched, group, fresh, batch)
+        table.hits[touched] += 1
+        table.last_seen_ns[touched] = stamp_ns
+        order = np.lexsort((batch.vehicle_ids, group))
+        splits = np.split(batch.vehicle_ids[order], np.cumsum(np.bincount(group, minlength=len(touched)))[:-1])
+        for row, viewers in zip(touched.tolist(), splits):
+            table.viewers[row] = viewers.tolist()
+        return touched
+
+    def _update_attributes(self, touched: np.ndarray, group: np.ndarray, fresh: np.ndarray, batch: _Batch) -> None:
+        table, n = self.table, len(touched)
+        views = np.bincount(group, minlength=n).astype(np.float64)
+
+        def mean(values):
+            return np.bincount(group, weights=values, minlength=n) / views
+
+        alpha = np.where(fresh, 1.0, self.config.attribute_smoothing)
+        table.z_m[touched] += alpha * (mean(batch.height_m) - table.z_m[touched])
+        for axis in range(3):
+            table.size_m[touched, axis] += alpha * (mean(batch.size_m[:, axis]) - table.size_m[touched, axis])
+        heading = np.stack([mean(np.cos(batch.yaw_rad)), mean(np.sin(batch.yaw_rad))], axis=1)
+        old = np.stack([np.cos(table.yaw_rad[touched]), np.sin(table.yaw_rad[touched])], axis=1)
+        blended = old + alpha[:, None] * (heading - old)
+        table.yaw_rad[touched] = np.arctan2(blended[:, 1], blended[:, 0])
+        missed = np.exp(np.bincount(group, weights=np.log1p(-np.minimum(batch.existence, 0.999)), minlength=n))
+        table.existence[touched] += alpha * ((1.0 - missed) - table.existence[touched])
+        votes = np.zeros((n, len(LABELS)))
+        np.add.at(votes, (group, batch.label), batch.label_probability)
+        table.label_votes[touched] += votes
+
+    def _fuse(self, rows: np.ndarray, observations: list[Observation], *, stamp_ns: int) -> int:
+        with_cloud = [i for i, obs in enumerate(observations) if obs.cloud_box is not None and len(obs.cloud_box)]
+        if not with_cloud:
+            return 0
+        cloud_rows = rows[with_cloud]
+        self.grids.add(self.table.slot[cloud_rows], [observations[i].cloud_box for i in with_cloud],
+                       points_per_view=self.config.fuse_points_per_view, offset=self._fusions)
+        self._fusions += 1
+        self.table.shape_stamp_ns[np.unique(cloud_rows)] = stamp_ns
+        return len(with_cloud)
+
+    def _merge_duplicates(self, touched: np.ndarray) -> int:
+        """Merge objects seen this frame whose centres came within `merge_distance_m`; the older stays."""
+        if len(touched) < 2:
+            return 0
+        table = self.table
+        pairs = cKDTree(table.x[touched, :2]).query_pairs(self.config.merge_distance_m, output_type="ndarray")
+        if len(pairs) == 0:
+            return 0
+        gone = set()
+        for a, b in touched[pairs]:
+            older, younger = (a, b) if table.object_id[a] < table.object_id[b] else (b, a)
+            if older in gone or younger in gone or not self._same_object(older, younger):
+                continue
+            self.grids.merge(int(table.slot[older]), int(table.slot[younger]))
+            table.viewers[older] = sorted(set(table.viewers[older]) | set(table.viewers[younger]))
+            table.shape_stamp_ns[older] = max(table.shape_stamp_ns[older], table.shape_stamp_ns[younger])
+            gone.add(younger)
+        self._drop(np.isin(np.arange(len(table)), list(gone)))
+        return len(gone)
+
+    def _same_object(self, a: int, b: int) -> bool:
+        """Close objects are one when they move alike and no CAV reported both."""
+        table = self.table
+        speed_gap = np.linalg.norm(table.x[a, 2:] - table.x[b, 2:])
+        return speed_gap <= self.config.merge_velocity_mps and not set(table.viewers[a]) & set(table.viewers[b])
+
+    def _age(self, *, stamp_ns: int) -> int:
+        table, config = self.table, self.config
+        unseen_s = (stamp_ns - table.last_seen_ns) / 1e9
+        seen = unseen_s <= 0
+        table.state[seen & (table.hits >= config.confirm_hits)] = CONFIRMED
+        table.state[(table.state == CONFIRMED) & (unseen_s > config.lost_after_s)] = LOST
+        drop = ((table.state == TENTATIVE) & (unseen_s > config.lost_after_s)) | (
+            (table.state == LOST) & (unseen_s > config.remove_after_s)
+        )
+        return self._drop(drop)
+
+    def _drop(self, mask: np.ndarray) -> int:
+        table = self.table
+        for row in np.flatnonzero(mask):
+            self.grids.release(int(table.slot[row]))
+            object_id = int(table.object_id[row])
+            self._downlink.pop(object_id, None)
+            self._removed.append(object_id)
+        table.keep(~mask)
+        return int(np.count_nonzero(mask))
+
+    # -- reading the map ------------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    def object_ids(self) -> np.ndarray:
+        return self.table.object_id.copy()
+
+    def fused_cloud(self, object_id: int) -> np.ndarray:
+        """(N, 3) float32 fused box-frame cloud of an object (N = its shape quality)."""
+        return self.grids.cloud(int(self.table.slot[self.table.row_of(object_id)]))
+
+    def map_objects(self, *, full_shapes: bool = False) -> list[MapObject]:
+        """Every object with every attribute; `shape_points` is the downlink cloud, or the whole
+        fused cloud (float32) with `full_shapes`."""
+        return [self._map_object(row, full_shape=full_shapes) for row in range(len(self.table))]
+
+    def _map_object(self, row: int, *, full_shape: bool = False) -> MapObject:
+        table = self.table
+        x = table.x[row]
+        object_id = int(table.object_id[row])
+        quality = self.grids.quality(int(table.slot[row]))
+        if full_shape:
+            shape = self.fused_cloud(object_id) if quality else None
+        else:
+            shape = self._downlink_shape(row, quality)
+        return MapObject(
+            object_id=object_id,
+            center_m=np.array([x[0], x[1], table.z_m[row]]),
+            yaw_rad=float(table.yaw_rad[row]),
+            size_m=table.size_m[row].copy(),
+            label=LABELS[int(np.argmax(table.label_votes[row]))],
+            existence_probability=float(np.clip(table.existence[row], 0.0, 1.0)),
+            velocity_mps=np.array([x[2], x[3], 0.0]),
+            kalman_state=x.copy(),
+            kalman_covariance=table.P[row].copy(),
+            state=STATE_NAMES[int(table.state[row])],
+            last_seen_ns=int(table.last_seen_ns[row]),
+            viewers=list(table.viewers[row]),
+            shape_points=shape,
+            shape_quality=quality if quality else None,
+            shape_stamp_ns=int(table.shape_stamp_ns[row]) if quality else None,
+        )
+
+    def _downlink_shape(self, row: int, quality: int) -> np.ndarray | None:
+        """The float16 downlink cloud, re-made only when the fused cloud grew notably."""
+        object_id = int(self.table.object_id[row])
+        sent = self._downlink.get(object_id)
+        if quality and (sent is None or quality >= sent[0] * (1.0 + self.config.shape_resend_growth)):
+            cloud = self.grids.cloud(int(self.table.slot[row]))
+            points = downsample(cloud, points=self.config.shape_downlink_points, seed=object_id)
+            sent = (quality, points.astype(np.float16))
+            self._downlink[object_id] = sent
+        return None if sent is None else sent[1]
+
+    # -- vehicles and updates -------------------------------------------------------------------
+
+    def set_vehicles(self, states: list[VehicleState]) -> None:
+        """Record the CAVs' feedback (pose, delays, bytes, rate) for the next update."""
+        for state in states:
+            self._vehicles[state.vehicle_id] = state
+
+    def delta(self, frame: int, stamp_ns: int, *, edge_ms: float = 0.0, cell_id: int = 0) -> MapUpdate:
+        """Only the changed attributes of changed objects, the removed ids and changed CAV states."""
+        objects = []
+        for row in range(len(self.table)):
+            current = self._map_object(row)
+            change = object_delta(current, self.published.object(current.object_id), now_ns=stamp_ns, config=self.config)
+            if change is not None:
+                objects.append(change)
+        vehicles = [s for vid, s in sorted(self._vehicles.items()) if vehicle_changed(s, self.published.vehicle(vid))]
+        removed = sorted(set(self._removed))
+        update = MapUpdate(frame=frame, stamp_ns=stamp_ns, kind="delta", cell_id=cell_id, objects=objects,
+                           removed=removed, vehicles=vehicles, edge_ms=float(edge_ms))
+        return self._published(update)
+
+    def snapshot(self, frame: int, stamp_ns: int, *, edge_ms: float = 0.0, cell_id: int = 0) -> MapUpdate:
+        """The full state: every object with every attribute, and every CAV."""
+        update = MapUpdate(frame=frame, stamp_ns=stamp_ns, kind="snapshot", cell_id=cell_id,
+                           objects=self.map_objects(), removed=[],
+                           vehicles=[s for _, s in sorted(self._vehicles.items())], edge_ms=float(edge_ms))
+        return self._published(update)
+
+    def _published(self, update: MapUpdate) -> MapUpdate:
+        self.published.apply(update)
+        self._removed.clear()
+        return update
+
+
+def _batch(observations: list[Observation], *, stamp_ns: int, config: MappingConfig) -> _Batch:
+    """The descriptors as arrays, their measurements propagated to the frame stamp."""
+    count = len(observations)
+    descriptors = [obs.descriptor for obs in observations]
+    centers = _rows([d.center_m for d in descriptors], count, (3,))
+    velocities = _rows([d.velocity_mps for d in descriptors], count, (3,))
+    covariance = _rows([d.kalman_covariance for d in descriptors], count, (4, 4))
+    floor = np.diag([config.min_position_std_m**2] * 2 + [config.min_velocity_std_mps**2] * 2)
+    covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2)) + floor
+    z = np.concatenate([centers[:, :2], velocities[:, :2]], axis=1)
+    age_s = np.fromiter((stamp_ns - d.stamp_ns for d in descriptors), np.float64, count) / 1e9
+    if np.any(age_s != 0):
+        z, covariance = kalman.predict(z, covariance, age_s, accel_std_mps2=config.process_noise_mps2)
+    return _Batch(
+        vehicle_ids=np.fromiter((obs.vehicle_id for obs in observations), np.int64, count),
+        z=z,
+        R=covariance,
+        height_m=centers[:, 2],
+        yaw_rad=np.fromiter((d.yaw_rad for d in descriptors), np.float64, count),
+        size_m=_rows([d.size_m for d in descriptors], count, (3,)),
+        existence=np.fromiter((d.existence_probability for d in descriptors), np.float64, count),
+        label=np.fromiter((_LABEL_INDEX[d.label] for d in descriptors), np.int64, count),
+        label_probability=np.fromiter((d.label_probability for d in descriptors), np.float64, count),
+    )
+
+
+_LABEL_INDEX = {label: i for i, label in enumerate(LABELS)}
+
+
+def _rows(arrays: list, count: int, shape: tuple[int, ...]) -> np.ndarray:
+    """(count, *shape) float64 from `count` arrays of `shape` (np.concatenate is fast for many small arrays)."""
+    if count == 0:
+        return np.zeros((0, *shape))
+    return np.concatenate([np.asarray(a, np.float64).reshape(-1) for a in arrays]).reshape(count, *shape)

@@ -1,0 +1,57 @@
+"""The global map's objects as one table of numpy columns (a row per object)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adamap.schema import LABELS
+
+TENTATIVE, CONFIRMED, LOST = 0, 1, 2
+STATE_NAMES = ("tentative", "confirmed", "lost")
+
+
+class ObjectTable:
+    """Rows of map objects. Kinematics at `updated_ns`: `x` (M, 4) [X, Y, dX, dY], `P` (M, 4, 4).
+
+    Attributes: `z_m` (M,) centre height, `yaw_rad` (M,), `size_m` (M, 3), `existence` (M,),
+    `label_votes` (M, len(LABELS)), `hits` (M,) frames seen, `state` (M,) TENTATIVE/CONFIRMED/LOST,
+    `first_seen_ns`, `last_seen_ns`, `shape_stamp_ns` (M,) (0 = no shape yet), `slot` (M,) the
+    object's grid in `ShapeGrids`, `object_id` (M,); `viewers` a list of vehicle-id lists.
+    """
+
+    COLUMNS = {
+        "object_id": ((), np.int64), "x": ((4,), np.float64), "P": ((4, 4), np.float64),
+        "updated_ns": ((), np.int64), "z_m": ((), np.float64), "yaw_rad": ((), np.float64),
+        "size_m": ((3,), np.float64), "existence": ((), np.float64),
+        "label_votes": ((len(LABELS),), np.float64), "hits": ((), np.int64), "state": ((), np.int8),
+        "first_seen_ns": ((), np.int64), "last_seen_ns": ((), np.int64),
+        "shape_stamp_ns": ((), np.int64), "slot": ((), np.int64),
+    }
+
+    def __init__(self):
+        for name, (shape, dtype) in self.COLUMNS.items():
+            setattr(self, name, np.zeros((0, *shape), dtype))
+        self.viewers: list[list[int]] = []
+
+    def __len__(self) -> int:
+        return len(self.object_id)
+
+    def append(self, count: int) -> np.ndarray:
+        """Add `count` zeroed rows; returns their row indices."""
+        start = len(self)
+        for name, (shape, dtype) in self.COLUMNS.items():
+            setattr(self, name, np.concatenate([getattr(self, name), np.zeros((count, *shape), dtype)]))
+        self.viewers.extend([] for _ in range(count))
+        return np.arange(start, start + count)
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the rows where `mask` (M,) is True."""
+        for name in self.COLUMNS:
+            setattr(self, name, getattr(self, name)[mask])
+        self.viewers = [viewers for viewers, kept in zip(self.viewers, mask) if kept]
+
+    def row_of(self, object_id: int) -> int:
+        rows = np.flatnonzero(self.object_id == object_id)
+        if len(rows) == 0:
+            raise KeyError(f"object {object_id} is not in the map")
+        return int(rows[0])
