@@ -225,9 +225,9 @@ class MappingConfig:
     """Points of the fused cloud sent on the downlink (float16, box frame)."""
     shape_resend_growth: float = 0.15
     """Relative growth of an object's fused point count after which its shape is sent again."""
-    delta_position_m: float = 0.02
+    delta_position_m: float = 0.05
     """A centre or Kalman position that moved less than this is not sent in a delta, metres."""
-    delta_velocity_mps: float = 0.05
+    delta_velocity_mps: float = 0.1
     """A velocity that changed less than this is not sent in a delta, m/s."""
     delta_yaw_rad: float = 0.01
     """A heading that changed less than this is not sent in a delta, radians."""
@@ -235,7 +235,7 @@ class MappingConfig:
     """A box size that changed less than this is not sent in a delta, metres."""
     delta_probability: float = 0.02
     """An existence probability that changed less than this is not sent in a delta."""
-    delta_covariance_rel: float = 0.1
+    delta_covariance_rel: float = 0.25
     """A covariance whose relative (Frobenius) change is below this is not sent in a delta."""
     quality_range_m: float = 50.0
     """Map quality counts the vehicles within this distance of any CAV, metres."""

@@ -248,8 +248,8 @@ class GlobalMap:
         return self.grids.cloud(int(self.table.slot[self.table.row_of(object_id)]))
 
     def map_objects(self, *, full_shapes: bool = False) -> list[MapObject]:
-        """Every object with every attribute; `shape_points` is the downlink cloud, or the whole
-        fused cloud (float32) with `full_shapes`."""
+        """Every object with every attribute as published (float32 kinematics, float16 shape);
+        `shape_points` is the downlink cloud, or the whole fused cloud (float32) with `full_shapes`."""
         return [self._map_object(row, full_shape=full_shapes) for row in range(len(self.table))]
 
     def _map_object(self, row: int, *, full_shape: bool = False) -> MapObject:
@@ -263,14 +263,14 @@ class GlobalMap:
             shape = self._downlink_shape(row, quality)
         return MapObject(
             object_id=object_id,
-            center_m=np.array([x[0], x[1], table.z_m[row]]),
+            center_m=np.array([x[0], x[1], table.z_m[row]], np.float32),
             yaw_rad=float(table.yaw_rad[row]),
-            size_m=table.size_m[row].copy(),
+            size_m=table.size_m[row].astype(np.float32),
             label=LABELS[int(np.argmax(table.label_votes[row]))],
             existence_probability=float(np.clip(table.existence[row], 0.0, 1.0)),
-            velocity_mps=np.array([x[2], x[3], 0.0]),
-            kalman_state=x.copy(),
-            kalman_covariance=table.P[row].copy(),
+            velocity_mps=np.array([x[2], x[3], 0.0], np.float32),
+            kalman_state=x.astype(np.float32),
+            kalman_covariance=table.P[row].astype(np.float32),
             state=STATE_NAMES[int(table.state[row])],
             last_seen_ns=int(table.last_seen_ns[row]),
             viewers=list(table.viewers[row]),
