@@ -100,8 +100,10 @@ class EdgeRuntime:
             i = j
         records.extend(self._record(a, queue_ms=0.0, edge_ms=0.0) for a in arrivals if a.report is None)
         start = time.thread_time()
-        self.map.advance(stamp_ns=stamp_ns)
-        updates = self._updates(frame=frame, stamp_ns=stamp_ns)
+        if batches == 0:
+            self.map.ingest(frame=frame, stamp_ns=stamp_ns, observations=[])  # age the map all the same
+        self.map.set_vehicles(list(self.vehicles.values()))
+        updates = self._updates(frame=frame, stamp_ns=stamp_ns, edge_ms=decode_total + match_total)
         publish_ms = (time.thread_time() - start) * 1e3
         self.frames_done += 1
         return EdgeFrame(updates, records, decode_total + match_total + publish_ms, decode_total, match_total, batches,
@@ -153,15 +155,13 @@ class EdgeRuntime:
         state = self.vehicles.get(vehicle_id)
         return state.pose if state is not None else np.zeros(6)
 
-    def _updates(self, *, frame: int, stamp_ns: int) -> list[MapUpdate]:
-        vehicles = sorted(self.vehicles.values(), key=lambda v: v.vehicle_id)
+    def _updates(self, *, frame: int, stamp_ns: int, edge_ms: float) -> list[MapUpdate]:
         every = self.config.mapping.snapshot_every_frames
-        delta = self.map.delta(frame=frame, stamp_ns=stamp_ns, cell_id=self.cell_id, vehicles=vehicles)
+        delta = self.map.delta(frame, stamp_ns, edge_ms=edge_ms, cell_id=self.cell_id)
         if every > 0 and frame % every == 0:
             return [delta, self.snapshot(frame=frame, stamp_ns=stamp_ns)]
         return [delta]
 
     def snapshot(self, *, frame: int, stamp_ns: int) -> MapUpdate:
         """The full state of the map, for late joiners."""
-        vehicles = sorted(self.vehicles.values(), key=lambda v: v.vehicle_id)
-        return self.map.snapshot(frame=frame, stamp_ns=stamp_ns, cell_id=self.cell_id, vehicles=vehicles)
+        return self.map.snapshot(frame, stamp_ns, cell_id=self.cell_id)

@@ -161,7 +161,7 @@ def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality
     }
     if quality:
         completeness = [q["completeness"] for q in quality if q.get("completeness") is not None]
-        errors = [q["position_error_m_mean"] for q in quality if q.get("position_error_m_mean") is not None]
+        errors = [q["position_error_mean_m"] for q in quality if q.get("position_error_mean_m") is not None]
         summary["map_completeness"] = float(np.mean(completeness)) if completeness else None
         summary["map_position_error_m_mean"] = float(np.mean(errors)) if errors else None
     return summary

@@ -44,13 +44,14 @@ def config_show(
 
 
 def _register_parts() -> None:
-    from launch import cmd_channel, cmd_control, cmd_fleet, cmd_foundation, cmd_perception
+    from launch import cmd_channel, cmd_control, cmd_fleet, cmd_foundation, cmd_mapping, cmd_perception
 
     cmd_foundation.register(app, bench)
     cmd_channel.register(app, bench, channel)
     cmd_fleet.register(app, fleet)
     cmd_perception.register(app, bench)
     cmd_control.register(app, bench)
+    cmd_mapping.register(app, bench)
 
 
 _register_parts()
