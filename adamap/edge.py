@@ -31,6 +31,7 @@ class Arrival:
     delivered: DeliveredReport
     report: VehicleReport | None
     arrival_ms: float
+    decode_ms: float = 0.0
 
 
 @dataclass
@@ -64,6 +65,7 @@ class EdgeRuntime:
         out = []
         for message in delivered:
             report = None
+            start = time.thread_time()
             if not message.lost:
                 report = self.refusals.decode(VehicleReport, f"cell/{self.cell_id}/uplink/{message.vehicle_id}", message.report)
                 if report is None:
@@ -73,7 +75,7 @@ class EdgeRuntime:
                                          "delivered envelope and inner report disagree on vehicle or frame")
                     continue
             compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
-            out.append(Arrival(message, report, compute_ms + message.delay_ms))
+            out.append(Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3))
         return sorted(out, key=lambda a: (a.arrival_ms, a.delivered.vehicle_id))
 
     def process_frame(self, *, frame: int, stamp_ns: int, delivered: list[DeliveredReport]) -> EdgeFrame:
@@ -90,6 +92,7 @@ class EdgeRuntime:
                 j += 1
             batch = received[i:j]
             decode_ms, match_ms = self._ingest(batch, stamp_ns=stamp_ns)
+            decode_ms += sum(a.decode_ms for a in batch)  # the reports' own decoding is edge work too
             batch_ms = decode_ms + match_ms
             decode_total += decode_ms
             match_total += match_ms

@@ -361,61 +361,61 @@ class ObjectDescriptor(Message):
         ]
 
     @classmethod
-    def _from_wire_array(cls, data, where: str, report_stamp_ns: int):
-        if not isinstance(data, list) or len(data) != 9:
-            raise _fail(where, "expected a 9-item descriptor array")
-        track_id, center, small, label, codec, rf, shape, num_points, age_ns = data
-        track_id = _check_num(Num(0, 2**62, integer=True), track_id, f"{where}.track_id")
-        center = _fixed_block(center, "<f4", 3, f"{where}.center_m", 1e5)
-        small = _fixed_block(small, "<f2", 19, f"{where}.attributes", 65504.0)
-        label = _check_num(Num(0, len(LABELS) - 1, integer=True), label, f"{where}.label")
-        codec = _check_num(Num(0, len(SHAPE_CODECS) - 1, integer=True), codec, f"{where}.shape_codec")
-        rf = _check_num(Num(0, 1024, integer=True), rf, f"{where}.rf")
-        shape = _check_value(Blob(4 * 1024 * 1024), shape, f"{where}.shape")
-        num_points = _check_num(Num(0, 10_000_000, integer=True), num_points, f"{where}.num_points")
-        age_ns = _check_num(Num(0, report_stamp_ns, integer=True), age_ns, f"{where}.stamp_ns")
-        yaw, size, velocity = small[0], small[1:4], small[4:7]
-        probabilities, upper = small[7:9], small[9:19]
-        _check_num(Num(-10.0, 10.0), float(yaw), f"{where}.yaw_rad")
-        if size.min() < 0 or size.max() > 50:
-            raise _fail(f"{where}.size_m", "box size out of range [0, 50] m")
-        if np.abs(velocity).max() > 200:
-            raise _fail(f"{where}.velocity_mps", "speed out of range [-200, 200] m/s")
-        if probabilities.min() < 0 or probabilities.max() > 1:
-            raise _fail(f"{where}.existence_probability", "probability out of range [0, 1]")
-        covariance = np.zeros((4, 4))
-        covariance[_TRIU] = upper
-        covariance = covariance + np.triu(covariance, 1).T
-        return cls(
-            track_id=track_id,
-            center_m=center.astype(np.float64),
-            yaw_rad=float(yaw),
-            size_m=size.astype(np.float64),
-            label=LABELS[label],
-            label_probability=float(probabilities[0]),
-            existence_probability=float(probabilities[1]),
-            velocity_mps=velocity.astype(np.float64),
-            kalman_covariance=covariance,
-            shape_codec=SHAPE_CODECS[codec],
-            rf=rf,
-            shape=shape,
-            num_points=num_points,
-            stamp_ns=report_stamp_ns - age_ns,
-        )
+    def _from_wire_arrays(cls, items, where: str, report_stamp_ns: int) -> list[ObjectDescriptor]:
+        """Decode a report's descriptor arrays, validating the numeric blocks of all at once."""
+        if not isinstance(items, list) or len(items) > MAX_OBJECTS:
+            raise _fail(where, f"expected a list of at most {MAX_OBJECTS} objects")
+        integers = Num(0, 2**62, integer=True)
+        scalars, shapes = [], []
+        for i, data in enumerate(items):
+            here = f"{where}[{i}]"
+            if not isinstance(data, list) or len(data) != 9:
+                raise _fail(here, "expected a 9-item descriptor array")
+            track_id, center, small, label, codec, rf, shape, num_points, age_ns = data
+            if not isinstance(center, bytes) or len(center) != 12:
+                raise _fail(f"{here}.center_m", "expected 3 float32 values as bytes")
+            if not isinstance(small, bytes) or len(small) != 38:
+                raise _fail(f"{here}.attributes", "expected 19 float16 values as bytes")
+            scalars.append((
+                _check_num(integers, track_id, f"{here}.track_id"),
+                _check_num(Num(0, len(LABELS) - 1, integer=True), label, f"{here}.label"),
+                _check_num(Num(0, len(SHAPE_CODECS) - 1, integer=True), codec, f"{here}.shape_codec"),
+                _check_num(Num(0, 1024, integer=True), rf, f"{here}.rf"),
+                _check_num(Num(0, 10_000_000, integer=True), num_points, f"{here}.num_points"),
+                _check_num(Num(0, report_stamp_ns, integer=True), age_ns, f"{here}.stamp_ns"),
+            ))
+            shapes.append(_check_value(Blob(4 * 1024 * 1024), shape, f"{here}.shape"))
+        if not items:
+            return []
+        centers = np.frombuffer(b"".join(d[1] for d in items), "<f4").reshape(-1, 3).astype(np.float64)
+        small = np.frombuffer(b"".join(d[2] for d in items), "<f2").reshape(-1, 19).astype(np.float64)
+        _check_rows(centers, lambda rows: (np.abs(rows) <= 1e5).all(axis=1), where, "center_m", "out of range [-1e5, 1e5] m")
+        _check_rows(small, lambda rows: np.isfinite(rows).all(axis=1), where, "attributes", "holds NaN or infinity")
+        _check_rows(small[:, 0:1], lambda rows: (np.abs(rows) <= 10).all(axis=1), where, "yaw_rad", "out of range [-10, 10]")
+        _check_rows(small[:, 1:4], lambda rows: ((rows >= 0) & (rows <= 50)).all(axis=1), where, "size_m", "box size out of range [0, 50] m")
+        _check_rows(small[:, 4:7], lambda rows: (np.abs(rows) <= 200).all(axis=1), where, "velocity_mps", "speed out of range [-200, 200] m/s")
+        _check_rows(small[:, 7:9], lambda rows: ((rows >= 0) & (rows <= 1)).all(axis=1), where, "existence_probability", "probability out of range [0, 1]")
+        covariance = np.zeros((len(items), 4, 4))
+        covariance[:, _TRIU[0], _TRIU[1]] = small[:, 9:19]
+        covariance = covariance + np.triu(covariance, 1).transpose(0, 2, 1)
+        return [
+            cls(
+                track_id=track_id, center_m=centers[k], yaw_rad=float(small[k, 0]), size_m=small[k, 1:4].copy(),
+                label=LABELS[label], label_probability=float(small[k, 7]), existence_probability=float(small[k, 8]),
+                velocity_mps=small[k, 4:7].copy(), kalman_covariance=covariance[k], shape_codec=SHAPE_CODECS[codec],
+                rf=rf, shape=shapes[k], num_points=num_points, stamp_ns=report_stamp_ns - age_ns,
+            )
+            for k, (track_id, label, codec, rf, num_points, age_ns) in enumerate(scalars)
+        ]
+
+
+def _check_rows(values: np.ndarray, ok, where: str, name: str, what: str) -> None:
+    good = ok(values)
+    if not good.all():
+        raise _fail(f"{where}[{int(np.flatnonzero(~good)[0])}].{name}", what)
 
 
 _TRIU = np.triu_indices(4)
-
-
-def _fixed_block(value, dtype: str, count: int, where: str, bound: float) -> np.ndarray:
-    if not isinstance(value, bytes) or len(value) != count * np.dtype(dtype).itemsize:
-        raise _fail(where, f"expected {count} {np.dtype(dtype).name} values as bytes")
-    array = np.frombuffer(value, dtype=dtype)
-    if not np.isfinite(array).all():
-        raise _fail(where, "holds NaN or infinity")
-    if np.abs(array).max(initial=0.0) > bound:
-        raise _fail(where, f"values out of range [-{bound}, {bound}]")
-    return array
 
 
 class Descriptors:
@@ -465,12 +465,7 @@ class VehicleReport(Envelope):
         if isinstance(data, dict) and "objects" in data:
             objects = data.pop("objects")
             report = super()._from_wire({**data, "objects": []}, where)
-            if not isinstance(objects, list) or len(objects) > MAX_OBJECTS:
-                raise _fail(f"{where}.objects", f"expected a list of at most {MAX_OBJECTS} objects")
-            report.objects = [
-                ObjectDescriptor._from_wire_array(item, f"{where}.objects[{i}]", report.stamp_ns)
-                for i, item in enumerate(objects)
-            ]
+            report.objects = ObjectDescriptor._from_wire_arrays(objects, f"{where}.objects", report.stamp_ns)
             return report
         return super()._from_wire(data, where)
 

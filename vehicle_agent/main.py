@@ -80,9 +80,10 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             if tick.frame >= runtime.num_frames:
                 continue
             report, diagnostic = runtime.step(tick.frame, stamp_ns=tick.stamp_ns, local_map=local_map)
-            bus.put(keys.vehicle_descriptors(vehicle_id), report.encode())
+            payload = report.encode()
+            bus.put(keys.vehicle_descriptors(vehicle_id), payload)
             if diagnostics is not None:
-                diagnostics.write(diagnostic)
+                diagnostics.write({**diagnostic, "size_bytes": len(payload)})
         bus.put(keys.frame_done(agent), FrameDone(agent=agent, frame=tick.frame, vehicle_ids=list(runtimes)).encode())
         frames += 1
     log.info("%s stops after %d frames; %d messages refused", agent, frames, refusals.total)
