@@ -115,9 +115,11 @@ class Layout:
 
 
 def _road_offsets(rng: np.random.Generator, half_m: float) -> np.ndarray:
-    """Offsets of the parallel roads of one axis: a ring road at each edge and 2..4 inner roads."""
+    """Offsets of the parallel roads of one axis: a ring road at each edge and 2..4 inner roads
+    (fewer in a small town, so that blocks stay at least about 45 m apart)."""
     edge = half_m - 18.0
-    inner = int(rng.integers(2, 5))
+    most = int(np.clip(2 * edge / 65.0 - 1, 1, 4))
+    inner = int(rng.integers(min(2, most), most + 1))
     base = np.linspace(-edge, edge, inner + 2)
     spacing = base[1] - base[0]
     jitter = rng.uniform(-0.18, 0.18, inner) * spacing

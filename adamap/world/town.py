@@ -211,15 +211,23 @@ class TownSource:
     def vehicle_mesh_at(self, index: int):
         """All vehicles posed at frame `index` as one mesh, and the vehicle id of each triangle."""
         poses = self.poses(index)
-        vertices, triangles, reflect, owners, base = [], [], [], [], 0
-        for k, (v, t, r) in enumerate(self._templates):
-            vertices.append(v @ poses.rotations[k].T + poses.bases[k])
-            triangles.append(t + base)
-            reflect.append(r)
-            owners.append(np.full(len(t), self.specs[k].vehicle_id, np.int64))
-            base += len(v)
-        mesh = (np.concatenate(vertices), np.concatenate(triangles), np.concatenate(reflect))
-        return mesh, np.concatenate(owners)
+        vertices, triangles, reflect, vertex_owner, triangle_owner = self._stacked_templates()
+        posed = np.einsum("vij,vj->vi", poses.rotations[vertex_owner], vertices) + poses.bases[vertex_owner]
+        return (posed, triangles, reflect), triangle_owner
+
+    def _stacked_templates(self):
+        """Every vehicle's body-frame mesh in one array, with the vehicle (index, id) of each vertex/triangle."""
+        if getattr(self, "_stacked", None) is None:
+            vertices, triangles, reflect, vertex_owner, triangle_owner, base = [], [], [], [], [], 0
+            for k, (v, t, r) in enumerate(self._templates):
+                vertices.append(v)
+                triangles.append(t + base)
+                reflect.append(r)
+                vertex_owner.append(np.full(len(v), k))
+                triangle_owner.append(np.full(len(t), self.specs[k].vehicle_id, np.int64))
+                base += len(v)
+            self._stacked = tuple(np.concatenate(a) for a in (vertices, triangles, reflect, vertex_owner, triangle_owner))
+        return self._stacked
 
     def scene(self, index: int) -> FrameScene:
         """The ray-casting scene of frame `index` (the last few are cached)."""
