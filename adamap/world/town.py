@@ -50,7 +50,7 @@ class TownSource:
     """The synthetic town: `frame(vehicle_id, index)` casts that CAV's scan on demand.
 
     `cavs`: how many driving vehicles are connected (the first ids), or the list of their ids;
-    None takes `town.num_cavs`. `frames`: frames served; None takes `town.num_frames`.
+    None takes `town.num_cavs` (at most all driving vehicles). `frames`: frames served; None takes `town.num_frames`.
     """
 
     def __init__(self, town: TownConfig | None = None, lidar: LidarConfig | None = None, *,
@@ -85,8 +85,8 @@ class TownSource:
 
     def _choose_cavs(self, cavs) -> list[int]:
         driving = [spec.vehicle_id for spec in self.specs[: self.town.num_vehicles]]
-        if cavs is None:
-            cavs = self.town.num_cavs
+        if cavs is None:  # the config's share, at most every driving vehicle
+            cavs = min(self.town.num_cavs, len(driving))
         if isinstance(cavs, (int, np.integer)):
             if not 0 <= cavs <= len(driving):
                 raise ValueError(f"cavs must be between 0 and {len(driving)} (the driving vehicles), got {cavs}")
