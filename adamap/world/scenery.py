@@ -196,20 +196,29 @@ def scenery_mesh(layout: Layout, boxes: StaticBoxes) -> Mesh:
 
 
 class TownBackground:
-    """The town's HD map: ground heights and the static objects (a `StaticBackground`)."""
+    """The town's HD map: ground heights and the static objects (a `StaticBackground`).
 
-    def __init__(self, layout: Layout, boxes: StaticBoxes, *, tolerance_m: float = 0.25, cell_m: float = 10.0):
+    The static boxes are rasterised once into a grid of `raster_m` cells holding, per cell, the
+    lowest bottom and highest top of the boxes over it (grown by the tolerance), so that the
+    mask of a whole scan is a few vectorised lookups.
+    """
+
+    def __init__(self, layout: Layout, boxes: StaticBoxes, *, tolerance_m: float = 0.25, raster_m: float = 0.2):
         self.layout, self.boxes = layout, boxes
-        self.tolerance_m, self.cell_m = tolerance_m, cell_m
-        self._cells: dict[tuple[int, int], np.ndarray] = {}
-        lo = np.floor((boxes.lows[:, :2] - tolerance_m) / cell_m).astype(int)
-        hi = np.floor((boxes.highs[:, :2] + tolerance_m) / cell_m).astype(int)
-        cells: dict[tuple[int, int], list[int]] = {}
-        for k in range(len(boxes)):
-            for cx in range(lo[k, 0], hi[k, 0] + 1):
-                for cy in range(lo[k, 1], hi[k, 1] + 1):
-                    cells.setdefault((cx, cy), []).append(k)
-        self._cells = {key: np.array(value) for key, value in cells.items()}
+        self.tolerance_m, self.raster_m = tolerance_m, raster_m
+        lows = boxes.lows.reshape(-1, 3) - tolerance_m
+        highs = boxes.highs.reshape(-1, 3) + tolerance_m
+        self._origin = (lows[:, :2].min(axis=0) if len(lows) else np.zeros(2)) - raster_m
+        extent = (highs[:, :2].max(axis=0) if len(highs) else np.zeros(2)) + raster_m - self._origin
+        shape = np.maximum(np.ceil(extent / raster_m).astype(int), 1)
+        self._bottom = np.full(shape, np.inf, dtype=np.float32)
+        self._top = np.full(shape, -np.inf, dtype=np.float32)
+        first = np.floor((lows[:, :2] - self._origin) / raster_m).astype(int)
+        last = np.floor((highs[:, :2] - self._origin) / raster_m).astype(int)
+        for k in range(len(lows)):
+            window = (slice(first[k, 0], last[k, 0] + 1), slice(first[k, 1], last[k, 1] + 1))
+            np.minimum(self._bottom[window], lows[k, 2], out=self._bottom[window])
+            np.maximum(self._top[window], highs[k, 2], out=self._top[window])
 
     def ground_height(self, xy: np.ndarray) -> np.ndarray:
         """(N,) ground height in metres at world positions (N, 2)."""
@@ -219,17 +228,10 @@ class TownBackground:
         """(N,) True where a world point (N, 3) lies on the ground or on static scenery."""
         points = np.asarray(points_in_world, dtype=np.float64).reshape(-1, 3)
         on = np.abs(points[:, 2] - self.ground_height(points[:, :2])) <= self.tolerance_m
-        cells = np.floor(points[:, :2] / self.cell_m).astype(int)
-        keys, inverse = np.unique(cells, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        for k, key in enumerate(map(tuple, keys)):
-            candidates = self._cells.get(key)
-            if candidates is None:
-                continue
-            rows = np.flatnonzero(inverse == k)
-            p = points[rows][:, None, :]
-            low = self.boxes.lows[candidates][None] - self.tolerance_m
-            high = self.boxes.highs[candidates][None] + self.tolerance_m
-            inside = np.all((p >= low) & (p <= high), axis=2).any(axis=1)
-            on[rows] |= inside
+        cells = np.floor((points[:, :2] - self._origin) / self.raster_m).astype(np.int64)
+        inside = (cells >= 0).all(axis=1) & (cells < self._top.shape).all(axis=1)
+        rows = np.flatnonzero(inside & ~on)
+        z = points[rows, 2]
+        cx, cy = cells[rows, 0], cells[rows, 1]
+        on[rows] = (z >= self._bottom[cx, cy]) & (z <= self._top[cx, cy])
         return on
