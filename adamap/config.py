@@ -266,6 +266,16 @@ class TransportConfig:
     """Multicast scouting; off by default since it fails silently in containers."""
     shared_memory: bool = False
     """Same-host shared memory for large messages."""
+    tls_root_ca_certificate: str = ""
+    """PEM file of the CA that signed every adamap certificate (TLS and mTLS); empty: no TLS."""
+    tls_certificate: str = ""
+    """PEM certificate this process presents on tls/ links (router: listen; client: connect)."""
+    tls_private_key: str = ""
+    """PEM (PKCS#8) private key of `tls_certificate`."""
+    tls_mtls: bool = False
+    """Mutual TLS: both ends present a certificate signed by the CA; the ACL matches its common name."""
+    access_control_file: str = ""
+    """Router only: a JSON/JSON5 file holding the Zenoh `access_control` object; empty: no ACL."""
 
 
 @dataclass

@@ -36,7 +36,35 @@ def zenoh_config(config: TransportConfig) -> zenoh.Config:
     if config.mode == "client" and config.connect:
         # Keep retrying the router instead of failing at start, so agents may start first.
         conf.insert_json5("connect/timeout_ms", json.dumps(-1))
+    _apply_tls(conf, config)
+    if config.access_control_file:
+        conf.insert_json5("access_control", _read_text(config.access_control_file, "access_control_file"))
     return conf
+
+
+def _apply_tls(conf: zenoh.Config, config: TransportConfig) -> None:
+    """TLS settings of tls/ endpoints: the CA, this process's certificate and key, mTLS."""
+    tls = {"root_ca_certificate": config.tls_root_ca_certificate,
+           "listen_certificate": config.tls_certificate, "listen_private_key": config.tls_private_key,
+           "connect_certificate": config.tls_certificate, "connect_private_key": config.tls_private_key}
+    for name, path in tls.items():
+        if path:
+            _read_text(path, name)  # a missing file is named here, not deep inside Zenoh
+            conf.insert_json5(f"transport/link/tls/{name}", json.dumps(str(path)))
+    if config.tls_mtls:
+        missing = [name for name in ("tls_root_ca_certificate", "tls_certificate", "tls_private_key")
+                   if not getattr(config, name)]
+        if missing:
+            raise ValueError(f"mTLS needs {', '.join(missing)} in [transport]")
+        conf.insert_json5("transport/link/tls/enable_mtls", json.dumps(True))
+
+
+def _read_text(path: str, name: str) -> str:
+    try:
+        with open(path, encoding="utf-8") as handle:
+            return handle.read()
+    except OSError as error:
+        raise ValueError(f"[transport] {name} = {path!r}: {error.strerror}") from None
 
 
 @dataclass
