@@ -23,6 +23,7 @@ from adamap.transport import Bus, zenoh_config
 PROCS = Path(__file__).parent / "procs"
 ROUTER, CLIENT = PROCS / "secure_router.py", PROCS / "secure_client.py"
 VEHICLES = (1, 2)
+PUTS = 5  # secure_client.py puts each of its keys this many times
 
 
 def _start(*args: str) -> subprocess.Popen:
@@ -95,7 +96,7 @@ def _from(received, sender: str, key: str) -> int:
 @pytest.mark.slow
 def test_a_certified_vehicle_reaches_a_subscriber_on_its_own_key(observed):
     received, _ = observed
-    assert _from(received, "vehicle-1", keys.vehicle_descriptors(1)) == 5  # every put of the client
+    assert _from(received, "vehicle-1", keys.vehicle_descriptors(1)) == PUTS  # every put of the client
 
 
 @pytest.mark.slow
@@ -110,7 +111,7 @@ def test_a_client_without_a_valid_certificate_cannot_connect(observed):
 def test_a_vehicle_cannot_put_on_another_vehicles_key(observed):
     received, _ = observed
     assert _from(received, "vehicle-1", keys.vehicle_descriptors(2)) == 0
-    assert _from(received, "vehicle-1", keys.vehicle_descriptors(1)) == 5  # while its own key works
+    assert _from(received, "vehicle-1", keys.vehicle_descriptors(1)) == PUTS  # while its own key works
 
 
 @pytest.mark.slow
@@ -118,8 +119,8 @@ def test_only_the_edge_puts_map_updates(observed):
     received, _ = observed
     assert _from(received, "vehicle-1", keys.map_updates()) == 0
     assert _from(received, "emulator", keys.map_updates()) == 0
-    assert _from(received, "emulator", keys.delivered_uplink(0, 1)) == 5  # the emulator's own right
-    assert _from(received, "edge-0", keys.map_updates()) == 5
+    assert _from(received, "emulator", keys.delivered_uplink(0, 1)) == PUTS  # the emulator's own right
+    assert _from(received, "edge-0", keys.map_updates()) == PUTS
 
 
 @pytest.mark.slow
