@@ -43,7 +43,7 @@ def certs(
     days: int = typer.Option(365, "--days", min=1, help="Validity of the certificates, in days."),
     force: bool = typer.Option(False, "--force", help="Replace a CA already in --out (its certificates stop working)."),
 ) -> None:
-    """Make a CA, one certificate per identity, router-acl.json and a [transport] TOML per identity."""
+    """Make a CA, one certificate per identity, router-acl.json, and per identity a transport-NAME.toml."""
     from adamap import security
 
     vehicle_ids, cell_ids, roles = common.parse_vehicle_ids(vehicles), _cell_ids(edges), _roles(extra)
@@ -65,4 +65,4 @@ def certs(
     written = security.write_transport_configs(made, endpoint=router, acl_file=acl)
     typer.echo(f"CA {made.ca_certificate} (keep {made.ca_private_key.name} off the vehicles)")
     typer.echo(f"{len(made.identities)} certificates: {', '.join(made.identities)}")
-    typer.echo(f"router ACL {acl}; [transport] configs {out}/transport-NAME.toml ({len(written)} files)")
+    typer.echo(f"router ACL {acl}; transport settings {out}/transport-NAME.toml ({len(written)} files)")
