@@ -138,6 +138,11 @@ def test_snapshot_replaces_and_delta_sets_fields():
     changes = state.apply(MapUpdate(frame=2, stamp_ns=2, kind="snapshot", cell_id=0,
                                     objects=[MapObject(object_id=3, **box)], removed=[], vehicles=[]))
     assert set(state.objects) == {3} and changes.removed == {1} and changes.vehicles_gone == {5}
+    cloud = np.zeros((4, 3), np.float16)
+    again = MapUpdate(frame=3, stamp_ns=3, kind="snapshot", cell_id=0,
+                      objects=[MapObject(object_id=3, shape_points=cloud, **box)], removed=[], vehicles=[])
+    assert state.apply(again).shape_changed == {3}
+    assert state.apply(again).shape_changed == set()  # the same cloud again: not re-logged
 
 
 def test_map_update_log_round_trip_ignores_a_torn_tail(tmp_path):

@@ -62,9 +62,11 @@ class MapState:
             changes.removed = set(self.objects) - incoming
             for object_id in changes.removed:
                 self._drop(object_id)
+        before = self.objects
+        if update.kind == "snapshot":
             self.objects = {}
         for obj in update.objects:
-            self._set(obj, changes)
+            self._set(obj, changes, before.get(obj.object_id))
         for object_id in update.removed:
             if object_id in self.objects:
                 self._drop(object_id)
@@ -75,15 +77,14 @@ class MapState:
         self.frame, self.stamp_ns = update.frame, update.stamp_ns
         return changes
 
-    def _set(self, obj: MapObject, changes: Changes) -> None:
-        stored = self.objects.get(obj.object_id)
-        if stored is None:
-            stored = MapObject(object_id=obj.object_id)
+    def _set(self, obj: MapObject, changes: Changes, before: MapObject | None) -> None:
+        """Set `obj`'s fields over the stored object (a snapshot's objects start afresh)."""
+        old_shape = None if before is None else before.shape_points
         fields = obj.changed_fields()
-        stored = dataclasses.replace(stored, **fields)
+        stored = dataclasses.replace(self.objects.get(obj.object_id) or MapObject(object_id=obj.object_id), **fields)
         self.objects[obj.object_id] = stored
         changes.changed.add(obj.object_id)
-        if "shape_points" in fields:
+        if "shape_points" in fields and (old_shape is None or not np.array_equal(old_shape, fields["shape_points"])):
             changes.shape_changed.add(obj.object_id)
         if "center_m" in fields:
             trail = self.trails.setdefault(obj.object_id, collections.deque(maxlen=self.trail_length))
