@@ -105,3 +105,30 @@ def _snapshot_of(state: MapState, frame):
 
     return MapUpdate(frame=frame.update.frame, stamp_ns=frame.update.stamp_ns, kind="snapshot", cell_id=0,
                      objects=list(state.objects.values()), removed=[], vehicles=list(state.vehicles.values()))
+
+
+def test_over_zenoh_the_viewer_catches_up_and_follows(tmp_path, client_bus):
+    import threading
+    import time
+
+    run = synthetic_run(frames=4, cars=6, cavs=2, snapshot_every=100)
+    edge, viewer_bus = client_bus(), client_bus()
+    edge.serve(keys.map_snapshot(0), lambda: _snapshot_of(_expected(run[:2]), run[1]).encode())
+    time.sleep(0.3)
+    logger = _logger(tmp_path)
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(stats=run_viewer(viewer_bus, logger, poll_s=0.05)))
+    thread.start()
+    deadline = time.monotonic() + 10
+    while logger.state.frame < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)  # the viewer's subscriptions reach the router
+    for frame in run[2:]:
+        edge.put(keys.map_updates(), frame.update.encode())
+    while logger.state.frame < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    edge.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="t", stop=True).encode())
+    thread.join(timeout=10)
+    assert not thread.is_alive()
+    assert result["stats"].snapshots == 1 and result["stats"].stopped_by_tick
+    assert set(logger.state.objects) == set(_expected(run).objects)
