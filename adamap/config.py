@@ -112,7 +112,7 @@ class PerceptionConfig:
     """Detections before a new track is confirmed: reported by the tracker, counted in the RLE."""
     track_max_misses: int = 3
     """Frames a track survives without a detection."""
-    process_noise: float = 2.0
+    process_noise: float = 4.0
     """Acceleration noise of the constant-velocity Kalman model, m/s^2."""
     measurement_noise_m: float = 0.15
     """Standard deviation of a detected centre, metres."""
@@ -213,19 +213,39 @@ class ControlConfig:
     percentile: float = 0.99
     """p: the share of frames that must meet H."""
     subspaces: int = 4
-    """Sub-spaces each box is split into for the space density."""
+    """Sub-spaces each box is split into for the space density (1, 2 or 4: 2 x 2 along length and width)."""
     density_threshold: int = 1024
     """Points per sub-space above which further viewers are redundant."""
-    samples: int = 64
-    """Samples per gradient step (sample average approximation)."""
-    inner_steps: int = 8
+    face_samples: int = 2
+    """Rays per side-face cell of a sub-space used to predict points and occlusion."""
+    blind_spot_points: int = 50
+    """Where2comm: an object is a neighbour's blind spot when it would see fewer points than this."""
+    precisions: tuple[str, ...] = ("float16", "int8")
+    """Latent precisions the optimiser may choose from (levels are RF x precision)."""
+    samples: int = 16
+    """Perturbed samples per gradient step (sample average approximation)."""
+    latency_samples: int = 256
+    """Rate samples drawn once per decision to estimate Prob(L <= H)."""
+    inner_steps: int = 3
     """Gradient steps of the primal subproblem per dual step."""
-    outer_steps: int = 6
+    outer_steps: int = 4
     """Dual sub-gradient steps on lambda."""
-    step_size: float = 0.5
-    """Step of the primal gradient ascent, in log2-RF units."""
-    dual_step: float = 20.0
-    """Step of the dual sub-gradient on lambda."""
+    step_size: float = 0.75
+    """Step of the primal gradient ascent, in log2-RF units (the gradient is scaled to max 1)."""
+    perturbation: float = 0.3
+    """Standard deviation of the random deviation N_o of the RFs, in log2-RF units."""
+    dual_step: float = 2.0
+    """Step of the dual sub-gradient on lambda, per unit of constraint violation."""
+    initial_log2_rf: float = 4.0
+    """Start point of the relaxed log2 RF when there is no warm start from the last frame."""
+    rate_ewma: float = 0.3
+    """Weight of the newest observation in the rate predictor's EWMA of log rate."""
+    rate_prior_bps: float = 400e3
+    """Predicted wireless rate before any observation or link estimate, bits per second."""
+    rate_prior_log_std: float = 0.5
+    """Standard deviation of log rate before any observation."""
+    rate_min_log_std: float = 0.1
+    """Floor of the predicted standard deviation of log rate."""
     seed: int = 0
     """Seed of the optimiser's perturbations."""
 
@@ -250,6 +270,42 @@ class MappingConfig:
     """A shape younger than this may be reused (AdaMap-Reuse)."""
     reuse_min_points: int = 1024
     """Fused points an object needs before its shape counts as good."""
+    process_noise_mps2: float = 2.0
+    """Standard deviation of the white-noise acceleration of the constant-velocity model, m/s^2."""
+    min_position_std_m: float = 0.1
+    """Floor on a descriptor's position standard deviation (added to its covariance), metres."""
+    min_velocity_std_mps: float = 0.3
+    """Floor on a descriptor's velocity standard deviation (added to its covariance), m/s."""
+    merge_distance_m: float = 1.0
+    """Two objects whose updated centres come closer than this are merged (the younger goes)..."""
+    merge_velocity_mps: float = 1.0
+    """...when their velocities also differ by less than this and no CAV saw both this frame."""
+    attribute_smoothing: float = 0.3
+    """Weight of a frame's observations in the running size, yaw, height and existence."""
+    fuse_grid: int = 20
+    """Voxels per axis of the box-frame grid an object's clouds are fused into."""
+    fuse_points_per_view: int = 64
+    """Points of each received cloud that are fused (evenly strided); bounds the fusion cost."""
+    shape_downlink_points: int = 256
+    """Points of the fused cloud sent on the downlink (float16, box frame)."""
+    shape_resend_growth: float = 0.15
+    """Relative growth of an object's fused point count after which its shape is sent again."""
+    delta_position_m: float = 0.05
+    """A centre or Kalman position that moved less than this is not sent in a delta, metres."""
+    delta_velocity_mps: float = 0.1
+    """A velocity that changed less than this is not sent in a delta, m/s."""
+    delta_yaw_rad: float = 0.01
+    """A heading that changed less than this is not sent in a delta, radians."""
+    delta_size_m: float = 0.02
+    """A box size that changed less than this is not sent in a delta, metres."""
+    delta_probability: float = 0.02
+    """An existence probability that changed less than this is not sent in a delta."""
+    delta_covariance_rel: float = 0.25
+    """A covariance whose relative (Frobenius) change is below this is not sent in a delta."""
+    quality_range_m: float = 50.0
+    """Map quality counts the vehicles within this distance of any CAV, metres."""
+    quality_match_m: float = 1.0
+    """A vehicle counts as in the map when an object lies within this distance, metres."""
 
 
 @dataclass
