@@ -147,7 +147,7 @@ def _live(connect, *, spawn, serve, save, reports, source, seed, latest_only, ce
     elif serve:
         url = rec.serve_grpc(default_blueprint=blueprint)
         rr.serve_web_viewer(connect_to=url, open_browser=False, web_port=web_port)
-        typer.echo(f"serving {url}; web viewer on http://127.0.0.1:{web_port or 9090}")
+        typer.echo(f"serving {url}; web viewer on http://127.0.0.1:{web_port or 9090} (connected to it)")
     else:
         rec.save(save)
         rec.send_blueprint(blueprint)
