@@ -10,6 +10,7 @@ matters, a bounded latest-only ring. Liveliness tokens give presence.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import logging
 import threading
@@ -207,12 +208,8 @@ class Bus:
 
 
 def transport_config(*, mode: str = "client", connect=(), listen=(), base: TransportConfig | None = None) -> TransportConfig:
-    """Transport settings from CLI flags over a base config."""
+    """Transport settings from CLI flags over a base config (TLS and access control kept)."""
     base = base or TransportConfig()
-    return TransportConfig(
-        mode=mode or base.mode,
-        connect=tuple(connect) or base.connect,
-        listen=tuple(listen) or base.listen,
-        multicast_scouting=base.multicast_scouting,
-        shared_memory=base.shared_memory,
+    return dataclasses.replace(
+        base, mode=mode or base.mode, connect=tuple(connect) or base.connect, listen=tuple(listen) or base.listen
     )

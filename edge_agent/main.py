@@ -62,7 +62,7 @@ class FrameBook:
 
 
 def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | None = None,
-        scorer=None, deadline_s: float = 30.0, poll_s: float = 0.02) -> None:
+        scorer=None, update_log=None, deadline_s: float = 30.0, poll_s: float = 0.02) -> None:
     """Serve until a stop tick arrives (and the frames in hand are processed)."""
     deliveries = bus.subscribe(keys.cell_delivered_uplink(runtime.cell_id))
     ticks = bus.subscribe(keys.clock())
@@ -93,7 +93,7 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
                 if waited > deadline_s:
                     log.warning("frame %d: deadline passed, missing vehicles %s", frame,
                                 sorted(book.live - set(book.pending.get(frame, {}))))
-                _finish(bus, runtime, book, frame, records, quality, scorer, latest_snapshot)
+                _finish(bus, runtime, book, frame, records, quality, scorer, latest_snapshot, update_log)
         if stopping and not book.ticks:
             break
     log.info("edge stops after %d frames; %d messages refused", runtime.frames_done, runtime.refusals.total)
@@ -109,7 +109,8 @@ def _presence(inbox, book: FrameBook) -> None:
             book.live.add(vehicle_id)
 
 
-def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: JsonLines, quality, scorer, latest) -> EdgeFrame:
+def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: JsonLines, quality, scorer, latest,
+            update_log=None) -> EdgeFrame:
     stamp_ns, _ = book.ticks[frame]
     result = runtime.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=book.take(frame))
     for update in result.updates:
@@ -117,6 +118,8 @@ def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: Jso
         if update.kind == "snapshot":
             latest["bytes"] = payload
         bus.put(keys.map_updates(), payload)
+        if update_log is not None:
+            update_log.append(payload)
     for record in result.records:
         records.write(record)
     if scorer is not None:
@@ -142,13 +145,15 @@ def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | No
     from adamap.representation.runtime import Representation
     from adamap.shapes import ShapeDecoder
     from adamap.transport import Bus
+    from adamap.viewer import MAP_UPDATES, MapUpdateLog
 
     torch.set_num_threads(1)
     refusals = Refusals("edge", run_dir)
     decoder = ShapeDecoder(Representation.load(config.representation.weights or None), refuse=refusals.refuse)
     runtime = EdgeRuntime(config, decoder=decoder, cell_id=cell_id, refusals=refusals)
     scorer = make_scorer(score_source, config) if score_source else None
-    with JsonLines(f"{run_dir}/{RECORDS}") as records, JsonLines(f"{run_dir}/{QUALITY}") as quality, Bus(transport) as bus:
-        run(bus, runtime, records=records, quality=quality, scorer=scorer,
+    with (JsonLines(f"{run_dir}/{RECORDS}") as records, JsonLines(f"{run_dir}/{QUALITY}") as quality,
+          MapUpdateLog(f"{run_dir}/{MAP_UPDATES}") as update_log, Bus(transport) as bus):
+        run(bus, runtime, records=records, quality=quality, scorer=scorer, update_log=update_log,
             deadline_s=deadline_s if deadline_s is not None else config.fleet.tick_deadline_ms / 1e3)
     refusals.close()

@@ -44,7 +44,17 @@ def config_show(
 
 
 def _register_parts() -> None:
-    from launch import cmd_channel, cmd_control, cmd_fleet, cmd_foundation, cmd_mapping, cmd_perception
+    from launch import (
+        cmd_channel,
+        cmd_control,
+        cmd_fleet,
+        cmd_foundation,
+        cmd_mapping,
+        cmd_perception,
+        cmd_security,
+        cmd_viewer,
+        cmd_world,
+    )
 
     cmd_foundation.register(app, bench)
     cmd_channel.register(app, bench, channel)
@@ -52,6 +62,9 @@ def _register_parts() -> None:
     cmd_perception.register(app, bench)
     cmd_control.register(app, bench)
     cmd_mapping.register(app, bench)
+    cmd_world.register(app, bench, scenario)
+    cmd_viewer.register(app)
+    cmd_security.register(app)
 
 
 _register_parts()

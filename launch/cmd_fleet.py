@@ -50,7 +50,7 @@ def emulator(
     if not listen and not connect:
         raise typer.BadParameter("give --listen (be the router) or --connect (join one)", param_hint="--listen")
     setup_logging("emulator", run_dir)
-    main(resolved, transport_config(mode="router" if listen else "client", listen=listen, connect=connect),
+    main(resolved, transport_config(mode="router" if listen else "client", listen=listen, connect=connect, base=resolved.transport),
          run_dir=run_dir, clock=clock)
 
 
@@ -70,7 +70,7 @@ def edge(
     if not connect and not listen:
         raise typer.BadParameter("give --connect (a router's endpoint) or --listen", param_hint="--connect")
     setup_logging("edge", run_dir)
-    main(resolved, transport_config(mode="client" if connect else "peer", connect=connect, listen=listen),
+    main(resolved, transport_config(mode="client" if connect else "peer", connect=connect, listen=listen, base=resolved.transport),
          run_dir=run_dir, cell_id=cell, score_source=score, deadline_s=deadline_s)
 
 
@@ -92,7 +92,7 @@ def vehicle(
         raise typer.BadParameter("give --connect with the router's endpoint", param_hint="--connect")
     name = agent or f"vehicles-{ids[0]}"
     setup_logging(name, run_dir)
-    main(resolved, transport_config(connect=connect), vehicle_ids=ids, agent=name, clock=clock, run_dir=run_dir)
+    main(resolved, transport_config(connect=connect, base=resolved.transport), vehicle_ids=ids, agent=name, clock=clock, run_dir=run_dir)
 
 
 def _fleet_config(config, cavs, frames, vehicles_per_process, clock, bandwidth_khz, seed, policy, source, out) -> configs.AdaMapConfig:

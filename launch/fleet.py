@@ -126,7 +126,7 @@ def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False,
         procs.wait(30.0)
         procs.stop()
     wall_s = time.monotonic() - started
-    summary = summarize(read_records(run_dir), budget_ms=config.control.latency_budget_ms,
+    summary = summarize(records_with_fidelity(run_dir), budget_ms=config.control.latency_budget_ms,
                         quality=read_jsonl(run_dir / QUALITY))
     summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir),
                     "processes": {name: p.returncode for name, p in procs.procs.items()}})
@@ -186,12 +186,26 @@ def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses,
     clock.stop()
 
 
-def _vehicle_diagnostics(run_dir: Path) -> dict:
+def vehicle_diagnostics(run_dir: Path) -> list[dict]:
+    """Every row the vehicle agents wrote about their own reports (size, reconstruction CD)."""
     rows = []
-    for path in sorted(run_dir.glob("vehicle-diagnostics-*.jsonl")):
+    for path in sorted(Path(run_dir).glob("vehicle-diagnostics-*.jsonl")):
         rows.extend(read_jsonl(path))
-    cds = [r["cd_m_mean"] for r in rows if r.get("cd_m_mean") is not None]
-    return {"rows": len(rows), "cd_m_mean": (sum(cds) / len(cds)) if cds else None}
+    return rows
+
+
+def records_with_fidelity(run_dir: Path) -> list:
+    """The run's latency records, each with the reconstruction CD its vehicle measured."""
+    cd = {(row["vehicle_id"], row["frame"]): row.get("cd_m_mean") for row in vehicle_diagnostics(run_dir)}
+    records = read_records(run_dir)
+    for record in records:
+        record.cd_m_mean = cd.get((record.vehicle_id, record.frame))
+    return records
+
+
+def _vehicle_diagnostics(run_dir: Path) -> dict:
+    rows = vehicle_diagnostics(run_dir)
+    return {"rows": len(rows), "objects_detected": sum(r.get("objects_detected", 0) for r in rows)}
 
 
 def new_run_id() -> str:
