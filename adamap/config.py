@@ -352,6 +352,8 @@ class FleetConfig:
     """The system each vehicle runs (see `adamap policies`)."""
     tick_deadline_ms: float = 30000.0
     """Lock-step: longest wait for a frame's reports and map update before the next tick."""
+    realtime_deadline_ms: float = 300.0
+    """Real time: how long after its tick the edge waits for a frame's reports before closing it."""
     out_dir: str = "runs"
     """Folder under which each run writes its run folder."""
     router_port: int = 0

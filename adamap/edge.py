@@ -59,6 +59,7 @@ class EdgeRuntime:
         self.refusals = refusals or Refusals("edge")
         self.vehicles: dict[int, VehicleState] = {}
         self.frames_done = 0
+        self._ingested_live = 0
 
     def arrivals(self, delivered: list[DeliveredReport]) -> list[Arrival]:
         """Decode each delivered report's inner report; refused ones are dropped."""
@@ -168,3 +169,40 @@ class EdgeRuntime:
     def snapshot(self, *, frame: int, stamp_ns: int) -> MapUpdate:
         """The full state of the map, for late joiners."""
         return self.map.snapshot(frame, stamp_ns, cell_id=self.cell_id)
+
+    # -- real time ------------------------------------------------------------------------------
+
+    def ingest_live(self, delivered: list[DeliveredReport], *, stamp_ns: int, received_wall_ns: dict[int, int]) -> list[LatencyRecord]:
+        """Real time: process the reports in hand now as one batch; latencies measured on the wall clock.
+
+        `received_wall_ns` maps each vehicle id to when its report reached the edge. A record's
+        total is the wall time from the sensing stamp to the end of its batch; its parts are the
+        vehicle's measured compute, the emulated (and held) transmission, the measured wait at
+        the edge and the batch's measured processing.
+        """
+        start_ns = time.time_ns()
+        arrivals = self.arrivals(delivered)
+        received = [a for a in arrivals if a.report is not None]
+        if received:
+            self._ingest(received, stamp_ns=stamp_ns)
+        end_ns = time.time_ns()
+        records = []
+        for arrival in arrivals:
+            vehicle_id = arrival.delivered.vehicle_id
+            queue_ms = max(0.0, (start_ns - received_wall_ns.get(vehicle_id, start_ns)) / 1e6)
+            record = self._record(arrival, queue_ms=queue_ms, edge_ms=(end_ns - start_ns) / 1e6 if arrival.report else 0.0)
+            if arrival.report is not None:
+                record.total_ms = (end_ns - stamp_ns) / 1e6
+            record.latency_clock = "wall"
+            records.append(record)
+        self._ingested_live += len(received)
+        return records
+
+    def finish_frame(self, *, frame: int, stamp_ns: int) -> list[MapUpdate]:
+        """Real time: close a frame whose reports were ingested live; its map updates."""
+        if not self._ingested_live:
+            self.map.ingest(frame=frame, stamp_ns=stamp_ns, observations=[])
+        self._ingested_live = 0
+        self.map.set_vehicles(list(self.vehicles.values()))
+        self.frames_done += 1
+        return self._updates(frame=frame, stamp_ns=stamp_ns, edge_ms=0.0)

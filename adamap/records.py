@@ -27,8 +27,9 @@ CONFIG = "config.toml"
 class LatencyRecord:
     """End-to-end latency of one CAV in one frame, and its parts (milliseconds, bytes).
 
-    total_ms = vehicle_ms + transmission_ms + edge_queue_ms + edge_ms. `lost` reports have no
-    edge part and count as not within the budget.
+    In lock-step total_ms = vehicle_ms + transmission_ms + edge_queue_ms + edge_ms; in real time
+    it is measured (see `latency_clock`). `lost` reports have no edge part and count as not within
+    the budget.
     """
 
     frame: int
@@ -50,6 +51,9 @@ class LatencyRecord:
     cd_m_mean: float | None = None
     compute_clock: str = "thread_cpu"
     used_tracking: bool = False
+    latency_clock: str = "emulated"
+    """emulated: total = sum of the parts on the lock-step time line; wall: total measured from the
+    sensing stamp on the wall clock (real time), which also holds the waits between the parts."""
 
 
 def new_run_dir(out_dir: str | Path, *, label: str = "run") -> Path:

@@ -75,6 +75,14 @@ class VehicleRuntime:
     def num_frames(self) -> int:
         return self.source.num_frames
 
+    def warm_up(self) -> None:
+        """Build what the first frame would otherwise pay for (the scene, the model's kernels)
+        without touching the localizer's or the optimiser's state."""
+        self.source.frame(self.vehicle_id, 0)
+        cloud = np.zeros((1, self.encoder.num_points, 3), np.float32)
+        for rf in self.representation.rfs:
+            self.representation.decode(self.representation.encode(cloud, [rf]), [rf])
+
     def step(self, frame_index: int, *, stamp_ns: int, local_map: LocalMap) -> tuple[VehicleReport, dict]:
         frame = self.source.frame(self.vehicle_id, frame_index)
         self._learn(local_map)

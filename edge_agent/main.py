@@ -44,6 +44,8 @@ class FrameBook:
     pending: dict[int, dict[int, DeliveredReport]] = field(default_factory=dict)
     ticks: dict[int, tuple[int, float]] = field(default_factory=dict)
     done: set[int] = field(default_factory=set)
+    ingested: set[tuple[int, int]] = field(default_factory=set)
+    stamps: dict[int, int] = field(default_factory=dict)
 
     def add(self, message: DeliveredReport) -> None:
         if message.frame in self.done:
@@ -62,7 +64,7 @@ class FrameBook:
 
 
 def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | None = None,
-        scorer=None, update_log=None, deadline_s: float = 30.0, poll_s: float = 0.02) -> None:
+        scorer=None, update_log=None, deadline_s: float = 30.0, poll_s: float = 0.02, clock: str = "lockstep") -> None:
     """Serve until a stop tick arrives (and the frames in hand are processed)."""
     deliveries = bus.subscribe(keys.cell_delivered_uplink(runtime.cell_id))
     ticks = bus.subscribe(keys.clock())
@@ -82,18 +84,27 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
                 stopping = True
             else:
                 book.ticks[tick.frame] = (tick.stamp_ns, time.monotonic())
+                book.stamps[tick.frame] = tick.stamp_ns
         sample = deliveries.get(timeout_s=poll_s)
+        fresh = []
         for item in ([sample] if sample else []) + deliveries.drain():
             message = runtime.refusals.decode(DeliveredReport, item.key, item.payload)
-            if message is not None:
-                book.add(message)
+            if message is None:
+                continue
+            if clock == "realtime":
+                fresh.append((message, time.time_ns()))
+                if message.frame in book.done:
+                    continue  # a late report: it still goes into the map and the records, below
+            book.add(message)
+        if clock == "realtime":
+            _ingest_live(runtime, book, fresh, records)
         for frame in sorted(book.ticks):
             waited = time.monotonic() - book.ticks[frame][1]
             if book.complete(frame) or waited > deadline_s:
                 if waited > deadline_s:
                     log.warning("frame %d: deadline passed, missing vehicles %s", frame,
                                 sorted(book.live - set(book.pending.get(frame, {}))))
-                _finish(bus, runtime, book, frame, records, quality, scorer, latest_snapshot, update_log)
+                _finish(bus, runtime, book, frame, records, quality, scorer, latest_snapshot, update_log, clock)
         if stopping and not book.ticks:
             break
     log.info("edge stops after %d frames; %d messages refused", runtime.frames_done, runtime.refusals.total)
@@ -109,10 +120,33 @@ def _presence(inbox, book: FrameBook) -> None:
             book.live.add(vehicle_id)
 
 
+def _ingest_live(runtime: EdgeRuntime, book: FrameBook, fresh: list, records: JsonLines) -> None:
+    """Real time: put what just arrived into the map at once, frame by frame."""
+    by_frame: dict[int, list] = {}
+    for message, received_ns in fresh:
+        by_frame.setdefault(message.frame, []).append((message, received_ns))
+    for frame, items in by_frame.items():
+        stamp_ns = book.stamps.get(frame)
+        if stamp_ns is None:
+            continue  # its tick is not in yet; it is processed when the frame closes
+        for record in runtime.ingest_live([m for m, _ in items], stamp_ns=stamp_ns,
+                                          received_wall_ns={m.vehicle_id: t for m, t in items}):
+            records.write(record)
+        book.ingested.update((frame, m.vehicle_id) for m, _ in items)
+
+
 def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: JsonLines, quality, scorer, latest,
-            update_log=None) -> EdgeFrame:
+            update_log=None, clock: str = "lockstep") -> EdgeFrame:
     stamp_ns, _ = book.ticks[frame]
-    result = runtime.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=book.take(frame))
+    delivered = book.take(frame)
+    if clock == "realtime":
+        late = [m for m in delivered if (frame, m.vehicle_id) not in book.ingested]
+        now = time.time_ns()
+        result_records = runtime.ingest_live(late, stamp_ns=stamp_ns, received_wall_ns={m.vehicle_id: now for m in late}) if late else []
+        book.ingested = {key for key in book.ingested if key[0] != frame}
+        result = EdgeFrame(runtime.finish_frame(frame=frame, stamp_ns=stamp_ns), result_records, 0.0, 0.0, 0.0, 0)
+    else:
+        result = runtime.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=delivered)
     for update in result.updates:
         payload = update.encode()
         if update.kind == "snapshot":
@@ -135,7 +169,8 @@ def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: Jso
     return result
 
 
-def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | None = None, deadline_s: float | None = None) -> None:
+def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | None = None, deadline_s: float | None = None,
+         clock: str = "lockstep") -> None:
     """Build the edge runtime from the resolved config, open the transport and serve."""
     import torch
 
@@ -154,6 +189,13 @@ def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | No
     scorer = make_scorer(score_source, config) if score_source else None
     with (JsonLines(f"{run_dir}/{RECORDS}") as records, JsonLines(f"{run_dir}/{QUALITY}") as quality,
           MapUpdateLog(f"{run_dir}/{MAP_UPDATES}") as update_log, Bus(transport) as bus):
-        run(bus, runtime, records=records, quality=quality, scorer=scorer, update_log=update_log,
-            deadline_s=deadline_s if deadline_s is not None else config.fleet.tick_deadline_ms / 1e3)
+        run(bus, runtime, records=records, quality=quality, scorer=scorer, update_log=update_log, clock=clock,
+            deadline_s=deadline_s if deadline_s is not None else _deadline_s(config, clock))
     refusals.close()
+
+
+def _deadline_s(config, clock: str) -> float:
+    """How long a frame waits for its reports: long in lock-step, a few frames in real time."""
+    if clock == "realtime":
+        return config.fleet.realtime_deadline_ms / 1e3
+    return config.fleet.tick_deadline_ms / 1e3

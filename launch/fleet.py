@@ -107,7 +107,7 @@ def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False,
     common = ["--config", str(run_dir / CONFIG), "--run-dir", str(run_dir)]
     procs = FleetProcesses()
     procs.start("emulator", ["emulator", "--listen", endpoint, "--clock", config.fleet.clock, *common], run_dir)
-    procs.start("edge", ["edge", "--connect", endpoint, "--score", config.fleet.source, *common], run_dir)
+    procs.start("edge", ["edge", "--connect", endpoint, "--score", config.fleet.source, "--clock", config.fleet.clock, *common], run_dir)
     for i, group in enumerate(groups):
         procs.start(f"vehicles-{i}", ["vehicle", "--connect", endpoint, "--vehicles", id_ranges(group),
                                        "--agent", f"vehicles-{i}", "--clock", config.fleet.clock, *common], run_dir)

@@ -60,6 +60,8 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     """Serve ticks until a stop tick; returns the number of frames processed."""
     ticks = bus.subscribe(keys.clock(), latest_only=1 if clock == "realtime" else None)
     updates = bus.subscribe(keys.map_updates())
+    for runtime in runtimes.values():
+        runtime.warm_up()
     for vehicle_id in runtimes:
         bus.declare_token(keys.vehicle_presence(vehicle_id))
     catch_up(bus, local_map, refusals)
