@@ -46,6 +46,7 @@ def config_show(
 def _register_parts() -> None:
     from launch import (
         cmd_channel,
+        cmd_clock,
         cmd_control,
         cmd_fleet,
         cmd_foundation,
@@ -59,6 +60,7 @@ def _register_parts() -> None:
     cmd_foundation.register(app, bench)
     cmd_channel.register(app, bench, channel)
     cmd_fleet.register(app, fleet)
+    cmd_clock.register(app)
     cmd_perception.register(app, bench)
     cmd_control.register(app, bench)
     cmd_mapping.register(app, bench)
