@@ -286,10 +286,18 @@ class MappingConfig:
     """Voxels per axis of the box-frame grid an object's clouds are fused into."""
     fuse_points_per_view: int = 64
     """Points of each received cloud that are fused (evenly strided); bounds the fusion cost."""
-    shape_downlink_points: int = 256
+    fuse_views_per_object: int = 3
+    """Views of one object fused per ingest (lowest RF first, CAVs in turns); bounds decode and fusion."""
+    shape_downlink_points: int = 128
     """Points of the fused cloud sent on the downlink (float16, box frame)."""
     shape_resend_growth: float = 0.15
-    """Relative growth of an object's fused point count after which its shape is sent again."""
+    """Relative growth of an object's fused point count after which its shape is sent again..."""
+    shape_resend_min_s: float = 0.5
+    """...but no sooner than this many seconds (of fusion stamps) after it was last sent..."""
+    shape_resends_per_delta: int = 16
+    """...and at most this many objects' shapes sent again per delta (largest growth first)."""
+    delta_shape_stamp_s: float = 0.5
+    """A shape stamp that aged less than this is not sent in a delta without its shape, seconds."""
     delta_position_m: float = 0.05
     """A centre or Kalman position that moved less than this is not sent in a delta, metres."""
     delta_velocity_mps: float = 0.1

@@ -1,10 +1,11 @@
-"""The edge's work on one frame: decode the reports, batch-decode their shapes, update the map.
+"""The edge's work on one frame: decode the reports, batch-decode the shapes it fuses, update the map.
 
 `EdgeRuntime.process_frame` takes the frame's delivered reports and returns the map update to
 publish and one `LatencyRecord` per CAV. The edge is emulated as one server that processes
 reports in their order of arrival, in micro-batches: a batch holds every report that has arrived
 by the time the server is free; its shapes are decoded in one forward pass and matched into the
-map together. Each CAV's edge time is the measured (thread CPU) time of its batch, and its queue
+map together (only the views the map fuses, at most `fuse_views_per_object` per object, are
+decoded, and only the points it fuses). Each CAV's edge time is the measured (thread CPU) time of its batch, and its queue
 time the wait from its arrival to the batch's start, so that
 total = vehicle compute + transmission + edge queue + edge compute.
 """
@@ -84,6 +85,7 @@ class EdgeRuntime:
         received = [a for a in arrivals if a.report is not None]
         records: list[LatencyRecord] = []
         edge_free_ms, batches, decode_total, match_total = 0.0, 0, 0.0, 0.0
+        fuse_total, report_decode_total, descriptors, decoded = 0.0, 0.0, 0, 0
         i = 0
         while i < len(received):
             start_ms = max(edge_free_ms, received[i].arrival_ms)
@@ -91,8 +93,13 @@ class EdgeRuntime:
             while j < len(received) and received[j].arrival_ms <= start_ms:
                 j += 1
             batch = received[i:j]
-            decode_ms, match_ms = self._ingest(batch, stamp_ns=stamp_ns)
-            decode_ms += sum(a.decode_ms for a in batch)  # the reports' own decoding is edge work too
+            decode_ms, match_ms, stats = self._ingest(batch, stamp_ns=stamp_ns)
+            fuse_total += stats.fuse_ms
+            descriptors += stats.descriptors
+            decoded += stats.clouds_fused
+            report_decode_ms = sum(a.decode_ms for a in batch)  # the reports' own decoding is edge work too
+            report_decode_total += report_decode_ms
+            decode_ms += report_decode_ms
             batch_ms = decode_ms + match_ms
             decode_total += decode_ms
             match_total += match_ms
@@ -110,21 +117,26 @@ class EdgeRuntime:
         publish_ms = (time.thread_time() - start) * 1e3
         self.frames_done += 1
         return EdgeFrame(updates, records, decode_total + match_total + publish_ms, decode_total, match_total, batches,
-                         extra={"publish_ms": publish_ms})
+                         extra={"publish_ms": publish_ms, "fuse_ms": fuse_total, "report_decode_ms": report_decode_total, "descriptors": descriptors,
+                                "shapes_decoded": decoded})
 
-    def _ingest(self, batch: list[Arrival], *, stamp_ns: int) -> tuple[float, float]:
-        start = time.thread_time()
-        descriptors = [(a.report, obj) for a in batch for obj in a.report.objects]
-        clouds = self.decoder.decode([obj for _, obj in descriptors])
-        decoded = time.thread_time()
+    def _ingest(self, batch: list[Arrival], *, stamp_ns: int):
+        """Match a batch's descriptors into the map, decoding only the shapes it fuses (batched);
+        (decode ms, match + fuse ms, the map's stats)."""
+        vehicle_positions = {a.report.vehicle_id: np.asarray(a.report.ego_pose[:3]) for a in batch}
         observations = [
-            Observation(vehicle_id=report.vehicle_id, descriptor=obj, cloud_box=cloud,
-                        vehicle_position_m=np.asarray(report.ego_pose[:3]))
-            for (report, obj), cloud in zip(descriptors, clouds)
+            Observation(vehicle_id=a.report.vehicle_id, descriptor=obj, cloud_box=None,
+                        vehicle_position_m=vehicle_positions[a.report.vehicle_id])
+            for a in batch for obj in a.report.objects
         ]
-        self.map.ingest(frame=batch[0].report.frame, stamp_ns=stamp_ns, observations=observations)
-        matched = time.thread_time()
-        return (decoded - start) * 1e3, (matched - decoded) * 1e3
+
+        def decode_shapes(indices, points_per_view, offset):
+            return self.decoder.decode([observations[i].descriptor for i in indices], points=points_per_view,
+                                       offset=offset)
+
+        stats = self.map.ingest(frame=batch[0].report.frame, stamp_ns=stamp_ns, observations=observations,
+                                decode_shapes=decode_shapes)
+        return stats.decode_ms, stats.match_ms + stats.fuse_ms, stats
 
     def _record(self, arrival: Arrival, *, queue_ms: float, edge_ms: float) -> LatencyRecord:
         message, report = arrival.delivered, arrival.report
@@ -137,7 +149,7 @@ class EdgeRuntime:
         detected = int(report.timings_ms.get("objects_detected", len(objects))) if report else 0
         self.vehicles[message.vehicle_id] = VehicleState(
             vehicle_id=message.vehicle_id,
-            pose=np.asarray(report.ego_pose if report else self._last_pose(message.vehicle_id), dtype=np.float64),
+            pose=np.asarray(report.ego_pose if report else self._last_pose(message.vehicle_id), dtype=np.float32),
             frame=message.frame, transmission_ms=float(message.delay_ms), edge_ms=float(queue_ms + edge_ms),
             size_bytes=message.size_bytes, rate_bps=float(message.rate_bps),
         )

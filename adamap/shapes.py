@@ -14,9 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 import zstandard
 
-from adamap.representation.codec import decode_latent, encode_latent
+from adamap.representation.codec import encode_latent, latent_size_bytes
 from adamap.representation.frames import resample, to_box_frame
 from adamap.schema import ObjectDescriptor
 
@@ -101,28 +102,122 @@ class ShapeEncoder:
 
 
 class ShapeDecoder:
-    """The edge side: box-frame clouds of a batch of descriptors (None where there is no shape)."""
+    """The edge side: box-frame clouds of a batch of descriptors (None where there is no shape).
+
+    `decode(descriptors)` gives every VAE shape's full cloud (num_points); with `points`, only
+    the evenly strided `points` of each cloud that fusion takes (rows `offset % stride ::
+    stride`), for which the VAE's last layer computes only those outputs (about 7x less work).
+    Latents are read per (RF, precision) group with one `np.frombuffer`.
+    """
 
     def __init__(self, representation, *, refuse=None):
         self.representation = representation
         self._refuse = refuse
+        self._last_layers: dict[tuple[int, int], tuple] = {}
 
-    def decode(self, descriptors: list[ObjectDescriptor]) -> list[np.ndarray | None]:
+    def decode(self, descriptors: list[ObjectDescriptor], *, points: int | None = None,
+               offset: int = 0) -> list[np.ndarray | None]:
         out: list[np.ndarray | None] = [None] * len(descriptors)
-        vae, latents = [], []
+        groups: dict[tuple[int, str], list[int]] = {}
         for i, d in enumerate(descriptors):
-            try:
-                if d.shape_codec.startswith("vae"):
-                    latents.append(decode_latent(d.shape, rf=d.rf, precision=d.shape_codec.removeprefix("vae-")))
-                    vae.append(i)
-                elif d.shape_codec.startswith("zstd"):
+            if d.shape_codec.startswith("vae"):
+                groups.setdefault((d.rf, d.shape_codec.removeprefix("vae-")), []).append(i)
+            elif d.shape_codec.startswith("zstd"):
+                try:
                     world = decode_raw(d.shape, center=d.center_m, codec=d.shape_codec)
-                    out[i] = to_box_frame(world, center=d.center_m, size=d.size_m, yaw=d.yaw_rad) if len(world) else None
-            except (ValueError, ShapeError) as error:
-                if self._refuse is not None:
-                    self._refuse(f"shape of track {d.track_id}", str(error))
+                except (ValueError, ShapeError) as error:
+                    self._refuse_shape(d, str(error))
+                    continue
+                if len(world):
+                    cloud = to_box_frame(world, center=d.center_m, size=d.size_m, yaw=d.yaw_rad)
+                    out[i] = cloud if points is None else _strided(cloud, points, offset)
+        vae, latents, rfs = [], [], []
+        for (rf, precision), members in groups.items():
+            good, rows = self._latents(descriptors, members, rf=rf, precision=precision)
+            vae.extend(good)
+            latents.extend(rows)
+            rfs.extend([rf] * len(good))
         if vae:
-            clouds = self.representation.decode(latents, [descriptors[i].rf for i in vae])
+            if points is None:
+                clouds = self.representation.decode(latents, rfs)
+            else:
+                clouds = self._decode_points(latents, rfs, points=points, offset=offset)
             for i, cloud in zip(vae, clouds):
                 out[i] = cloud
         return out
+
+    def _latents(self, descriptors, members: list[int], *, rf: int, precision: str) -> tuple[list[int], list[np.ndarray]]:
+        """The members' latents (float32 rows) that are well formed, refusing the others."""
+        try:
+            expected = latent_size_bytes(rf, precision)
+            if rf not in self.representation.rfs:
+                raise ValueError(f"RF {rf} is not one of the decoder's {tuple(self.representation.rfs)}")
+        except ValueError as error:
+            for i in members:
+                self._refuse_shape(descriptors[i], str(error))
+            return [], []
+        sized = [i for i in members if len(descriptors[i].shape) == expected]
+        for i in members:
+            if len(descriptors[i].shape) != expected:
+                self._refuse_shape(descriptors[i], f"latent of RF {rf} {precision} must be {expected} bytes, "
+                                                   f"got {len(descriptors[i].shape)}")
+        if not sized:
+            return [], []
+        raw = b"".join(descriptors[i].shape for i in sized)
+        if precision == "float16":
+            mu = np.frombuffer(raw, "<f2").reshape(len(sized), -1).astype(np.float32)
+        else:
+            block = np.frombuffer(raw, np.uint8).reshape(len(sized), expected)
+            scale = block[:, :2].copy().view("<f2").astype(np.float32)
+            mu = block[:, 2:].view(np.int8).astype(np.float32) * scale
+            bad_scale = ~np.isfinite(scale[:, 0]) | (scale[:, 0] < 0)
+            mu[bad_scale] = np.nan
+        ok = np.isfinite(mu).all(axis=1)
+        for k in np.flatnonzero(~ok):
+            self._refuse_shape(descriptors[sized[k]], "latent has non-finite entries or a bad scale")
+        return [sized[k] for k in np.flatnonzero(ok)], list(mu[ok])
+
+    def _refuse_shape(self, descriptor: ObjectDescriptor, reason: str) -> None:
+        if self._refuse is not None:
+            self._refuse(f"shape of track {descriptor.track_id}", reason)
+
+    def _decode_points(self, latents, rfs, *, points: int, offset: int) -> np.ndarray:
+        """(B, points, 3) strided rows of the clouds `representation.decode` would give."""
+        model = self.representation.model
+        tunnels = np.array([model.tunnel_of(int(rf)) for rf in rfs])
+        order, current = [], None
+        with torch.inference_mode():
+            for k in range(int(tunnels.max()), -1, -1):
+                rows = np.flatnonzero(tunnels == k)
+                if len(rows):
+                    new = torch.from_numpy(np.stack([latents[i] for i in rows]))
+                    current = new if current is None else torch.cat([current, new])
+                    order.extend(rows.tolist())
+                if current is not None:
+                    current = model.heads[k](current)
+            layers = model.decoder.layers
+            hidden = layers[:-1](current)
+            weight, bias = self._last_layer(points=points, offset=offset)
+            clouds = torch.nn.functional.linear(hidden, weight, bias).view(len(order), -1, 3).numpy()
+        result = np.empty_like(clouds)
+        result[np.array(order)] = clouds
+        return result
+
+    def _last_layer(self, *, points: int, offset: int):
+        """The decoder's last layer cut to the outputs of the strided points (cached)."""
+        total = self.representation.num_points
+        stride = max(1, -(-total // points))
+        key = (points, offset % stride)
+        if key not in self._last_layers:
+            last = self.representation.model.decoder.layers[-1]
+            index = np.arange(offset % stride, total, stride)
+            outputs = (3 * index[:, None] + np.arange(3)).reshape(-1)
+            select = torch.from_numpy(outputs)
+            self._last_layers[key] = (last.weight[select].contiguous(), last.bias[select].contiguous())
+        return self._last_layers[key]
+
+
+def _strided(cloud: np.ndarray, points: int, offset: int) -> np.ndarray:
+    """The rows of `cloud` fusion would take: every stride-th from `offset % stride`."""
+    stride = max(1, -(-len(cloud) // points))
+    return cloud[offset % stride :: stride]

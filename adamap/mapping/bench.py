@@ -1,93 +1,146 @@
-"""`bench edge`: the edge's processing time per frame for the reports of many CAVs.
+"""`bench edge`: the edge's processing time per frame for the reports of a fleet in the town.
 
-Input: the synthetic traffic of `adamap.mapping.synthetic` (the town and the VAE decoder are
-not on main yet): each CAV reports its `per_cav` nearest vehicles within 50 m with per-CAV
-noise and a 1024-point box-frame cloud standing for the decoded latent. Decode is therefore not
-timed (`decode_ms` is null). Match (descriptor extraction, prediction, association, Kalman and
-attribute updates, lifecycle) and fuse are timed by the map itself on the thread CPU clock;
-publishing (delta or snapshot, and its encoding) is timed here. Observations are generated
-before the timed loop.
+Input: the built-in town's ground truth (`open_source("town")`), each CAV reporting the other
+vehicles within 50 m as real `VehicleReport`s with real VAE latents (`town_reports`), built
+before the timed loop. Timed: `EdgeRuntime.process_frame`, what the fleet's edge runs, on the
+thread CPU clock: decode (the reports' msgpack and the VAE shapes), match (prediction,
+association, Kalman and attribute updates, lifecycle), fuse, and publish (building and
+encoding the delta, and the snapshot every `snapshot_every_frames`) reported apart; decode is
+also split into the reports' own decoding (msgpack and schema validation) and the shapes'. With the
+shipped weights absent, an untrained TunnelVAE of the same shape is used (decode time does not
+depend on training; the map's shapes then mean nothing).
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from adamap.config import MappingConfig
-from adamap.mapping.global_map import GlobalMap
+from adamap.config import AdaMapConfig, MappingConfig, TownConfig
 from adamap.mapping.local_map import LocalMap
 from adamap.mapping.quality import IdentityTracker, map_quality
 from adamap.mapping.reuse import reuse_mask, reuse_saving
-from adamap.mapping.synthetic import SyntheticTraffic, frame_stamp_ns, observe
-from adamap.mapping.updates import UpdatePublisher
-from adamap.schema import MapUpdate
+from adamap.mapping.synthetic import frame_stamp_ns
+from adamap.mapping.town_reports import LatentPool, SurfaceDecoder, frame_reports
+from adamap.schema import MapUpdate, VehicleReport
 
 
-def bench_edge(*, cavs: int = 150, frames: int = 20, vehicles: int = 300, per_cav: int = 15, seed: int = 0,
-               config: MappingConfig | None = None) -> dict:
-    """Per-frame edge time (p50, p99 ms) split into decode, match and fuse, with update sizes,
-    the map's quality and the AdaMap-Reuse saving, measured on one synthetic run."""
+def bench_edge(*, cavs: int = 150, frames: int = 20, vehicles: int | None = None, per_cav: int = 15, seed: int = 0,
+               arrival_spread_ms: float = 0.0, weights: str | None = None, shapes: str = "vae",
+               config: AdaMapConfig | None = None) -> dict:
+    """Per-frame edge time (p50, p99 ms) split into decode, match and fuse, with publish time,
+    update sizes, the map's quality and the AdaMap-Reuse saving, measured on one town run.
+
+    `shapes` "vae" decodes the latents with the VAE (timed); "surface" fuses the box-surface
+    clouds the latents were encoded from instead (`SurfaceDecoder`), for downlink sizes with
+    real shapes while only untrained weights exist (its shape decode time is not the VAE's).
+    """
+    if shapes not in ("vae", "surface"):
+        raise ValueError(f"shapes must be 'vae' or 'surface', got {shapes!r}")
     _one_thread()
-    config = config or MappingConfig()
-    scene = SyntheticTraffic(num_vehicles=max(vehicles, cavs + 1), seed=seed)
-    cav_ids = np.arange(cavs)
-    inputs = [observe(scene.truth(f), cav_ids, frame=f, seed=seed, per_cav=per_cav) for f in range(frames)]
-    gmap, publisher, tracker = GlobalMap(config), UpdatePublisher(config), IdentityTracker()
-    rows, sizes = [], {"delta": [], "snapshot": []}
-    for frame, observations in enumerate(inputs):
-        stats = gmap.ingest(frame=frame, stamp_ns=frame_stamp_ns(frame), observations=observations)
+    from adamap.edge import EdgeRuntime
+    from adamap.shapes import ShapeDecoder
+    from adamap.world.sources import open_source
+
+    config = config or AdaMapConfig()
+    representation, weights_used = _representation(weights)
+    town = TownConfig(num_vehicles=max(vehicles or TownConfig().num_vehicles, cavs), num_cavs=cavs, num_frames=frames)
+    source = open_source("town", seed=seed, cavs=cavs, frames=frames, town=town)
+    cav_ids = list(source.cav_ids)
+    pool = LatentPool(representation, seed=seed)
+    start = time.perf_counter()
+    truths = [source.truth(k) for k in range(frames)]
+    inputs = [frame_reports(truths[k], cav_ids, frame=k, pool=pool, seed=seed, per_cav=per_cav,
+                            arrival_spread_ms=arrival_spread_ms) for k in range(frames)]
+    build_s = time.perf_counter() - start
+    decoder = ShapeDecoder(representation) if shapes == "vae" else SurfaceDecoder(pool)
+    runtime = EdgeRuntime(config, decoder=decoder)
+    rows, sizes, tracker = [], {"delta": [], "snapshot": []}, IdentityTracker()
+    for frame, delivered in enumerate(inputs):
+        result = runtime.process_frame(frame=frame, stamp_ns=frame_stamp_ns(frame), delivered=delivered)
         start = time.thread_time()
-        update = publisher.publish(gmap, frame=frame, stamp_ns=frame_stamp_ns(frame))
-        payload = update.encode()
-        publish_ms = (time.thread_time() - start) * 1e3
-        sizes[update.kind].append(len(payload))
-        truth = scene.truth(frame)
-        quality = map_quality(gmap.map_objects(), truth, truth.centers[cav_ids], config=config, tracker=tracker,
-                              stamp_ns=frame_stamp_ns(frame))
-        rows.append((stats, publish_ms))
+        for update in result.updates:
+            sizes[update.kind].append(len(update.encode()))
+        encode_ms = (time.thread_time() - start) * 1e3
+        rows.append({"decode_ms": result.decode_ms, "report_decode_ms": result.extra["report_decode_ms"],
+                     "shape_decode_ms": result.decode_ms - result.extra["report_decode_ms"], "match_ms": result.match_ms - result.extra["fuse_ms"],
+                     "fuse_ms": result.extra["fuse_ms"], "publish_ms": result.extra["publish_ms"] + encode_ms,
+                     "batches": result.batches, "descriptors": result.extra["descriptors"],
+                     "decoded": result.extra["shapes_decoded"]})
+    truth = truths[-1]
+    cav_rows = [truth.index_of(v) for v in cav_ids]
+    quality = map_quality(runtime.map.map_objects(), truth, truth.centers[cav_rows], config=config.mapping,
+                          tracker=tracker, stamp_ns=frame_stamp_ns(frames - 1))
     return {
-        "input": "synthetic",
+        "input": "town",
         "clock": "thread_cpu",
-        "decode_ms": None,
-        "decode_note": "not timed: synthetic box-frame clouds stand for decoded latents (no VAE decoder on main)",
+        "weights": weights_used,
+        "shapes": shapes,
         "cavs": cavs,
         "frames": frames,
-        "descriptors_per_frame": float(np.mean([s.descriptors for s, _ in rows])),
-        "objects_per_frame": float(np.mean([s.objects for s, _ in rows])),
+        "arrival_spread_ms": arrival_spread_ms,
+        "inputs_build_s": build_s,
+        "descriptors_per_frame": float(np.mean([r["descriptors"] for r in rows])),
+        "shapes_decoded_per_frame": float(np.mean([r["decoded"] for r in rows])),
+        "batches_per_frame": float(np.mean([r["batches"] for r in rows])),
+        "objects_last_frame": len(runtime.map),
+        "report_bytes_mean": float(np.mean([d.size_bytes for d in inputs[-1]])),
         "all_frames": _split(rows),
         "after_first_frame": _split(rows[1:]),
         "update_bytes_mean": {kind: float(np.mean(v)) if v else None for kind, v in sizes.items()},
+        "update_bytes_max": {kind: int(np.max(v)) if v else None for kind, v in sizes.items()},
         "quality_last_frame": quality,
-        "reuse": _reuse_figures(gmap, inputs[-1], now_ns=frame_stamp_ns(frames - 1), config=config),
+        "reuse": _reuse_figures(runtime.map, inputs[-1], now_ns=frame_stamp_ns(frames - 1), config=config.mapping),
     }
 
 
-def _split(rows) -> dict:
+def _representation(weights: str | None):
+    """The VAE runtime from `weights`, the shipped weights, or an untrained model of the same shape."""
+    from adamap.representation.runtime import DEFAULT_WEIGHTS, Representation, save_weights
+
+    if weights:
+        return Representation.load(weights), str(weights)
+    if Path(DEFAULT_WEIGHTS).exists():
+        return Representation.load(DEFAULT_WEIGHTS), "shipped"
+    import torch
+
+    from adamap.representation.model import TunnelVAE
+
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as folder:
+        path = save_weights(TunnelVAE(), Path(folder) / "untrained.npz")
+        return Representation.load(path), "untrained (no shipped weights)"
+
+
+def _split(rows: list[dict]) -> dict:
     if not rows:
         return {}
-    match = np.array([s.match_ms for s, _ in rows])
-    fuse = np.array([s.fuse_ms for s, _ in rows])
-    publish = np.array([p for _, p in rows])
 
     def summary(values):
+        values = np.asarray(values, np.float64)
         return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)), "max": float(values.max())}
 
-    return {"match_ms": summary(match), "fuse_ms": summary(fuse), "match_fuse_ms": summary(match + fuse),
-            "publish_ms": summary(publish), "frames": len(rows)}
+    names = ("decode_ms", "report_decode_ms", "shape_decode_ms", "match_ms", "fuse_ms", "publish_ms")
+    parts = {name: np.array([r[name] for r in rows]) for name in names}
+    out = {name: summary(values) for name, values in parts.items()}
+    out["decode_match_fuse_ms"] = summary(parts["decode_ms"] + parts["match_ms"] + parts["fuse_ms"])
+    out["frames"] = len(rows)
+    return out
 
 
-def _reuse_figures(gmap: GlobalMap, observations, *, now_ns: int, config: MappingConfig) -> dict:
+def _reuse_figures(gmap, delivered, *, now_ns: int, config: MappingConfig) -> dict:
     """Bytes the CAVs' last reports take with and without AdaMap-Reuse against the final map."""
     local = LocalMap()
     local.apply(MapUpdate.decode(gmap.snapshot(0, now_ns).encode()))
-    by_vehicle: dict[int, list] = {}
-    for obs in observations:
-        by_vehicle.setdefault(obs.vehicle_id, []).append(obs.descriptor)
     with_reuse = without = reused = total = 0
-    for descriptors in by_vehicle.values():
+    for message in delivered:
+        descriptors = VehicleReport.decode(message.report).objects
+        if not descriptors:
+            continue
         centers = np.array([d.center_m for d in descriptors])
         saving = reuse_saving(descriptors, reuse_mask(local, centers, now_ns, config))
         with_reuse += saving["bytes_with_reuse"]
@@ -103,7 +156,6 @@ def _one_thread() -> None:
     """Torch and BLAS on one thread (environment for BLAS pools started later, torch if loaded)."""
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
-    import sys
+    import torch
 
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
+    torch.set_num_threads(1)

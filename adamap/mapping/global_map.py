@@ -15,6 +15,7 @@ it published, against which deltas are computed and which equals any subscriber'
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,12 +23,16 @@ from scipy.spatial import cKDTree
 
 from adamap.config import MappingConfig
 from adamap.mapping import kalman
-from adamap.mapping.fusion import ShapeGrids, downsample
+from adamap.mapping.fusion import ShapeGrids, choose_views, downsample
 from adamap.mapping.local_map import LocalMap
 from adamap.mapping.matching import cluster_unmatched, match_to_objects
 from adamap.mapping.table import CONFIRMED, LOST, STATE_NAMES, TENTATIVE, ObjectTable
 from adamap.mapping.updates import object_delta, vehicle_changed
 from adamap.schema import LABELS, MapObject, MapUpdate, ObjectDescriptor, VehicleState
+
+
+ShapeSource = Callable[[np.ndarray, int, int], list]
+"""decode_shapes(indices (V,), points_per_view, offset) -> V box-frame clouds (None where none)."""
 
 
 @dataclass
@@ -37,6 +42,8 @@ class Observation:
     `cloud_box` (N, 3): the reconstruction in the object's box frame (centred, yaw-aligned,
     divided by the half-sizes), None for a box-only descriptor (codec "none").
     `vehicle_position_m` (3,) or (2,): where the reporting CAV was.
+    With `GlobalMap.ingest(decode_shapes=...)`, `cloud_box` may stay None for a descriptor
+    with a shape: the map decodes only the views it fuses.
     """
 
     vehicle_id: int
@@ -59,6 +66,7 @@ class IngestStats:
     clouds_fused: int
     match_ms: float
     fuse_ms: float
+    decode_ms: float = 0.0
 
 
 @dataclass
@@ -75,6 +83,8 @@ class _Batch:
     existence: np.ndarray
     label: np.ndarray
     label_probability: np.ndarray
+    rf: np.ndarray
+    has_shape: np.ndarray
 
 
 class GlobalMap:
@@ -88,25 +98,33 @@ class GlobalMap:
         self._next_object_id = 0
         self._removed: list[int] = []
         self._vehicles: dict[int, VehicleState] = {}
-        self._downlink: dict[int, tuple[int, np.ndarray]] = {}
+        self._downlink: dict[int, tuple[int, np.ndarray, int]] = {}
         self._fusions = 0
 
     # -- ingest ---------------------------------------------------------------------------------
 
-    def ingest(self, *, frame: int, stamp_ns: int, observations: list[Observation]) -> IngestStats:
-        """Match, update, fuse and age the map with one frame's observations."""
+    def ingest(self, *, frame: int, stamp_ns: int, observations: list[Observation],
+               decode_shapes: ShapeSource | None = None) -> IngestStats:
+        """Match, update, fuse and age the map with one frame's observations.
+
+        At most `fuse_views_per_object` views of an object are fused per call (lowest RF
+        first, the CAVs taken in turns across frames). With `decode_shapes(indices,
+        points_per_view, offset)` (box-frame clouds of `observations[indices]`, None where
+        none), only those views are decoded; its time is `decode_ms`, apart from match and fuse.
+        """
         start = time.thread_time()
         batch = _batch(observations, stamp_ns=stamp_ns, config=self.config)
         rows, matched, new_objects = self._associate(batch, stamp_ns=stamp_ns)
         touched = self._update(rows, batch, stamp_ns=stamp_ns)
         fuse_start = time.thread_time()
-        clouds_fused = self._fuse(rows, observations, stamp_ns=stamp_ns)
-        fuse_ms = (time.thread_time() - fuse_start) * 1e3
+        clouds_fused, decode_ms = self._fuse(rows, observations, batch, frame=frame, stamp_ns=stamp_ns,
+                                             decode_shapes=decode_shapes)
+        fuse_ms = (time.thread_time() - fuse_start) * 1e3 - decode_ms
         merged = self._merge_duplicates(touched)
         removed = self._age(stamp_ns=stamp_ns)
-        match_ms = (time.thread_time() - start) * 1e3 - fuse_ms
+        match_ms = (time.thread_time() - start) * 1e3 - fuse_ms - decode_ms
         return IngestStats(frame, len(observations), matched, new_objects, merged, removed, len(self.table),
-                           clouds_fused, match_ms, fuse_ms)
+                           clouds_fused, match_ms, fuse_ms, decode_ms)
 
     def _associate(self, batch: _Batch, *, stamp_ns: int) -> tuple[np.ndarray, int, int]:
         """(K,) map row of each descriptor (new rows appended), matched count, new objects."""
@@ -177,16 +195,34 @@ class GlobalMap:
         np.add.at(votes, (group, batch.label), batch.label_probability)
         table.label_votes[touched] += votes
 
-    def _fuse(self, rows: np.ndarray, observations: list[Observation], *, stamp_ns: int) -> int:
-        with_cloud = [i for i, obs in enumerate(observations) if obs.cloud_box is not None and len(obs.cloud_box)]
-        if not with_cloud:
-            return 0
-        cloud_rows = rows[with_cloud]
-        self.grids.add(self.table.slot[cloud_rows], [observations[i].cloud_box for i in with_cloud],
+    def _fuse(self, rows: np.ndarray, observations: list[Observation], batch: _Batch, *, frame: int, stamp_ns: int,
+              decode_shapes: ShapeSource | None) -> tuple[int, float]:
+        """Fuse the chosen views of each object; (views fused, ms spent decoding them)."""
+        has_cloud = np.fromiter((obs.cloud_box is not None and len(obs.cloud_box) > 0 for obs in observations), bool,
+                                len(observations))
+        candidates = np.flatnonzero(has_cloud | (batch.has_shape if decode_shapes is not None else False))
+        if len(candidates) == 0:
+            return 0, 0.0
+        chosen = candidates[choose_views(rows[candidates], batch.rf[candidates], batch.vehicle_ids[candidates],
+                                         frame=frame, per_object=self.config.fuse_views_per_object)]
+        clouds: list = [observations[i].cloud_box for i in chosen]
+        decode_ms = 0.0
+        pending = [k for k, cloud in enumerate(clouds) if cloud is None or not len(cloud)]
+        if pending:
+            start = time.thread_time()
+            decoded = decode_shapes(chosen[pending], self.config.fuse_points_per_view, self._fusions)
+            for k, cloud in zip(pending, decoded):
+                clouds[k] = cloud
+            decode_ms = (time.thread_time() - start) * 1e3
+        keep = [k for k, cloud in enumerate(clouds) if cloud is not None and len(cloud)]
+        if not keep:
+            return 0, decode_ms
+        cloud_rows = rows[chosen[keep]]
+        self.grids.add(self.table.slot[cloud_rows], [clouds[k] for k in keep],
                        points_per_view=self.config.fuse_points_per_view, offset=self._fusions)
         self._fusions += 1
         self.table.shape_stamp_ns[np.unique(cloud_rows)] = stamp_ns
-        return len(with_cloud)
+        return len(keep), decode_ms
 
     def _merge_duplicates(self, touched: np.ndarray) -> int:
         """Merge objects seen this frame whose centres came within `merge_distance_m`; the older stays."""
@@ -249,18 +285,20 @@ class GlobalMap:
 
     def map_objects(self, *, full_shapes: bool = False) -> list[MapObject]:
         """Every object with every attribute as published (float32 kinematics, float16 shape);
-        `shape_points` is the downlink cloud, or the whole fused cloud (float32) with `full_shapes`."""
+        `shape_points` is the downlink cloud and `shape_quality` the fused point count when it was
+        made, or the whole fused cloud (float32) and its count now with `full_shapes`."""
         return [self._map_object(row, full_shape=full_shapes) for row in range(len(self.table))]
 
-    def _map_object(self, row: int, *, full_shape: bool = False) -> MapObject:
+    def _map_object(self, row: int, *, full_shape: bool = False, may_resend: bool = False) -> MapObject:
         table = self.table
         x = table.x[row]
         object_id = int(table.object_id[row])
         quality = self.grids.quality(int(table.slot[row]))
         if full_shape:
             shape = self.fused_cloud(object_id) if quality else None
-        else:
-            shape = self._downlink_shape(row, quality)
+        else:  # the downlink shape and the quality of that shape (what a subscriber holds)
+            shape = self._downlink_shape(row, quality, may_resend=may_resend)
+            quality = self._downlink[object_id][0] if shape is not None else 0
         return MapObject(
             object_id=object_id,
             center_m=np.array([x[0], x[1], table.z_m[row]], np.float32),
@@ -279,16 +317,36 @@ class GlobalMap:
             shape_stamp_ns=int(table.shape_stamp_ns[row]) if quality else None,
         )
 
-    def _downlink_shape(self, row: int, quality: int) -> np.ndarray | None:
-        """The float16 downlink cloud, re-made only when the fused cloud grew notably."""
-        object_id = int(self.table.object_id[row])
+    def _downlink_shape(self, row: int, quality: int, *, may_resend: bool = False) -> np.ndarray | None:
+        """The float16 downlink cloud: made when an object first has a shape, re-made only where
+        `may_resend` (the rows `_resend_rows` picks for a delta)."""
+        table, config = self.table, self.config
+        object_id = int(table.object_id[row])
         sent = self._downlink.get(object_id)
-        if quality and (sent is None or quality >= sent[0] * (1.0 + self.config.shape_resend_growth)):
-            cloud = self.grids.cloud(int(self.table.slot[row]))
-            points = downsample(cloud, points=self.config.shape_downlink_points, seed=object_id)
-            sent = (quality, points.astype(np.float16))
+        if quality and (sent is None or may_resend):
+            cloud = self.grids.cloud(int(table.slot[row]))
+            points = downsample(cloud, points=config.shape_downlink_points, seed=object_id)
+            sent = (quality, points.astype(np.float16), int(table.shape_stamp_ns[row]))
             self._downlink[object_id] = sent
         return None if sent is None else sent[1]
+
+    def _resend_rows(self) -> set[int]:
+        """Rows whose shape goes out again in this delta: the fused cloud grew by
+        `shape_resend_growth` and the last one sent is `shape_resend_min_s` old; at most
+        `shape_resends_per_delta`, the largest growth first."""
+        table, config = self.table, self.config
+        candidates, growth = [], []
+        for row in range(len(table)):
+            sent = self._downlink.get(int(table.object_id[row]))
+            if sent is None:
+                continue
+            quality = self.grids.quality(int(table.slot[row]))
+            ratio = quality / max(sent[0], 1)
+            if ratio >= 1.0 + config.shape_resend_growth and table.shape_stamp_ns[row] - sent[2] >= config.shape_resend_min_s * 1e9:
+                candidates.append(row)
+                growth.append(ratio)
+        order = np.argsort(-np.asarray(growth), kind="stable")[: config.shape_resends_per_delta]
+        return {candidates[i] for i in order}
 
     # -- vehicles and updates -------------------------------------------------------------------
 
@@ -300,8 +358,9 @@ class GlobalMap:
     def delta(self, frame: int, stamp_ns: int, *, edge_ms: float = 0.0, cell_id: int = 0) -> MapUpdate:
         """Only the changed attributes of changed objects, the removed ids and changed CAV states."""
         objects = []
+        resend = self._resend_rows()
         for row in range(len(self.table)):
-            current = self._map_object(row)
+            current = self._map_object(row, may_resend=row in resend)
             change = object_delta(current, self.published.object(current.object_id), now_ns=stamp_ns, config=self.config)
             if change is not None:
                 objects.append(change)
@@ -347,6 +406,8 @@ def _batch(observations: list[Observation], *, stamp_ns: int, config: MappingCon
         existence=np.fromiter((d.existence_probability for d in descriptors), np.float64, count),
         label=np.fromiter((_LABEL_INDEX[d.label] for d in descriptors), np.int64, count),
         label_probability=np.fromiter((d.label_probability for d in descriptors), np.float64, count),
+        rf=np.fromiter((d.rf for d in descriptors), np.int64, count),
+        has_shape=np.fromiter((d.shape_codec != "none" and len(d.shape) > 0 for d in descriptors), bool, count),
     )
 
 

@@ -2,9 +2,11 @@
 
 A delta compares each object's current state with what was last published for it (the edge's
 mirror `LocalMap`), with small tolerances, and carries only the attributes that changed.
-Kinematics (centre, velocity, Kalman state and covariance, `last_seen_ns`) travel together and
-only when the published state, dead-reckoned to now, has drifted from the current one by more
-than the tolerance: an object driving at constant velocity costs nothing.
+Kinematics (centre, velocity, Kalman state, `last_seen_ns`) travel together and only when the
+published state, dead-reckoned to now, has drifted from the current one by more than the
+tolerance: an object driving at constant velocity costs nothing. The covariance travels on its
+own, when its relative change passes `delta_covariance_rel`. The shape's quality and stamp go
+with its points, or alone when the stamp has aged `delta_shape_stamp_s` (AdaMap-Reuse reads it).
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ from adamap.config import MappingConfig
 from adamap.mapping.local_map import predicted_center
 from adamap.schema import MapObject, VehicleState
 
-KINEMATICS = ("center_m", "velocity_mps", "kalman_state", "kalman_covariance", "last_seen_ns")
-OTHERS = ("yaw_rad", "size_m", "label", "existence_probability", "state", "viewers",
-          "shape_points", "shape_quality", "shape_stamp_ns")
+KINEMATICS = ("center_m", "velocity_mps", "kalman_state", "last_seen_ns")
+OTHERS = ("kalman_covariance", "yaw_rad", "size_m", "label", "existence_probability", "state", "viewers",
+          "shape_points")
+SHAPE_TAGS = ("shape_quality", "shape_stamp_ns")
 
 
 def object_delta(current: MapObject, published: MapObject | None, *, now_ns: int, config: MappingConfig) -> MapObject | None:
@@ -34,6 +37,11 @@ def object_delta(current: MapObject, published: MapObject | None, *, now_ns: int
         value = getattr(current, name)
         if value is not None and _differs(name, value, getattr(published, name), config):
             changed[name] = value
+    if current.shape_stamp_ns is not None and (
+        "shape_points" in changed or published.shape_stamp_ns is None
+        or current.shape_stamp_ns - published.shape_stamp_ns >= config.delta_shape_stamp_s * 1e9
+    ):
+        changed.update({name: getattr(current, name) for name in SHAPE_TAGS if getattr(current, name) is not None})
     return MapObject(object_id=current.object_id, **changed) if changed else None
 
 
@@ -44,11 +52,7 @@ def _kinematics_changed(current: MapObject, published: MapObject, *, now_ns: int
     now_center = predicted_center(current, now_ns=now_ns)
     if np.max(np.abs(predicted - now_center)) > config.delta_position_m:
         return True
-    if np.max(np.abs(np.asarray(current.kalman_state[2:]) - published.kalman_state[2:])) > config.delta_velocity_mps:
-        return True
-    reference = max(float(np.linalg.norm(published.kalman_covariance)), 1e-9)
-    change = float(np.linalg.norm(np.asarray(current.kalman_covariance) - published.kalman_covariance))
-    return change / reference > config.delta_covariance_rel
+    return bool(np.max(np.abs(np.asarray(current.kalman_state[2:]) - published.kalman_state[2:])) > config.delta_velocity_mps)
 
 
 def _differs(name: str, value, old, config: MappingConfig) -> bool:
@@ -60,6 +64,9 @@ def _differs(name: str, value, old, config: MappingConfig) -> bool:
         return float(np.max(np.abs(np.asarray(value) - old))) > config.delta_size_m
     if name == "existence_probability":
         return abs(value - old) > config.delta_probability
+    if name == "kalman_covariance":
+        reference = max(float(np.linalg.norm(old)), 1e-9)
+        return float(np.linalg.norm(np.asarray(value) - old)) / reference > config.delta_covariance_rel
     if name == "shape_points":
         return value.shape != old.shape or not np.array_equal(value, old)
     return value != old
