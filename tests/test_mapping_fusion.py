@@ -50,7 +50,7 @@ def test_views_over_frames_accumulate_and_respect_the_budget():
         observation = Observation(1, descriptor_at(0.0, 0.0, stamp_ns=frame_stamp_ns(frame)),
                                   box_surface_cloud(rng, viewpoint_box=viewpoint), np.zeros(3))
         gmap.ingest(frame=frame, stamp_ns=frame_stamp_ns(frame), observations=[observation])
-        qualities.append(gmap.map_objects()[0].shape_quality)
+        qualities.append(gmap.map_objects(full_shapes=True)[0].shape_quality)
     assert qualities == sorted(qualities) and qualities[-1] == 500
     assert len(gmap.fused_cloud(0)) == 500
 
