@@ -365,26 +365,32 @@ class ObjectDescriptor(Message):
         """Decode a report's descriptor arrays, validating the numeric blocks of all at once."""
         if not isinstance(items, list) or len(items) > MAX_OBJECTS:
             raise _fail(where, f"expected a list of at most {MAX_OBJECTS} objects")
-        integers = Num(0, 2**62, integer=True)
-        scalars, shapes = [], []
         for i, data in enumerate(items):
-            here = f"{where}[{i}]"
-            if not isinstance(data, list) or len(data) != 9:
-                raise _fail(here, "expected a 9-item descriptor array")
-            track_id, center, small, label, codec, rf, shape, num_points, age_ns = data
-            if not isinstance(center, bytes) or len(center) != 12:
-                raise _fail(f"{here}.center_m", "expected 3 float32 values as bytes")
-            if not isinstance(small, bytes) or len(small) != 38:
-                raise _fail(f"{here}.attributes", "expected 19 float16 values as bytes")
-            scalars.append((
-                _check_num(integers, track_id, f"{here}.track_id"),
-                _check_num(Num(0, len(LABELS) - 1, integer=True), label, f"{here}.label"),
-                _check_num(Num(0, len(SHAPE_CODECS) - 1, integer=True), codec, f"{here}.shape_codec"),
-                _check_num(Num(0, 1024, integer=True), rf, f"{here}.rf"),
-                _check_num(Num(0, 10_000_000, integer=True), num_points, f"{here}.num_points"),
-                _check_num(Num(0, report_stamp_ns, integer=True), age_ns, f"{here}.stamp_ns"),
-            ))
-            shapes.append(_check_value(Blob(4 * 1024 * 1024), shape, f"{here}.shape"))
+            if type(data) is not list or len(data) != 9:
+                raise _fail(f"{where}[{i}]", "expected a 9-item descriptor array")
+        columns = list(zip(*items)) if items else [()] * 9
+        for i, (center, small, shape) in enumerate(zip(columns[1], columns[2], columns[6])):
+            if type(center) is not bytes or len(center) != 12:
+                raise _fail(f"{where}[{i}].center_m", "expected 3 float32 values as bytes")
+            if type(small) is not bytes or len(small) != 38:
+                raise _fail(f"{where}[{i}].attributes", "expected 19 float16 values as bytes")
+            if type(shape) is not bytes or len(shape) > 4 * 1024 * 1024:
+                raise _fail(f"{where}[{i}].shape", "expected at most 4 MiB of bytes")
+        ints = {}
+        for column, name, hi in ((0, "track_id", 2**62), (3, "label", len(LABELS) - 1),
+                                 (4, "shape_codec", len(SHAPE_CODECS) - 1), (5, "rf", 1024),
+                                 (7, "num_points", 10_000_000), (8, "stamp_ns", report_stamp_ns)):
+            values = columns[column]
+            for i, value in enumerate(values):
+                if type(value) is not int:
+                    raise _fail(f"{where}[{i}].{name}", f"expected an integer, got {type(value).__name__}")
+            array = np.array(values, dtype=object if hi > 2**62 else np.int64) if values else np.zeros(0, np.int64)
+            bad = np.flatnonzero((array < 0) | (array > hi)) if len(values) else []
+            if len(bad):
+                raise _fail(f"{where}[{int(bad[0])}].{name}", f"{values[int(bad[0])]!r} out of range [0, {hi}]")
+            ints[name] = values
+        scalars = list(zip(ints["track_id"], ints["label"], ints["shape_codec"], ints["rf"], ints["num_points"], ints["stamp_ns"]))
+        shapes = columns[6]
         if not items:
             return []
         centers = np.frombuffer(b"".join(d[1] for d in items), "<f4").reshape(-1, 3).astype(np.float64)
