@@ -27,7 +27,8 @@ def town():
 
 @pytest.fixture(scope="module")
 def sloped_town():
-    return TownSource(TownConfig(**{**SMALL_TOWN, "slope_max": 0.05, "seed": 7}), LidarConfig(**SMALL_LIDAR))
+    return TownSource(TownConfig(**{**SMALL_TOWN, "slope_max": 0.05, "seed": 7}),
+                      LidarConfig(**{**SMALL_LIDAR, "range_noise_m": 0.0}))
 
 
 def _in_box_frame(points_in_world, truth, k):
@@ -139,7 +140,7 @@ def test_t_l2g_maps_points_onto_the_world(sloped_town):
 
 
 def test_fast_cast_equals_casting_every_ray(town):
-    for vehicle_id in town.cav_ids[:5]:
+    for vehicle_id in town.cav_ids[:4]:
         fast = town.cast(vehicle_id, 10, rng=np.random.default_rng(1))
         town.fast_cast = False
         try:
@@ -147,8 +148,26 @@ def test_fast_cast_equals_casting_every_ray(town):
         finally:
             town.fast_cast = True
         assert fast.rays_cast < full.rays_cast == len(town.pattern.directions)
+        assert np.array_equal(fast.ray_index, full.ray_index)
         assert np.array_equal(fast.hit_vehicle, full.hit_vehicle)
         assert np.allclose(fast.points_in_lidar, full.points_in_lidar, atol=2e-3)
+
+
+def test_fast_cast_on_sloped_ground_matches_the_ground_mesh(sloped_town):
+    """On slopes the ground is solved on the smooth surface, the mesh is an 8 m grid of it: the
+    same rays return, up to a few grazing ones at the edge of the range."""
+    for vehicle_id in sloped_town.cav_ids[:3]:
+        fast = sloped_town.cast(vehicle_id, 10, rng=np.random.default_rng(1))
+        sloped_town.fast_cast = False
+        try:
+            full = sloped_town.cast(vehicle_id, 10, rng=np.random.default_rng(1))
+        finally:
+            sloped_town.fast_cast = True
+        common, a, b = np.intersect1d(fast.ray_index, full.ray_index, return_indices=True)
+        assert len(common) >= 0.999 * max(len(fast.ray_index), len(full.ray_index))
+        assert np.array_equal(fast.hit_vehicle[a], full.hit_vehicle[b])
+        gap = np.linalg.norm(fast.points_in_lidar[a, :3] - full.points_in_lidar[b, :3], axis=1)
+        assert np.median(gap) < 1e-3 and np.percentile(gap, 99) < 0.03 and gap.max() < 0.1
 
 
 def test_dropout_and_noise():

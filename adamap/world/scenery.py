@@ -183,7 +183,7 @@ def ground_mesh(layout: Layout, *, margin_m: float = 120.0, step_m: float = 8.0)
 
 
 def scenery_mesh(layout: Layout, boxes: StaticBoxes) -> Mesh:
-    """Ground and every static object as one mesh."""
+    """Ground and every static object as one mesh (the ground first, then the objects in order)."""
     parts = [ground_mesh(layout)]
     for low, high, kind in zip(boxes.lows, boxes.highs, boxes.kinds):
         name = KINDS[kind]
@@ -193,6 +193,12 @@ def scenery_mesh(layout: Layout, boxes: StaticBoxes) -> Mesh:
         else:
             parts.append(box(low[0], high[0], low[1], high[1], low[2], high[2], reflectivity=_REFLECTIVITY[name]))
     return merge(parts)
+
+
+def first_triangles(layout: Layout, boxes: StaticBoxes) -> np.ndarray:
+    """(M,) index of each static object's first triangle in `scenery_mesh(layout, boxes)`."""
+    sizes = np.where(boxes.kinds == KINDS.index("crown"), 8, 12)
+    return len(ground_mesh(layout)[1]) + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
 
 
 class TownBackground:

@@ -109,16 +109,17 @@ def objects_in_range(source, *, index: int, range_m: float = RANGE_M) -> list[in
     return counts
 
 
-def _points_per_object(scan, range_m: float) -> list[int]:
-    """Points on each other vehicle within `range_m` of the sensor that got at least one point."""
+def _points_per_object(scan, range_m: float) -> list[tuple[float, int]]:
+    """(distance, points) of each other vehicle within `range_m` of the sensor that got a point."""
     origin = scan.world_from_lidar[:3, 3]
     truth = scan.truth
     ids, counts = np.unique(scan.hit_vehicle[scan.hit_vehicle >= 0], return_counts=True)
     found = dict(zip(ids.tolist(), counts.tolist()))
     out = []
     for k, vid in enumerate(truth.vehicle_ids):
-        if vid != scan.vehicle_id and np.linalg.norm(truth.centers[k, :2] - origin[:2]) <= range_m and vid in found:
-            out.append(found[int(vid)])
+        distance = float(np.linalg.norm(truth.centers[k, :2] - origin[:2]))
+        if vid != scan.vehicle_id and distance <= range_m and vid in found:
+            out.append((distance, found[int(vid)]))
     return out
 
 
@@ -185,16 +186,17 @@ def bench_lidar(source, *, scans: int = 20) -> dict:
         pass
     pairs = _sample(source, scans)
     source.truth(max(index for _, index in pairs))  # the traffic up to the last frame, not timed
-    timings, build, points, per_object, in_range, rays_cast = [], [], [], [], [], []
+    timings, cpu_times, build, points, per_object, in_range, rays_cast = [], [], [], [], [], [], []
     with _single_threaded():
         for vehicle_id, index in pairs:
             if hasattr(source, "scene") and index not in getattr(source, "_scenes", {}):
                 start = time.perf_counter()
                 _commit(source.scene(index))
                 build.append(time.perf_counter() - start)
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             scan = source.frame(vehicle_id, index)
             timings.append(time.perf_counter() - start)
+            cpu_times.append(time.thread_time() - cpu)
             points.append(len(scan.points_in_lidar))
             per_object += _points_per_object(scan, RANGE_M)
             in_range.append(_in_range(scan, RANGE_M))
@@ -202,7 +204,14 @@ def bench_lidar(source, *, scans: int = 20) -> dict:
                 rays_cast.append(source.cast(vehicle_id, index, rng=np.random.default_rng(0)).rays_cast)
     ms = np.array(timings) * 1e3
     pattern = getattr(source, "pattern", None)
-    per_object = np.array(per_object, float)
+    distances = np.array([d for d, _ in per_object], float)
+    per_object = np.array([n for _, n in per_object], float)
+    bands = {}
+    for lo, hi in ((0, 10), (10, 25), (25, RANGE_M)):
+        chosen = per_object[(distances >= lo) & (distances < hi)]
+        bands[f"{lo}-{hi:g}m"] = {"objects": int(len(chosen)),
+                                  "median": float(np.median(chosen)) if len(chosen) else 0.0,
+                                  "mean": float(chosen.mean()) if len(chosen) else 0.0}
     return {
         "source": type(source).__name__,
         "scans": len(pairs),
@@ -212,6 +221,8 @@ def bench_lidar(source, *, scans: int = 20) -> dict:
         "ms_per_scan_median": float(np.median(ms)),
         "ms_per_scan_p90": float(np.percentile(ms, 90)),
         "ms_per_scan_min": float(ms.min()),
+        "cpu_ms_per_scan_median": float(np.median(cpu_times) * 1e3),
+        "reference_ms_115k_rays_150_boxes": reference_cast_ms(),
         "ms_scene_build_median": float(np.median(build) * 1e3) if build else None,
         "points_per_scan_median": float(np.median(points)),
         "points_per_object_median": float(np.median(per_object)) if len(per_object) else 0.0,
@@ -220,6 +231,7 @@ def bench_lidar(source, *, scans: int = 20) -> dict:
         "points_per_object_p10": float(np.percentile(per_object, 10)) if len(per_object) else 0.0,
         "points_per_object_p90": float(np.percentile(per_object, 90)) if len(per_object) else 0.0,
         "objects_detected": int(len(per_object)),
+        "points_per_object_by_distance": bands,
         "objects_in_range_median": float(np.median(in_range)),
     }
 
@@ -228,6 +240,39 @@ def _in_range(scan, range_m: float) -> int:
     origin = scan.world_from_lidar[:3, 3]
     distance = np.linalg.norm(scan.truth.centers[:, :2] - origin[:2], axis=1)
     return int(np.sum((distance <= range_m) & (scan.truth.vehicle_ids != scan.vehicle_id)))
+
+
+def reference_cast_ms(*, repeats: int = 7) -> float:
+    """Median ms of Open3D casting 115 k rays against 150 boxes and a ground plane on one thread.
+
+    The yardstick of FACTS.md (about 7 ms on a quiet machine): it tells how busy the machine was
+    while `bench_lidar` ran.
+    """
+    import open3d as o3d
+
+    from adamap.world.meshes import box, merge
+
+    rng = np.random.default_rng(0)
+    parts = [box(-200, 200, -200, 200, -0.1, 0.0, reflectivity=0.2)]
+    for x, y in rng.uniform(-45, 45, (150, 2)):
+        parts.append(box(x - 2.3, x + 2.3, y - 0.9, y + 0.9, 0.0, 1.5, reflectivity=0.7))
+    vertices, triangles, _ = merge(parts)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32)))
+    el = np.deg2rad(np.linspace(2.0, -24.8, 32))
+    az = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
+    e, a = np.meshgrid(el, az, indexing="ij")
+    rays = np.zeros((e.size, 6), np.float32)
+    rays[:, 2] = 2.5
+    rays[:, 3:] = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1).reshape(-1, 3)
+    tensor = o3d.core.Tensor(rays)
+    scene.cast_rays(tensor, nthreads=1)
+    timings = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        scene.cast_rays(tensor, nthreads=1)
+        timings.append(time.perf_counter() - start)
+    return float(np.median(timings) * 1e3)
 
 
 def _commit(frame_scene) -> None:

@@ -18,7 +18,7 @@ from adamap.world.lanes import LaneGraph, build_lane_graph
 from adamap.world.layout import Layout, build_layout
 from adamap.world.lidar import FrameScene, Obstacles, build_scene, cast_scan, own_body_rays, ray_pattern
 from adamap.world.meshes import vehicle_mesh
-from adamap.world.scenery import StaticBoxes, TownBackground, build_scenery, scenery_mesh
+from adamap.world.scenery import KINDS, StaticBoxes, TownBackground, build_scenery, first_triangles, scenery_mesh
 from adamap.world.source import GroundTruthBoxes, SensorFrame
 from adamap.world.traffic import TrafficHistory, TrafficSim
 
@@ -78,10 +78,14 @@ class TownSource:
             np.stack([lows[:, 0], lows[:, 1]], 1), np.stack([highs[:, 0], lows[:, 1]], 1),
             np.stack([highs[:, 0], highs[:, 1]], 1), np.stack([lows[:, 0], highs[:, 1]], 1),
         ], axis=1)
+        self._buildings = np.flatnonzero(self.scenery.kinds == KINDS.index("building"))
+        self._building_triangles = first_triangles(self.layout, self.scenery)[self._buildings]
         self.fast_cast = True
         self._scenes: OrderedDict[int, FrameScene] = OrderedDict()
         self._scene_cache = scene_cache
         self._background = TownBackground(self.layout, self.scenery)
+        self._poses: dict[int, VehiclePoses] = {}
+        self._sizes = np.array([spec.size for spec in self.specs])
 
     def _choose_cavs(self, cavs) -> list[int]:
         driving = [spec.vehicle_id for spec in self.specs[: self.town.num_vehicles]]
@@ -119,8 +123,16 @@ class TownSource:
             raise IndexError(f"frame {index} is outside 0..{self._num_frames - 1}")
 
     def poses(self, index: int) -> VehiclePoses:
-        """Every vehicle's pose at frame `index`, on the (possibly sloped) ground."""
+        """Every vehicle's pose at frame `index`, on the (possibly sloped) ground (the last few cached)."""
         self._check_index(index)
+        cached = self._poses.get(index)
+        if cached is None:
+            cached = self._poses[index] = self._compute_poses(index)
+            while len(self._poses) > 4:
+                self._poses.pop(next(iter(self._poses)))
+        return cached
+
+    def _compute_poses(self, index: int) -> VehiclePoses:
         centers, yaws, speeds = self.history.at(index)
         ground = self.layout.ground
         gradient = ground.gradient(centers)
@@ -132,7 +144,7 @@ class TownSource:
 
     def truth(self, index: int) -> GroundTruthBoxes:
         poses = self.poses(index)
-        sizes = np.array([spec.size for spec in self.specs])
+        sizes = self._sizes.copy()
         up = poses.rotations[:, :, 2]
         centers = poses.bases + up * (sizes[:, 2:3] / 2)
         forward = poses.rotations[:, :, 0]
@@ -190,14 +202,13 @@ class TownSource:
         if vehicle_id not in self._own_rays:
             spec = self.specs[self.vehicle_ids.index(vehicle_id)]
             self._own_rays[vehicle_id] = own_body_rays(
-                self.pattern.directions, length_m=spec.length_m, width_m=spec.width_m,
-                height_m=spec.height_m, mount_m=self.lidar.mount_above_roof_m)
+                self.pattern, length_m=spec.length_m, width_m=spec.width_m, mount_m=self.lidar.mount_above_roof_m)
         return self._own_rays[vehicle_id]
 
     def obstacles(self, index: int) -> Obstacles:
         """Footprints of every vehicle (at frame `index`) and every static object."""
         poses = self.poses(index)
-        sizes = np.array([spec.size for spec in self.specs])
+        sizes = self._sizes
         half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], float)
         local = half[None] * sizes[:, None, :2] / 2
         rot = poses.rotations[:, :2, :2]
@@ -205,6 +216,10 @@ class TownSource:
         return Obstacles(
             footprints=np.concatenate([vehicles, self._static_footprints]),
             owners=np.concatenate([np.array(self.vehicle_ids, np.int64), np.full(len(self._static_footprints), -1)]),
+            building_rows=len(vehicles) + self._buildings,
+            building_lows=self.scenery.lows[self._buildings],
+            building_highs=self.scenery.highs[self._buildings],
+            building_triangles=self._building_triangles,
         )
 
     # --- scenes --------------------------------------------------------------------------------
