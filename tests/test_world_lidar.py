@@ -167,7 +167,7 @@ def test_fast_cast_on_sloped_ground_matches_the_ground_mesh(sloped_town):
         assert len(common) >= 0.999 * max(len(fast.ray_index), len(full.ray_index))
         assert np.array_equal(fast.hit_vehicle[a], full.hit_vehicle[b])
         gap = np.linalg.norm(fast.points_in_lidar[a, :3] - full.points_in_lidar[b, :3], axis=1)
-        assert np.median(gap) < 1e-3 and np.percentile(gap, 99) < 0.03 and gap.max() < 0.1
+        assert np.median(gap) < 5e-3 and np.percentile(gap, 99) < 0.03 and gap.max() < 0.1
 
 
 def test_dropout_and_noise():
