@@ -113,6 +113,8 @@ def export_command(
         raise typer.BadParameter(f"{frames}: the source has {sensors.num_frames} frames", param_hint="--frames")
     if cavs is not None and cavs > len(sensors.cav_ids):
         raise typer.BadParameter(f"{cavs}: the source has {len(sensors.cav_ids)} CAVs", param_hint="--cavs")
+    scans = (frames or sensors.num_frames) * (cavs or len(sensors.cav_ids))
+    typer.echo(f"exporting {scans} scans (ASCII PCD, roughly 9 MB each at the default LiDAR) to {out}")
     path = export_opv2v(sensors, out, frames=frames, cavs=cavs)
     typer.echo(f"wrote {path}")
 

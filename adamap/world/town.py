@@ -166,6 +166,7 @@ class TownSource:
         return world_from_lidar(*origin, roll=poses.rolls[k], pitch=poses.pitches[k], yaw=poses.yaws[k])
 
     def frame(self, vehicle_id: int, index: int) -> SensorFrame:
+        """The scan of CAV `vehicle_id` at frame `index`; `ego_velocity` is in the world frame, m/s."""
         if vehicle_id not in self._cav_ids:
             raise KeyError(f"vehicle {vehicle_id} is not a CAV of this source")
         self._check_index(index)

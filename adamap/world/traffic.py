@@ -24,8 +24,10 @@ LOOKAHEAD_M = 60.0
 """How far ahead a vehicle looks for a leader or a stop line."""
 MIN_GAP_M = 0.8
 """Bumper gap the hard clamp always keeps, metres."""
-STARVE_S = 4.0
+STARVE_S = 12.0
 """A vehicle that has waited this long at a stop line holds off conflicting movements."""
+REQUEST_M = 10.0
+"""A vehicle asks for its intersection this far before its braking distance to the stop line."""
 
 
 @dataclass
@@ -128,7 +130,7 @@ class TrafficSim:
                 continue
             edge_id, offset = ahead
             distance = offset - (driver.s + driver.half_length)
-            if distance < driver.speed**2 / 4.0 + 10.0:
+            if distance < driver.speed**2 / 4.0 + REQUEST_M:
                 requests.append((distance, driver.spec.vehicle_id, driver, edge_id, offset))
         held: set[int] = set()
         for distance, _, driver, edge_id, offset in sorted(requests, key=lambda r: (r[0], r[1])):
