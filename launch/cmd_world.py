@@ -123,6 +123,8 @@ def bench_lidar_command(
     source: str = typer.Option("town", "--source", help=SOURCE_HELP),
     seed: int = typer.Option(0, "--seed", help="Seed of the town's layout and traffic."),
     scans: int = typer.Option(20, "--scans", help="Scans to time (spread over CAVs and frames)."),
+    reference: bool = typer.Option(True, "--reference/--no-reference",
+                                   help="Also time the reference cast of FACTS.md (115 k rays, 150 boxes) in the same run."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
     json_out: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
@@ -130,7 +132,8 @@ def bench_lidar_command(
     from adamap.world.tools import bench_lidar
 
     _positive(scans, "--scans")
-    result = bench_lidar(_open(source, seed=seed, cavs=None, frames=None, config=config), scans=scans)
+    result = bench_lidar(_open(source, seed=seed, cavs=None, frames=None, config=config), scans=scans,
+                         reference=reference)
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return

@@ -70,7 +70,7 @@ def test_export_then_info_of_the_export(app, config, tmp_path):
 
 
 def test_bench_lidar_json(app, config):
-    result = _run(app, "bench", "lidar", "--config", config, "--scans", "2", "--json")
+    result = _run(app, "bench", "lidar", "--config", config, "--scans", "2", "--no-reference", "--json")
     assert result.exit_code == 0, result.output
     figures = json.loads(result.output)
     assert figures["rays_per_scan"] == 16 * 400 and figures["scans"] == 2

@@ -59,7 +59,7 @@ def test_scenario_info_and_bench(town):
     assert info["num_cavs"] == 5 and info["num_frames"] == 10 and info["num_vehicles"] == 33
     assert sum(info["vehicle_types"].values()) == 33
     assert info["points_per_scan_median"] > 1000
-    result = bench_lidar(town, scans=3)
+    result = bench_lidar(town, scans=3, reference=False)
     assert result["rays_per_scan"] == 16 * 600 and result["scans"] == 3
     for key in ("ms_per_scan_median", "ms_per_scan_p90", "points_per_scan_median", "points_per_object_median",
                 "objects_in_range_median", "points_per_object_mean", "points_per_object_std"):

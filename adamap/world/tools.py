@@ -172,8 +172,11 @@ def _single_threaded():
     return threadpool_limits(1)
 
 
-def bench_lidar(source, *, scans: int = 20) -> dict:
+def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
     """Time `scans` LiDAR scans (one thread) and measure their points and objects.
+
+    With `reference`, also time FACTS.md's yardstick cast in the same run (`reference_cast_ms`),
+    which says how busy the machine was.
 
     For the synthetic town, `ms_per_scan_*` is the time of `frame()` with the frame's ray-casting
     scene already built (its build, shared by every CAV of the frame, is `ms_scene_build_median`).
@@ -222,7 +225,7 @@ def bench_lidar(source, *, scans: int = 20) -> dict:
         "ms_per_scan_p90": float(np.percentile(ms, 90)),
         "ms_per_scan_min": float(ms.min()),
         "cpu_ms_per_scan_median": float(np.median(cpu_times) * 1e3),
-        "reference_ms_115k_rays_150_boxes": reference_cast_ms(),
+        "reference_ms_115k_rays_150_boxes": reference_cast_ms() if reference else None,
         "ms_scene_build_median": float(np.median(build) * 1e3) if build else None,
         "points_per_scan_median": float(np.median(points)),
         "points_per_object_median": float(np.median(per_object)) if len(per_object) else 0.0,
