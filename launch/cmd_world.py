@@ -113,6 +113,8 @@ def export_command(
         raise typer.BadParameter(f"{frames}: the source has {sensors.num_frames} frames", param_hint="--frames")
     if cavs is not None and cavs > len(sensors.cav_ids):
         raise typer.BadParameter(f"{cavs}: the source has {len(sensors.cav_ids)} CAVs", param_hint="--cavs")
+    scans = (frames or sensors.num_frames) * (cavs or len(sensors.cav_ids))
+    typer.echo(f"exporting {scans} scans (ASCII PCD, roughly 9 MB each at the default LiDAR) to {out}")
     path = export_opv2v(sensors, out, frames=frames, cavs=cavs)
     typer.echo(f"wrote {path}")
 
@@ -121,6 +123,8 @@ def bench_lidar_command(
     source: str = typer.Option("town", "--source", help=SOURCE_HELP),
     seed: int = typer.Option(0, "--seed", help="Seed of the town's layout and traffic."),
     scans: int = typer.Option(20, "--scans", help="Scans to time (spread over CAVs and frames)."),
+    reference: bool = typer.Option(True, "--reference/--no-reference",
+                                   help="Also time the reference cast of FACTS.md (115 k rays, 150 boxes) in the same run."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
     json_out: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
@@ -128,7 +132,8 @@ def bench_lidar_command(
     from adamap.world.tools import bench_lidar
 
     _positive(scans, "--scans")
-    result = bench_lidar(_open(source, seed=seed, cavs=None, frames=None, config=config), scans=scans)
+    result = bench_lidar(_open(source, seed=seed, cavs=None, frames=None, config=config), scans=scans,
+                         reference=reference)
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return
