@@ -47,6 +47,11 @@ def cell_delivered_uplink(cell_id: int | str) -> str:
     return f"{ROOT}/cell/{_segment(cell_id, 'cell_id')}/uplink/*"
 
 
+def all_delivered_uplink() -> str:
+    """Subscription to every cell's delivered reports (benchmarks, multi-cell viewers)."""
+    return f"{ROOT}/cell/*/uplink/*"
+
+
 def map_updates() -> str:
     """The edge's map updates (delta and snapshot)."""
     return f"{ROOT}/map/updates"

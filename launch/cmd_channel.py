@@ -33,6 +33,7 @@ def bench_channel(
     as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object."),
     ues: int = typer.Option(150, "--ues", help="UEs spread over the 400 x 400 m town."),
     messages: int = typer.Option(10, "--messages", help="Messages per UE of each size (1, 10, 50 kB)."),
+    emulator_seconds: float = typer.Option(5.0, "--emulator-seconds", min=0.0, help="Seconds of 10 Hz traffic through a real-time emulator process (0: skip)."),
     bandwidth_khz: float = typer.Option(None, "--bandwidth-khz", help="Radio bandwidth in kHz (default: the config's, 200)."),
     config: Path = typer.Option(None, "--config", help="TOML config file whose [channel] section is used."),
 ) -> None:
@@ -42,6 +43,10 @@ def bench_channel(
     if messages < 1:
         raise typer.BadParameter(f"must be >= 1, got {messages}", param_hint="--messages")
     result = run_bench(_config(config, bandwidth_khz), ues=ues, messages=messages)
+    if emulator_seconds > 0:
+        from launch.emulator_overhead import measure_overhead
+
+        result["emulator"] = measure_overhead(ues=ues, seconds=emulator_seconds)
     if as_json:
         typer.echo(json.dumps(result))
         return
@@ -51,6 +56,10 @@ def bench_channel(
     for size, stats in result["delay_ms"].items():
         lost = result["lost_share"][size]
         typer.echo(f"  {size:>4} delay: p50 {stats['p50']:.1f}, p90 {stats['p90']:.1f}, p99 {stats['p99']:.1f} ms (lost {lost:.2%})")
+    emulator = result.get("emulator")
+    if emulator and emulator["overhead_ms"]:
+        typer.echo("  real-time emulator overhead ({messages_delivered} of {messages_sent} messages, {bytes_per_message} B): ".format(**emulator)
+                   + "p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"]))
 
 
 def register(app: typer.Typer, bench: typer.Typer, channel: typer.Typer) -> None:

@@ -1,0 +1,73 @@
+"""The channel emulator's own overhead in real time: delivered minus intended time.
+
+A real emulator process (router, real-time clock) forwards a fleet's worth of reports; this
+process publishes them at a fixed rate and receives what the emulator delivers. For each message
+the intended delivery is its send time plus the emulated delay the emulator attached; the
+overhead is what arrives later than that (the emulator's holding and two local Zenoh hops).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from adamap import keys
+from adamap.config import TransportConfig
+from adamap.schema import DeliveredReport
+from adamap.testing.messages import sample_report
+from adamap.testing.ports import loopback_endpoint
+from adamap.transport import Bus
+
+
+def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 5.0, objects: int = 6) -> dict:
+    """Run an emulator process and measure its real-time overhead over `seconds` of traffic."""
+    endpoint = loopback_endpoint()
+    with tempfile.TemporaryDirectory() as folder:
+        proc = subprocess.Popen([sys.executable, "-m", "launch", "emulator", "--listen", endpoint, "--clock", "realtime",
+                                 "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                env={**os.environ, "OMP_NUM_THREADS": "1"})
+        try:
+            return _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=30)
+
+
+def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int) -> dict:
+    rng = np.random.default_rng(0)
+    frames = int(seconds * rate_hz)
+    payloads = {(vid, frame): sample_report(rng, objects=objects, vehicle_id=vid, frame=frame).encode()
+                for frame in range(frames) for vid in range(ues)}
+    sent_ns: dict[tuple[int, int], int] = {}
+    with Bus(TransportConfig(mode="client", connect=(endpoint,))) as bus:
+        delivered = bus.subscribe(keys.all_delivered_uplink())
+        time.sleep(1.0)
+        start = time.monotonic()
+        for frame in range(frames):
+            time.sleep(max(0.0, start + frame / rate_hz - time.monotonic()))
+            for vid in range(ues):
+                sent_ns[(vid, frame)] = time.monotonic_ns()
+                bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
+        overheads: list[float] = []
+        seen = 0
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and seen < len(sent_ns):
+            item = delivered.get(timeout_s=0.05)
+            for got in ([item] if item else []) + delivered.drain():
+                message = DeliveredReport.decode(got.payload)
+                seen += 1
+                if not message.lost:
+                    sent = sent_ns[(message.vehicle_id, message.frame)]
+                    overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
+    values = np.array(overheads)
+    return {
+        "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": int(len(values)),
+        "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
+        "overhead_ms": {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
+                        "max": float(values.max())} if len(values) else None,
+    }
