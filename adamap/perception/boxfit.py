@@ -116,25 +116,39 @@ def length_axis_first(extents: np.ndarray, axes: np.ndarray, centroid_xy: np.nda
     return bool(extents[0] >= extents[1])
 
 
-def fit_box(points: np.ndarray, *, ground_z: float, label: str | None = None) -> FittedBox:
+def fit_box(
+    points: np.ndarray,
+    *,
+    ground_z: float,
+    label: str | None = None,
+    yaw_rad: float | None = None,
+    size_m: np.ndarray | None = None,
+) -> FittedBox:
     """The oriented box (LiDAR frame) of one vehicle's points (n, 3), ground at `ground_z`.
 
     `label` forces the body type (a tracker that knows it); otherwise it comes from the
-    visible extents.
+    visible extents. `yaw_rad` (a track's heading, LiDAR frame) replaces the L-shape search:
+    it is the length axis. `size_m` (3,) (a track's size) replaces the class prior as the
+    size a partly seen vehicle is grown to.
     """
     xy = points[:, :2].astype(np.float64)
-    stride = max(1, len(xy) // FIT_POINTS)
-    theta = lshape_yaw(xy[::stride])
-    axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
-    projected = xy @ axes.T
-    lo, hi = projected.min(axis=0), projected.max(axis=0)
-    if not length_axis_first(hi - lo, axes, xy.mean(axis=0)):
-        axes, lo, hi = axes[::-1] * [[1.0], [-1.0]], lo[::-1] * [1, -1], hi[::-1] * [1, -1]
-        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    if yaw_rad is None:
+        stride = max(1, len(xy) // FIT_POINTS)
+        theta = lshape_yaw(xy[::stride])
+        axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
+        projected = xy @ axes.T
+        lo, hi = projected.min(axis=0), projected.max(axis=0)
+        if not length_axis_first(hi - lo, axes, xy.mean(axis=0)):
+            axes, lo, hi = axes[::-1] * [[1.0], [-1.0]], lo[::-1] * [1, -1], hi[::-1] * [1, -1]
+            lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    else:
+        axes = np.array([[np.cos(yaw_rad), np.sin(yaw_rad)], [-np.sin(yaw_rad), np.cos(yaw_rad)]])
+        projected = xy @ axes.T
+        lo, hi = projected.min(axis=0), projected.max(axis=0)
     top = float(points[:, 2].max())
     visible = np.array([hi[0] - lo[0], hi[1] - lo[1], max(top - ground_z, 0.1)])
     label = label or classify(*visible)
-    prior = np.array(SIZE_PRIORS_M[label])
+    prior = np.array(SIZE_PRIORS_M[label]) if size_m is None else np.asarray(size_m, dtype=np.float64)
     (l0, l1), (w0, w1) = (complete_extent(lo[i], hi[i], prior[i]) for i in range(2))
     height = visible[2] if visible[2] >= COMPLETE_SHARE * prior[2] else prior[2]
     size = np.array([l1 - l0, w1 - w0, height])

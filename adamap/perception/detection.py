@@ -4,6 +4,14 @@
 else a local lowest-point ground estimate), cluster what remains on a bird's-eye-view grid,
 fit an oriented box with class size priors to each cluster, keep the clusters shaped like a
 vehicle. Detections are in the LiDAR frame.
+
+Fragments: occlusion (a pole, a vehicle in front) and the wide spacing of far LiDAR rings split
+one vehicle into several clusters. Clusters are fitted largest first; a smaller cluster whose
+centroid falls in an accepted box joins it (the box is re-fitted once with all its points).
+With `TrackPriors` (the tracker's predicted boxes moved into the scan's LiDAR frame) every
+cluster inside a predicted box joins that track's group first, and the group's box takes the
+track's heading (a moving track: the velocity's direction; otherwise the L-shape axis nearest
+the track's heading, so length and width never swap), its size and body type.
 """
 
 from __future__ import annotations
@@ -14,8 +22,8 @@ from typing import Protocol
 import numpy as np
 
 from adamap.config import PerceptionConfig
-from adamap.geometry import invert
-from adamap.perception.boxfit import fit_box
+from adamap.geometry import invert, wrap_angle
+from adamap.perception.boxfit import FIT_POINTS, fit_box, lshape_yaw
 from adamap.perception.clustering import cluster_bev, local_ground_z
 from adamap.world.source import SensorFrame, StaticBackground
 
@@ -35,6 +43,25 @@ class Detection:
     label: str
     confidence: float
     point_indices: np.ndarray
+
+
+@dataclass
+class TrackPriors:
+    """Predicted track boxes in the LiDAR frame of the scan being detected in.
+
+    `centers` (K, 3), `sizes` (K, 3) length, width, height, `yaws` (K,) length-axis headings,
+    `labels` K body types, `headed` (K,) bool: the heading is the track's (moving) direction and
+    replaces the L-shape search.
+    """
+
+    centers: np.ndarray
+    sizes: np.ndarray
+    yaws: np.ndarray
+    labels: list[str]
+    headed: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.centers)
 
 
 class Detector(Protocol):
@@ -62,7 +89,12 @@ class ClusterDetector:
     def __init__(self, config: PerceptionConfig | None = None):
         self.config = config or PerceptionConfig()
 
-    def detect(self, frame: SensorFrame, *, background: StaticBackground | None = None) -> list[Detection]:
+    accepts_priors = True
+    """`detect` takes `priors` (see TrackPriors)."""
+
+    def detect(
+        self, frame: SensorFrame, *, background: StaticBackground | None = None, priors: TrackPriors | None = None
+    ) -> list[Detection]:
         points = frame.points_in_lidar[:, :3]
         foreground = self.foreground(frame, background=background)
         xy = points[foreground.indices, :2]
@@ -72,15 +104,37 @@ class ClusterDetector:
         centroids = np.array([xy[c].mean(axis=0) for c in clusters])
         rows = [foreground.indices[c] for c in clusters]
         ground = foreground.ground_z_of(centroids, rows)
-        detections, fragments = [], []
-        for number, (indices, ground_z) in enumerate(zip(rows, ground)):
-            detection = None
-            if len(indices) >= self.config.min_cluster_points:
-                detection = self._box(points[indices], indices, float(ground_z))
+        groups = _group_by_priors(centroids, priors)
+        return self._fit_groups(points, rows, centroids, ground, groups, priors)
+
+    def _fit_groups(self, points, rows, centroids, ground, groups, priors) -> list[Detection]:
+        """Boxes of the cluster groups, largest first, smaller ones joining accepted boxes."""
+        config = self.config
+        sizes = np.array([sum(len(rows[c]) for c in g[1]) for g in groups])
+        accepted: list[tuple[Detection, int | None, list[int]]] = []
+        fragments: list[int] = []
+        for number in np.argsort(-sizes, kind="stable"):
+            owner, members = groups[number]
+            if owner is None and accepted:
+                host = _host(centroids[members[0]], [a[0] for a in accepted])
+                if host is not None:
+                    accepted[host][2].extend(members)
+                    continue
+            if sizes[number] < config.min_cluster_points:
+                fragments.extend(members)
+                continue
+            indices = np.concatenate([rows[c] for c in members])
+            detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors)
             if detection is None:
-                fragments.append(number)
+                fragments.extend(members)
             else:
-                detections.append(detection)
+                accepted.append((detection, owner, list(members)))
+        detections = []
+        for detection, owner, members in accepted:
+            if len(members) > 1 and len(detection.point_indices) < sum(len(rows[c]) for c in members):
+                indices = np.concatenate([rows[c] for c in members])
+                detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors) or detection
+            detections.append(detection)
         return _attach_fragments(detections, [rows[f] for f in fragments], centroids[fragments])
 
     def foreground(self, frame: SensorFrame, *, background: StaticBackground | None) -> Foreground:
@@ -102,17 +156,65 @@ class ClusterDetector:
         )
         return Foreground(np.flatnonzero(keep & off_ego), ground_z_of)
 
-    def _box(self, points: np.ndarray, indices: np.ndarray, ground_z: float) -> Detection | None:
+    def _box(
+        self, points: np.ndarray, indices: np.ndarray, ground_z: float, owner: int | None, priors: TrackPriors | None
+    ) -> Detection | None:
         config = self.config
         lowest = float(points[:, 2].min()) - ground_z
         tallest = float(points[:, 2].max()) - ground_z
         if lowest > config.max_floating_m or tallest < config.min_object_height_m:
             return None
-        box = fit_box(points, ground_z=ground_z)
+        if owner is None:
+            box = fit_box(points, ground_z=ground_z)
+        else:
+            yaw = float(priors.yaws[owner])
+            if not priors.headed[owner]:
+                yaw = nearest_axis(lshape_yaw(points[:: max(1, len(points) // FIT_POINTS), :2].astype(np.float64)), yaw)
+            box = fit_box(points, ground_z=ground_z, label=priors.labels[owner], yaw_rad=yaw, size_m=priors.sizes[owner])
         if box.size_m[0] > config.max_length_m or box.size_m[1] > config.max_width_m:
             return None
         confidence = float(1.0 - np.exp(-len(points) / 40.0))
         return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices)
+
+
+def nearest_axis(theta: float, yaw: float) -> float:
+    """Of the two box axes theta and theta + pi/2 (an L-shape heading), the one nearest `yaw`
+    modulo pi, returned as the angle nearest `yaw`."""
+    candidates = np.array([theta, theta + np.pi / 2, theta + np.pi, theta - np.pi / 2])
+    offsets = np.abs(wrap_angle(candidates - yaw))
+    return float(yaw + wrap_angle(candidates[int(np.argmin(offsets))] - yaw))
+
+
+def _group_by_priors(centroids: np.ndarray, priors: TrackPriors | None, *, margin_m: float = 0.5) -> list:
+    """Groups (owner prior or None, cluster numbers): clusters inside one predicted box join."""
+    if priors is None or len(priors) == 0:
+        return [(None, [c]) for c in range(len(centroids))]
+    inside = _inside_footprints(centroids, priors.centers[:, :2], priors.sizes[:, :2] / 2 + margin_m, priors.yaws)
+    distance = np.linalg.norm(centroids[:, None, :] - priors.centers[None, :, :2], axis=2)
+    distance = np.where(inside, distance, np.inf)
+    owner = np.argmin(distance, axis=1)
+    owned = np.isfinite(distance[np.arange(len(centroids)), owner])
+    groups: dict[int, list[int]] = {}
+    for c in np.flatnonzero(owned):
+        groups.setdefault(int(owner[c]), []).append(int(c))
+    return [(k, v) for k, v in groups.items()] + [(None, [int(c)]) for c in np.flatnonzero(~owned)]
+
+
+def _inside_footprints(xy: np.ndarray, centers: np.ndarray, half: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(n, K) bool: which points (n, 2) lie in which oriented footprints (centres (K, 2), half sizes (K, 2))."""
+    offset = xy[:, None, :] - centers[None, :, :]
+    along = offset[..., 0] * np.cos(yaws) + offset[..., 1] * np.sin(yaws)
+    across = -offset[..., 0] * np.sin(yaws) + offset[..., 1] * np.cos(yaws)
+    return (np.abs(along) <= half[:, 0]) & (np.abs(across) <= half[:, 1])
+
+
+def _host(centroid: np.ndarray, detections: list[Detection], *, margin_m: float = 0.3) -> int | None:
+    """The accepted detection whose footprint (grown by margin_m) holds a centroid (2,), if any."""
+    centers = np.array([d.center_m[:2] for d in detections])
+    half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
+    yaws = np.array([d.yaw_rad for d in detections])
+    inside = _inside_footprints(centroid[None, :], centers, half, yaws)[0]
+    return int(np.flatnonzero(inside)[0]) if inside.any() else None
 
 
 def _attach_fragments(
@@ -129,10 +231,7 @@ def _attach_fragments(
     centers = np.array([d.center_m[:2] for d in detections])
     yaws = np.array([d.yaw_rad for d in detections])
     half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
-    offset = centroids[:, None, :] - centers[None, :, :]
-    along = offset[..., 0] * np.cos(yaws) + offset[..., 1] * np.sin(yaws)
-    across = -offset[..., 0] * np.sin(yaws) + offset[..., 1] * np.cos(yaws)
-    inside = (np.abs(along) <= half[:, 0]) & (np.abs(across) <= half[:, 1])
+    inside = _inside_footprints(centroids, centers, half, yaws)
     extra: dict[int, list[np.ndarray]] = {}
     for fragment in np.flatnonzero(inside.any(axis=1)):
         extra.setdefault(int(np.argmax(inside[fragment])), []).append(fragments[fragment])

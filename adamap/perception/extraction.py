@@ -2,7 +2,10 @@
 
 A coarse bird's-eye-view lookup table marks the grid cells that any box covers, so only the
 points in those cells are tested exactly against the boxes; the ground under a box (the
-lowest `clearance_m` of it) is left out.
+lowest `clearance_m` of it) is left out. The one pass over the whole scan is the table lookup:
+float32 cell coordinates clipped onto the table (its border ring is never marked, so points
+off the table land on an empty cell) and one flat gather of the cell's owning box; each box
+then tests only the points of its own cells (and of cells it shares with another box).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ def points_in_boxes(
     *,
     margin_m: float,
     clearance_m: float = 0.25,
-    cell_m: float = 1.0,
+    cell_m: float = 0.5,
 ) -> list[np.ndarray]:
     """Rows of `points` (N, 3) inside each box (K boxes: centres (K, 3), sizes (K, 3), yaws (K,)).
 
@@ -33,28 +36,56 @@ def points_in_boxes(
         box_corners_2d(c, s[0] + 2 * margin_m, s[1] + 2 * margin_m, y) for c, s, y in zip(centers, sizes, yaws)
     ]
     corners = np.concatenate(footprints)
-    origin = corners.min(axis=0)
-    shape = np.floor((corners.max(axis=0) - origin) / cell_m).astype(np.int64) + 1
-    table = np.zeros(shape, dtype=bool)
-    for footprint in footprints:
+    origin = corners.min(axis=0) - cell_m
+    shape = np.floor((corners.max(axis=0) - origin) / cell_m).astype(np.int64) + 2
+    owner = np.full(shape, EMPTY, dtype=np.int16)
+    for k, footprint in enumerate(footprints):
         lo = np.floor((footprint.min(axis=0) - origin) / cell_m).astype(np.int64)
         hi = np.floor((footprint.max(axis=0) - origin) / cell_m).astype(np.int64)
-        table[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] = True
-    candidates = _candidates(points, table, origin, cell_m)
-    near = points[candidates].astype(np.float64)
-    return [
-        candidates[_inside(near, c, s, y, margin_m=margin_m, clearance_m=clearance_m)]
-        for c, s, y in zip(centers, sizes, yaws)
-    ]
+        window = owner[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1]
+        window[:] = np.where(window == EMPTY, k, SHARED)
+    cell_owner = owner.ravel()[_cells(points, shape, origin, cell_m)]
+    candidates = np.flatnonzero(cell_owner != EMPTY)
+    lowest = float(np.min(centers[:, 2] - sizes[:, 2] / 2)) + clearance_m
+    candidates = candidates[points[candidates, 2] >= lowest]
+    owners = cell_owner[candidates]
+    shared = candidates[owners == SHARED]
+    order = np.argsort(owners, kind="stable")
+    bounds = np.searchsorted(owners[order], np.arange(len(centers) + 1))
+    result = []
+    for k, (c, s, y) in enumerate(zip(centers, sizes, yaws)):
+        rows = candidates[order[bounds[k] : bounds[k + 1]]]
+        if len(shared):
+            rows = np.sort(np.concatenate([rows, shared]))
+        near = points[rows].astype(np.float64)
+        result.append(rows[_inside(near, c, s, y, margin_m=margin_m, clearance_m=clearance_m)])
+    return result
 
 
-def _candidates(points: np.ndarray, table: np.ndarray, origin: np.ndarray, cell_m: float) -> np.ndarray:
-    """Rows of the points whose cell the table marks."""
-    cx = np.floor((points[:, 0] - origin[0]) / cell_m).astype(np.int64)
-    cy = np.floor((points[:, 1] - origin[1]) / cell_m).astype(np.int64)
-    valid = (cx >= 0) & (cx < table.shape[0]) & (cy >= 0) & (cy < table.shape[1])
-    rows = np.flatnonzero(valid)
-    return rows[table[cx[rows], cy[rows]]]
+EMPTY = -1
+"""Owner-table cell that no box covers."""
+SHARED = -2
+"""Owner-table cell that several boxes cover: its points are tested against all of them."""
+
+
+def _cells(points: np.ndarray, shape: tuple[int, int], origin: np.ndarray, cell_m: float) -> np.ndarray:
+    """Flat table cell (N,) int32 of every point, clipped onto the table.
+
+    The table's border ring is never covered by a box, so points off the table land in an
+    empty cell.
+    """
+    nx, ny = shape
+    scale = np.float32(1.0 / cell_m)
+    cx = points[:, 0] - np.float32(origin[0])
+    cx *= scale
+    cy = points[:, 1] - np.float32(origin[1])
+    cy *= scale
+    np.clip(cx, 0, nx - 1, out=cx)
+    np.clip(cy, 0, ny - 1, out=cy)
+    flat = cx.astype(np.int32)
+    flat *= ny
+    flat += cy.astype(np.int32)
+    return flat
 
 
 def _inside(points: np.ndarray, center, size, yaw: float, *, margin_m: float, clearance_m: float) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from adamap.config import PerceptionConfig
 from adamap.geometry import lidar_from_world, transform_boxes, transform_points
 from adamap.perception.boxfit import fit_box
-from adamap.perception.detection import ClusterDetector, Detection, Detector
+from adamap.perception.detection import ClusterDetector, Detection, Detector, TrackPriors
 from adamap.perception.extraction import points_in_boxes
 from adamap.perception.timing import now_ms
 from adamap.perception.tracker import Boxes, MultiObjectTracker, TrackSet
@@ -117,7 +117,10 @@ class HybridLocalizer:
             tracked = self._tracked_objects(frame, predicted)
             extract_ms = now_ms() - start
         start = now_ms()
-        detections = self.detector.detect(frame, background=background)
+        if getattr(self.detector, "accepts_priors", False):
+            detections = self.detector.detect(frame, background=background, priors=self._priors(frame, predicted))
+        else:
+            detections = self.detector.detect(frame, background=background)
         boxes = Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar)
         detect_ms = now_ms() - start
         start = now_ms()
@@ -136,6 +139,13 @@ class HybridLocalizer:
             frame.vehicle_id, frame.frame, frame.stamp_ns, objects, used_tracking,
             detect_ms, track_ms, extract_ms, latency_ms, rle_m, self.use_tracking,
         )
+
+    def _priors(self, frame: SensorFrame, predicted: TrackSet) -> TrackPriors:
+        """The predicted tracks as the detector's priors, in the scan's LiDAR frame."""
+        centers, yaws = transform_boxes(lidar_from_world(frame.world_from_lidar), predicted.centers, predicted.yaws)
+        speed = np.hypot(predicted.velocities[:, 0], predicted.velocities[:, 1])
+        headed = (speed > self.config.heading_speed_mps) & (predicted.hits > self.config.confirm_hits)
+        return TrackPriors(centers, predicted.sizes, yaws, list(predicted.labels), headed)
 
     def _switch(self, rle_m: np.ndarray, detected: int) -> bool:
         """Whether the next frame may use the tracker's output."""
@@ -185,16 +195,23 @@ class HybridLocalizer:
         )
 
     def _refit(self, frame: SensorFrame, tracks: TrackSet, indices: list[np.ndarray]) -> tuple[Boxes, list[int]]:
-        """A box fitted to each track's extracted points (world frame) and the tracks it fits."""
+        """A box fitted to each track's extracted points (world frame) and the tracks it fits.
+
+        The box keeps the track's heading, size and body type: only its position is measured
+        (the extents of the points along the track's axes, grown from the seen faces)."""
         points = frame.points_in_lidar[:, :3]
         detections, kept = [], []
         to_lidar = lidar_from_world(frame.world_from_lidar)
         ground_world = tracks.centers - np.column_stack([np.zeros((len(tracks), 2)), tracks.sizes[:, 2] / 2])
         ground_lidar = transform_points(to_lidar, ground_world)[:, 2]
+        _, yaws_lidar = transform_boxes(to_lidar, tracks.centers, tracks.yaws)
         for row, idx in enumerate(indices):
             if len(idx) < self.config.refit_min_points:
                 continue
-            box = fit_box(points[idx], ground_z=float(ground_lidar[row]), label=tracks.labels[row])
+            box = fit_box(
+                points[idx], ground_z=float(ground_lidar[row]), label=tracks.labels[row],
+                yaw_rad=float(yaws_lidar[row]), size_m=tracks.sizes[row],
+            )
             detections.append(Detection(box.center_m, box.size_m, box.yaw_rad, box.label, tracks.confidences[row], idx))
             kept.append(row)
         return Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar), kept

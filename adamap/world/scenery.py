@@ -225,13 +225,22 @@ class TownBackground:
         return self.layout.ground.height(xy)
 
     def mask(self, points_in_world: np.ndarray) -> np.ndarray:
-        """(N,) True where a world point (N, 3) lies on the ground or on static scenery."""
+        """(N,) True where a world point (N, 3) lies on the ground or on static scenery.
+
+        One pass over the coordinates: the ground test first (skipped sines on flat ground),
+        then one flat lookup in the raster for the points off the ground and over the raster.
+        """
         points = np.asarray(points_in_world, dtype=np.float64).reshape(-1, 3)
-        on = np.abs(points[:, 2] - self.ground_height(points[:, :2])) <= self.tolerance_m
-        cells = np.floor((points[:, :2] - self._origin) / self.raster_m).astype(np.int64)
-        inside = (cells >= 0).all(axis=1) & (cells < self._top.shape).all(axis=1)
-        rows = np.flatnonzero(inside & ~on)
-        z = points[rows, 2]
-        cx, cy = cells[rows, 0], cells[rows, 1]
-        on[rows] = (z >= self._bottom[cx, cy]) & (z <= self._top[cx, cy])
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        flat = not any(self.layout.ground.amplitudes_m)
+        above = z if flat else z - self.ground_height(points[:, :2])
+        on = np.abs(above) <= self.tolerance_m
+        scale = 1.0 / self.raster_m
+        fx = (x - self._origin[0]) * scale
+        fy = (y - self._origin[1]) * scale
+        nx, ny = self._top.shape
+        rows = np.flatnonzero((fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny) & ~on)
+        cell = fx[rows].astype(np.int64) * ny + fy[rows].astype(np.int64)
+        z = z[rows]
+        on[rows] = (z >= self._bottom.ravel()[cell]) & (z <= self._top.ravel()[cell])
         return on
