@@ -1,0 +1,85 @@
+"""The edge runtime: emulated arrival order, micro-batching, records and map updates."""
+
+import numpy as np
+import pytest
+
+from adamap.config import AdaMapConfig
+from adamap.edge import EdgeRuntime
+from adamap.schema import DeliveredReport, MapUpdate, VehicleReport
+from adamap.testing.messages import sample_report
+
+
+class NoShapes:
+    """A decoder stand-in that yields no clouds (the map then fuses nothing)."""
+
+    def decode(self, descriptors, **_):
+        return [None] * len(descriptors)
+
+
+def _delivered(report: VehicleReport, *, delay_ms: float, lost: bool = False) -> DeliveredReport:
+    payload = report.encode()
+    return DeliveredReport(vehicle_id=report.vehicle_id, frame=report.frame, size_bytes=len(payload),
+                           delay_ms=delay_ms, delay_parts_ms={"transmission_ms": delay_ms}, sinr_db=10.0,
+                           rate_bps=1e6, lost=lost, report=b"" if lost else payload)
+
+
+def _reports(n, *, frame=0, objects=4):
+    rng = np.random.default_rng(frame)
+    reports = [sample_report(rng, objects=objects, vehicle_id=v, frame=frame) for v in range(n)]
+    for r in reports:
+        r.timings_ms["compute_ms"] = 10.0
+    return reports
+
+
+def test_records_add_up_and_follow_arrival_order():
+    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
+    reports = _reports(3)
+    delivered = [_delivered(r, delay_ms=d) for r, d in zip(reports, (50.0, 5.0, 5.0))]
+    result = edge.process_frame(frame=0, stamp_ns=reports[0].stamp_ns, delivered=delivered)
+    by_vehicle = {r.vehicle_id: r for r in result.records}
+    assert set(by_vehicle) == {0, 1, 2}
+    for record in result.records:
+        assert record.total_ms == pytest.approx(record.vehicle_ms + record.transmission_ms + record.edge_queue_ms + record.edge_ms)
+        assert record.edge_ms > 0
+    # vehicles 1 and 2 arrive together (15 ms) and share a batch; vehicle 0 arrives at 60 ms, later
+    assert by_vehicle[1].edge_ms == by_vehicle[2].edge_ms
+    assert result.batches == 2
+    assert by_vehicle[0].total_ms > by_vehicle[1].total_ms
+
+
+def test_a_report_waits_while_the_edge_is_busy():
+    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
+    reports = _reports(2, objects=200)
+    delivered = [_delivered(reports[0], delay_ms=1.0), _delivered(reports[1], delay_ms=1.0001)]
+    result = edge.process_frame(frame=0, stamp_ns=reports[0].stamp_ns, delivered=delivered)
+    first, second = sorted(result.records, key=lambda r: r.transmission_ms)
+    # the second arrives 0.1 us after the first batch started: it waits for that batch to end
+    assert result.batches == 2
+    assert first.edge_queue_ms == 0.0
+    assert second.edge_queue_ms == pytest.approx(first.edge_ms - 0.0001, abs=1e-6)
+
+
+def test_lost_and_malformed_reports():
+    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
+    reports = _reports(2)
+    bad = _delivered(reports[1], delay_ms=5.0)
+    bad.report = b"\x93garbage"
+    delivered = [_delivered(reports[0], delay_ms=5.0, lost=True), bad]
+    result = edge.process_frame(frame=0, stamp_ns=reports[0].stamp_ns, delivered=delivered)
+    assert [r.lost for r in result.records] == [True]
+    assert edge.refusals.total == 1
+
+
+def test_updates_carry_the_objects_and_a_snapshot_every_k_frames():
+    config = AdaMapConfig()
+    edge = EdgeRuntime(config, decoder=NoShapes())
+    for frame in range(config.mapping.snapshot_every_frames + 1):
+        reports = _reports(2, frame=frame)
+        result = edge.process_frame(frame=frame, stamp_ns=reports[0].stamp_ns,
+                                    delivered=[_delivered(r, delay_ms=5.0) for r in reports])
+        kinds = [u.kind for u in result.updates]
+        assert kinds == (["delta", "snapshot"] if frame % config.mapping.snapshot_every_frames == 0 else ["delta"])
+        for update in result.updates:
+            assert MapUpdate.decode(update.encode()).frame == frame
+    assert len(edge.snapshot(frame=99, stamp_ns=1).objects) > 0
+    assert {v.vehicle_id for v in edge.snapshot(frame=99, stamp_ns=1).vehicles} == {0, 1}
