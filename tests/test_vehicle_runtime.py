@@ -1,0 +1,72 @@
+"""The vehicle runtime in-process: a CAV of the real town localizes, decides, encodes and reports."""
+
+import numpy as np
+import pytest
+import torch
+
+from adamap.config import AdaMapConfig, replace
+from adamap.mapping.local_map import LocalMap
+from adamap.representation.model import TunnelVAE
+from adamap.representation.runtime import Representation
+from adamap.schema import MapObject, MapUpdate, VehicleReport, VehicleState
+from adamap.vehicle import VehicleRuntime, ego_pose, shared_boxes
+from adamap.world.sources import open_source
+
+
+@pytest.fixture(scope="module")
+def runtime_parts():
+    torch.manual_seed(0)
+    source = open_source("town", seed=0, cavs=4, frames=6)
+    return source, Representation(TunnelVAE())
+
+
+def _runtime(parts, policy, vehicle_id=1):
+    source, representation = parts
+    config = replace(AdaMapConfig(), fleet__policy=policy, fleet__cavs=4)
+    return VehicleRuntime(vehicle_id, source=source, config=config, representation=representation, score=True)
+
+
+@pytest.mark.parametrize("policy", ["adamap-lite", "vips"])
+def test_reports_are_valid_and_timed(runtime_parts, policy):
+    runtime = _runtime(runtime_parts, policy)
+    local_map = LocalMap()
+    for frame in range(3):
+        report, diagnostic = runtime.step(frame, stamp_ns=frame * 100_000_000, local_map=local_map)
+        decoded = VehicleReport.decode(report.encode())
+        assert decoded.vehicle_id == 1 and decoded.frame == frame and decoded.policy == policy
+        t = decoded.timings_ms
+        assert t["compute_ms"] == pytest.approx(t["localize_ms"] + t["control_ms"] + t["encode_ms"], rel=1e-3)
+        assert diagnostic["objects_sent"] == len(decoded.objects) <= t["objects_detected"]
+        codecs = {o.shape_codec for o in decoded.objects}
+        assert codecs <= ({"vae-float16", "vae-int8"} if policy == "adamap-lite" else {"zstd-float32", "none"})
+    truth = runtime_parts[0].truth(2)
+    for obj in decoded.objects:  # descriptors are in the world frame, near a true vehicle
+        assert np.min(np.linalg.norm(truth.centers[:, :2] - obj.center_m[:2], axis=1)) < 2.0
+
+
+def test_ego_pose_reads_back_t_l2g(runtime_parts):
+    frame = runtime_parts[0].frame(1, 0)
+    x, y, z, roll, pitch, yaw = ego_pose(frame)
+    from adamap.geometry import world_from_lidar
+
+    np.testing.assert_allclose(world_from_lidar(x, y, z, roll=roll, pitch=pitch, yaw=yaw), frame.world_from_lidar, atol=1e-9)
+
+
+def test_matched_objects_take_the_shared_maps_box():
+    local_map = LocalMap()
+    local_map.apply(MapUpdate(frame=0, stamp_ns=0, kind="snapshot", cell_id=0, objects=[
+        MapObject(object_id=7, center_m=np.array([10.0, 0.0, 0.8]), yaw_rad=0.3, size_m=np.array([4.6, 1.9, 1.5]),
+                  velocity_mps=np.zeros(3), kalman_state=np.array([10.0, 0.0, 0.0, 0.0]), state="confirmed")],
+        removed=[], vehicles=[VehicleState(vehicle_id=2, pose=np.zeros(6), frame=0, transmission_ms=1.0, edge_ms=1.0,
+                                          size_bytes=100, rate_bps=1e6)]))
+
+    class Seen:
+        def __init__(self, center):
+            self.center_m, self.size_m, self.yaw_rad = np.array(center), np.array([4.0, 1.7, 1.4]), 0.0
+
+    boxes, occluders, ids = shared_boxes([Seen([10.3, 0.1, 0.8]), Seen([40.0, 5.0, 0.8])], local_map, stamp_ns=0, gate_m=2.5)
+    assert list(ids) == [7, -1]
+    np.testing.assert_allclose(boxes.sizes_m[0], [4.6, 1.9, 1.5])
+    assert boxes.yaws_rad[0] == pytest.approx(0.3)
+    np.testing.assert_allclose(boxes.sizes_m[1], [4.0, 1.7, 1.4])
+    assert len(occluders) == 2  # the map object and the unmatched detection
