@@ -1,0 +1,151 @@
+"""Run an evaluation: every point of a preset through the fleet runner (or resumed), then
+results.json and report.html from the run folders."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from adamap import config as configs
+from adamap.evaluation import metrics as m
+from adamap.evaluation.plan import Plan, RunPoint, make_plan
+from adamap.evaluation.presets import Overrides, Preset, scenario_of
+from adamap.evaluation.runs import FleetRunner, ensure_run
+
+RESULTS = "results.json"
+REPORT = "report.html"
+
+
+@dataclass
+class EvaluationResult:
+    """What an evaluation wrote and how its runs went."""
+
+    out_dir: Path
+    results_path: Path
+    report_path: Path
+    run_dirs: dict[str, Path] = field(default_factory=dict)
+    reused: list[str] = field(default_factory=list)
+    computed: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def run_points(points: list[RunPoint], *, base: configs.AdaMapConfig, runs_dir: Path, runner: FleetRunner,
+               console: Console, result: EvaluationResult, quiet: bool = True) -> None:
+    """Run (or resume) every point, with a progress bar across them; failures are kept, not raised."""
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("{task.fields[status]}"))
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task("evaluation runs", total=len(points), status="")
+        for point in points:
+            progress.update(task, status=f"running {point.name}")
+            try:
+                run_dir, reused = ensure_run(point, base=base, runs_dir=runs_dir, runner=runner, quiet=quiet)
+            except KeyboardInterrupt:
+                raise
+            except Exception as error:  # one failed run must not lose the others
+                result.failed[point.name] = f"{type(error).__name__}: {error}"
+                console.print(f"[red]{point.name} failed: {error}[/red]")
+            else:
+                result.run_dirs[point.name] = run_dir
+                (result.reused if reused else result.computed).append(point.name)
+                _stop_if_interrupted(run_dir)
+            progress.advance(task)
+        progress.update(task, status="done")
+
+
+def _stop_if_interrupted(run_dir: Path) -> None:
+    summary = json.loads((Path(run_dir) / "summary.json").read_text())
+    if summary.get("interrupted"):
+        raise KeyboardInterrupt
+
+
+class Runs:
+    """The read run folders, by point; each read once."""
+
+    def __init__(self, run_dirs: dict[str, Path]):
+        self.run_dirs = run_dirs
+        self._data: dict[str, m.RunData] = {}
+        self._metrics: dict[str, dict] = {}
+
+    def data(self, point: RunPoint) -> m.RunData | None:
+        if point.name not in self.run_dirs:
+            return None
+        if point.name not in self._data:
+            self._data[point.name] = m.load_run(self.run_dirs[point.name])
+        return self._data[point.name]
+
+    def metrics(self, point: RunPoint) -> dict | None:
+        if point.name not in self._metrics and self.data(point) is not None:
+            self._metrics[point.name] = m.system_metrics(self.data(point))
+        return self._metrics.get(point.name)
+
+
+def mean_distance_m(run: m.RunData, positions=None) -> float | None:
+    """Mean horizontal CAV-to-base-station distance over the run's records."""
+    if not run.records:
+        return None
+    distances = m.distances_m(run, positions or m.source_positions(run.config))
+    return float(np.mean(distances))
+
+
+def results_of(plan: Plan, runs: Runs, *, positions=None) -> dict:
+    """results.json: {"systems": {NAME: METRICS}, "sweeps": {SWEEP: [{"x", "systems"}]}}."""
+    systems = {p.system: runs.metrics(p) for p in plan.base if runs.metrics(p) is not None}
+    sweeps = {}
+    for sweep, entries in plan.sweeps.items():
+        rows = []
+        for x, points in entries:
+            found = {p.system: runs.metrics(p) for p in points if runs.metrics(p) is not None}
+            row = {"x": x, "systems": found}
+            if sweep == "distance":
+                first = next((runs.data(p) for p in points if runs.data(p) is not None), None)
+                row["bs_offset_m"] = list(x)
+                row["bs_position_m"] = list(points[0].bs_position_m)
+                row["x"] = mean_distance_m(first, positions) if first is not None else None
+            rows.append(row)
+        sweeps[sweep] = rows
+    return {"systems": systems, "sweeps": sweeps}
+
+
+def evaluate(preset: Preset, *, out_dir: str | Path, runner: FleetRunner, overrides: Overrides = Overrides(),
+             base: configs.AdaMapConfig | None = None, console: Console | None = None, benches: bool = True,
+             positions=None) -> EvaluationResult:
+    """Run `preset` (with `overrides`) into `out_dir`: runs/, results.json, report.html and its PNGs."""
+    from adamap.evaluation.build_report import build_report
+
+    started = time.monotonic()
+    console = console or Console(stderr=True)
+    base = base or configs.AdaMapConfig()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scenario = scenario_of(preset, overrides, bandwidth_hz=base.channel.bandwidth_hz,
+                           bs_position_m=base.channel.bs_positions[0], budget_ms=base.control.latency_budget_ms,
+                           seed=base.town.seed)
+    plan = make_plan(preset, scenario)
+    result = EvaluationResult(out_dir=out_dir, results_path=out_dir / RESULTS, report_path=out_dir / REPORT)
+    run_points(plan.points(), base=base, runs_dir=out_dir / "runs", runner=runner, console=console, result=result)
+    runs = Runs(result.run_dirs)
+    results = results_of(plan, runs, positions=positions)
+    results["meta"] = {"preset": preset.name, "scenario": scenario.__dict__, "failed": result.failed,
+                       "computed": result.computed, "reused": result.reused}
+    build_report(results, plan=plan, runs=runs, preset=preset, scenario=scenario, base=base, out_dir=out_dir,
+                 benches=benches, console=console)
+    result.wall_s = time.monotonic() - started
+    results["meta"]["wall_s"] = result.wall_s
+    result.results_path.write_text(json.dumps(results, indent=2, default=_plain))
+    return result
+
+
+def _plain(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (tuple, set)):
+        return list(value)
+    raise TypeError(type(value).__name__)
