@@ -159,7 +159,7 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
             raise RuntimeError("processes failed at start: edge")
         return fleet(config, label=label, quiet=quiet)
 
-    result = evaluate(TINY, out_dir=tmp_path, runner=flaky, benches=False, positions=_positions)
+    result = evaluate(TINY, out_dir=tmp_path, runner=flaky, benches=False, positions=_positions, jobs=2)
     assert sorted(result.failed) == sorted(p for p in result.failed if p.startswith("vips")) and len(result.failed) == 2
     results = json.loads(result.results_path.read_text())
     assert set(results["systems"]) == set(ALL_SYSTEMS) - {"vips"}

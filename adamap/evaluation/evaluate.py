@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,32 +38,54 @@ class EvaluationResult:
 
 
 def run_points(points: list[RunPoint], *, base: configs.AdaMapConfig, runs_dir: Path, runner: FleetRunner,
-               console: Console, result: EvaluationResult, quiet: bool = True) -> None:
-    """Run (or resume) every point, with a progress bar across them; failures are kept, not raised."""
+               console: Console, result: EvaluationResult, quiet: bool = True, jobs: int = 1) -> None:
+    """Run (or resume) every point, `jobs` fleets at a time, with a progress bar across them.
+
+    A failed run is kept in `result.failed` and the others go on. Fleets may run side by side:
+    each measures its agents' compute in thread CPU time, so they do not inflate each other's
+    latencies (only the wall time).
+    """
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.fields[status]}"))
-    with Progress(*columns, console=console) as progress:
+    with Progress(*columns, console=console) as progress, ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         task = progress.add_task("evaluation runs", total=len(points), status="")
-        for point in points:
-            progress.update(task, status=f"running {point.name}")
+        running: set[str] = set()
+
+        def one(point: RunPoint) -> None:
+            running.add(point.name)
+            progress.update(task, status=f"running {', '.join(sorted(running))}")
             try:
                 run_dir, reused = ensure_run(point, base=base, runs_dir=runs_dir, runner=runner, quiet=quiet)
-            except KeyboardInterrupt:
-                raise
             except Exception as error:  # one failed run must not lose the others
                 result.failed[point.name] = f"{type(error).__name__}: {error}"
                 console.print(f"[red]{point.name} failed: {error}[/red]")
             else:
                 result.run_dirs[point.name] = run_dir
                 (result.reused if reused else result.computed).append(point.name)
-                _stop_if_interrupted(run_dir)
-            progress.advance(task)
+            finally:
+                running.discard(point.name)
+                progress.advance(task)
+
+        if jobs <= 1:  # in this thread, so that Ctrl-C reaches the fleet, which stops cleanly
+            for point in points:
+                one(point)
+                _stop_if_interrupted(result)
+        else:
+            futures = [pool.submit(one, point) for point in points]
+            try:
+                for future in futures:
+                    future.result()
+                    _stop_if_interrupted(result)
+            except KeyboardInterrupt:  # the running fleets finish (they stay resumable); the rest never start
+                for future in futures:
+                    future.cancel()
+                raise
         progress.update(task, status="done")
 
 
-def _stop_if_interrupted(run_dir: Path) -> None:
-    summary = json.loads((Path(run_dir) / "summary.json").read_text())
-    if summary.get("interrupted"):
+def _stop_if_interrupted(result: EvaluationResult) -> None:
+    """Ctrl-C reaches the fleet, which stops and marks its run interrupted: stop the evaluation too."""
+    if any("interrupted" in reason for reason in result.failed.values()):
         raise KeyboardInterrupt
 
 
@@ -116,7 +139,7 @@ def results_of(plan: Plan, runs: Runs, *, positions=None) -> dict:
 
 def evaluate(preset: Preset, *, out_dir: str | Path, runner: FleetRunner, overrides: Overrides = Overrides(),
              base: configs.AdaMapConfig | None = None, console: Console | None = None, benches: bool = True,
-             positions=None) -> EvaluationResult:
+             positions=None, jobs: int | None = None) -> EvaluationResult:
     """Run `preset` (with `overrides`) into `out_dir`: runs/, results.json, report.html and its PNGs."""
     from adamap.evaluation.build_report import build_report
 
@@ -130,7 +153,8 @@ def evaluate(preset: Preset, *, out_dir: str | Path, runner: FleetRunner, overri
                            seed=base.town.seed)
     plan = make_plan(preset, scenario)
     result = EvaluationResult(out_dir=out_dir, results_path=out_dir / RESULTS, report_path=out_dir / REPORT)
-    run_points(plan.points(), base=base, runs_dir=out_dir / "runs", runner=runner, console=console, result=result)
+    run_points(plan.points(), base=base, runs_dir=out_dir / "runs", runner=runner, console=console, result=result,
+               jobs=jobs or preset.jobs)
     runs = Runs(result.run_dirs)
     results = results_of(plan, runs, positions=positions)
     results["meta"] = {"preset": preset.name, "scenario": scenario.__dict__, "failed": result.failed,

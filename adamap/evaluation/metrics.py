@@ -63,8 +63,8 @@ def load_run(run_dir: str | Path) -> RunData:
 
 
 def sends_lossless_shapes(run: RunData) -> bool:
-    """True when the run sent shapes and every one with a lossless codec (no latent at all)."""
-    codecs = {str(key) for r in run.records for key, n in r.rf_counts.items() if n}
+    """True when the run sent shapes and every one with a lossless codec (no latent at all; boxes aside)."""
+    codecs = {str(key) for r in run.records for key, n in r.rf_counts.items() if n} - {"none"}
     return bool(codecs) and codecs <= set(LOSSLESS_CODECS)
 
 

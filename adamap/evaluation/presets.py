@@ -50,6 +50,8 @@ class Preset:
     """CAVs hosted per vehicle-agent process."""
     representation_emd: bool = False
     """Also solve the exact EMD in the held-out representation bench (slow)."""
+    jobs: int = 1
+    """Fleets run side by side (compute is thread CPU time, so only the wall time changes)."""
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,7 @@ PRESETS: dict[str, Preset] = {
         budgets_ms=(50.0, 100.0), budget_systems=("adamap",),
         bandwidth_factors=(1.0, 1.5), bandwidth_systems=("adamap",),
         bs_offsets_m=((0.0, 0.0), (150.0, 0.0)), distance_systems=("adamap",),
-        localization_cavs=2, localization_frames=4, vehicles_per_process=10,
+        localization_cavs=2, localization_frames=4, vehicles_per_process=10, jobs=2,
     ),
 }
 """The presets by name: `paper` (hours; resumable) and `quick` (CI, a few minutes)."""

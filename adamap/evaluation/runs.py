@@ -66,5 +66,7 @@ def ensure_run(point: RunPoint, *, base: configs.AdaMapConfig, runs_dir: Path, r
         return found, True
     run_dir = Path(runner(config, label=point.system, quiet=quiet))
     if not is_complete(run_dir, config):
-        raise RuntimeError(f"the run of {point.name} did not complete (see {run_dir})")
+        summary = run_dir / SUMMARY
+        interrupted = summary.exists() and json.loads(summary.read_text()).get("interrupted")
+        raise RuntimeError(f"the run of {point.name} was {'interrupted' if interrupted else 'not complete'} (see {run_dir})")
     return run_dir, False
