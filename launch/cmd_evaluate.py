@@ -30,6 +30,7 @@ def evaluate(
     bs_position: str = typer.Option(None, "--bs-position", help="Base-station position X,Y in metres (the distance sweep moves it from here)."),
     seed: int = typer.Option(None, "--seed", help="Seed of the town, traffic and channel."),
     config: str = typer.Option(None, "--config", help="TOML file applied over the defaults before the preset's settings."),
+    jobs: int = typer.Option(None, "--jobs", min=1, help="Fleets run side by side (default: the preset's; quick 2, paper 1)."),
     no_benches: bool = typer.Option(False, "--no-benches", help="Skip the localization and representation benches (Tables 1 and 2's held-out column)."),
 ) -> None:
     """Run every system and sweep of a preset (resuming complete runs), then write results.json and report.html."""
@@ -41,7 +42,7 @@ def evaluate(
         raise typer.BadParameter(f"{preset!r}: choose one of {', '.join(PRESETS)}", param_hint="--preset")
     overrides = Overrides(cavs=cavs, frames=frames, bandwidth_khz=bandwidth_khz, bs_position=_position(bs_position), seed=seed)
     result = run_evaluation(PRESETS[preset], out_dir=out, runner=run_fleet, overrides=overrides, base=common.load(config),
-                            benches=not no_benches)
+                            benches=not no_benches, jobs=jobs)
     typer.echo(f"{len(result.computed)} runs computed, {len(result.reused)} reused, {len(result.failed)} failed "
                f"in {result.wall_s:.0f} s")
     typer.echo(f"results: {result.results_path}\nreport: {result.report_path}")
