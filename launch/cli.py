@@ -48,6 +48,7 @@ def _register_parts() -> None:
         cmd_channel,
         cmd_clock,
         cmd_control,
+        cmd_evaluate,
         cmd_fleet,
         cmd_foundation,
         cmd_mapping,
@@ -61,6 +62,7 @@ def _register_parts() -> None:
     cmd_channel.register(app, bench, channel)
     cmd_fleet.register(app, fleet)
     cmd_clock.register(app)
+    cmd_evaluate.register(app)
     cmd_perception.register(app, bench)
     cmd_control.register(app, bench)
     cmd_mapping.register(app, bench)
