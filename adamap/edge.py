@@ -18,9 +18,11 @@ import numpy as np
 
 from adamap.config import AdaMapConfig
 from adamap.mapping.global_map import GlobalMap, Observation
+from adamap.mapping.local_map import LocalMap
+from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, MapUpdate, VehicleReport, VehicleState
+from adamap.schema import LABELS, DeliveredReport, MapUpdate, VehicleReport, VehicleState
 from adamap.shapes import ShapeDecoder
 
 
@@ -59,6 +61,8 @@ class EdgeRuntime:
         self.refusals = refusals or Refusals("edge")
         self.vehicles: dict[int, VehicleState] = {}
         self.frames_done = 0
+        self.resumed = False
+        """True from a restore (`restore_map`) until the next frame's updates went out with a snapshot."""
         self._ingested_live = 0
 
     def arrivals(self, delivered: list[DeliveredReport]) -> list[Arrival]:
@@ -206,3 +210,48 @@ class EdgeRuntime:
         self.map.set_vehicles(list(self.vehicles.values()))
         self.frames_done += 1
         return self._updates(frame=frame, stamp_ns=stamp_ns, edge_ms=0.0)
+
+
+# -- restart --------------------------------------------------------------------------------------
+
+
+def published_state(updates: list[MapUpdate]) -> LocalMap:
+    """The map as every subscriber holds it after `updates` (a run's map-update log, in order)."""
+    state = LocalMap()
+    for update in updates:
+        state.apply(update)
+    return state
+
+
+def restore_map(global_map: GlobalMap, state: LocalMap) -> int:
+    """Seed an empty `global_map` with the objects and CAVs of a published state; the object count.
+
+    Used by an edge that restarts: each object's trajectory (Kalman state and covariance at its
+    last sighting), box, label, existence and lifecycle come back under its old id, new objects get
+    ids above every old one, and the map's mirror of what it published is the restored state, so
+    deltas stay consistent with the vehicles' local maps. Fused shapes are not restored; they are
+    rebuilt from the next reports (the downlink cloud holds too few points to fuse from).
+    """
+    objects = [obj for obj in state.objects() if obj.kalman_state is not None and obj.center_m is not None]
+    table = global_map.table
+    rows = table.append(len(objects))
+    for row, obj in zip(rows, objects):
+        table.object_id[row] = obj.object_id
+        table.x[row] = obj.kalman_state
+        table.P[row] = obj.kalman_covariance if obj.kalman_covariance is not None else np.eye(4)
+        seen_ns = int(obj.last_seen_ns or state.stamp_ns)
+        table.updated_ns[row] = table.first_seen_ns[row] = table.last_seen_ns[row] = seen_ns
+        table.z_m[row] = float(obj.center_m[2])
+        table.yaw_rad[row] = float(obj.yaw_rad or 0.0)
+        table.size_m[row] = obj.size_m if obj.size_m is not None else 0.0
+        table.existence[row] = float(obj.existence_probability or 0.0)
+        table.label_votes[row, LABELS.index(obj.label or "unknown")] = 1.0
+        table.state[row] = STATE_NAMES.index(obj.state or "tentative")
+        table.hits[row] = global_map.config.confirm_hits if obj.state != "tentative" else 1
+        table.slot[row] = global_map.grids.allocate()
+        table.viewers[row] = list(obj.viewers or [])
+    known = [obj.object_id for obj in state.objects()]
+    global_map._next_object_id = max(known, default=-1) + 1
+    global_map.set_vehicles(state.vehicles())
+    global_map.published = state
+    return len(objects)

@@ -12,6 +12,13 @@ Ports:
 A frame is processed once every live vehicle's report of it has been delivered (or reported
 lost), or its deadline passes (long in lock-step, a few hundred ms in real time); in lock-step
 its map update then lets the clock tick on.
+
+Faults: a delivered report is admitted only when its envelope and inner report both decode, agree
+with each other and with the key they came on, and are not a second copy of a report in hand
+(anything else is refused and counted); a malformed presence key is refused; reports of frames
+whose tick never came are dropped after a few frames. Started with `resume`, the edge restores
+its map from the run folder's map-update log (the last published state), keeps its object ids
+and sends a snapshot with its first update, so that every local map is put right at once.
 """
 
 from __future__ import annotations
@@ -20,13 +27,18 @@ import json
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from adamap import keys
-from adamap.edge import EdgeFrame, EdgeRuntime
+from adamap.edge import EdgeFrame, EdgeRuntime, published_state, restore_map
 from adamap.records import JsonLines
-from adamap.schema import DeliveredReport, Tick
+from adamap.refusals import Refusals
+from adamap.schema import DeliveredReport, MapUpdate, Tick, VehicleReport
 
 log = logging.getLogger(__name__)
+
+EDGE_FRAMES = "edge-frames.jsonl"
+"""Per processed frame: reports, wall time from tick to update, edge time, the map's object ids."""
 
 PORTS = {
     "subscribes": {keys.cell_delivered_uplink("{cell}"): "DeliveredReport", keys.clock(): "Tick",
@@ -46,12 +58,28 @@ class FrameBook:
     done: set[int] = field(default_factory=set)
     ingested: set[tuple[int, int]] = field(default_factory=set)
     stamps: dict[int, int] = field(default_factory=dict)
+    late: int = 0
+    untimed: int = 0
+    newest_tick: int = -1
 
     def add(self, message: DeliveredReport) -> None:
         if message.frame in self.done:
+            self.late += 1
             log.warning("late report of vehicle %d for finished frame %d dropped", message.vehicle_id, message.frame)
             return
         self.pending.setdefault(message.frame, {})[message.vehicle_id] = message
+
+    def has(self, message: DeliveredReport) -> bool:
+        return message.vehicle_id in self.pending.get(message.frame, {})
+
+    def prune(self, *, keep_frames: int = 3) -> None:
+        """Drop reports of frames that never got a tick and lie `keep_frames` behind the newest one
+        (an edge that restarted missed their ticks), so the book stays bounded."""
+        for frame in [f for f in self.pending if f not in self.ticks and f < self.newest_tick - keep_frames]:
+            dropped = self.pending.pop(frame)
+            self.untimed += len(dropped)
+            self.done.add(frame)
+            log.warning("frame %d: its tick never came; %d reports dropped", frame, len(dropped))
 
     def complete(self, frame: int) -> bool:
         got = self.pending.get(frame, {})
@@ -64,31 +92,33 @@ class FrameBook:
 
 
 def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | None = None,
-        scorer=None, update_log=None, deadline_s: float = 30.0, poll_s: float = 0.02, clock: str = "lockstep") -> None:
+        scorer=None, update_log=None, deadline_s: float = 30.0, poll_s: float = 0.02, clock: str = "lockstep",
+        frames: JsonLines | None = None) -> None:
     """Serve until a stop tick arrives (and the frames in hand are processed)."""
     deliveries = bus.subscribe(keys.cell_delivered_uplink(runtime.cell_id))
     ticks = bus.subscribe(keys.clock())
     presence = bus.watch_presence(keys.all_vehicle_presence())
-    latest_snapshot = {"bytes": runtime.snapshot(frame=0, stamp_ns=0).encode()}
+    latest_snapshot = {"bytes": runtime.snapshot(frame=max(0, runtime.map.published.frame), stamp_ns=runtime.map.published.stamp_ns).encode()}
     bus.serve(keys.map_snapshot(runtime.cell_id), lambda: latest_snapshot["bytes"])
     bus.declare_token(keys.edge_presence(runtime.cell_id))
     book = FrameBook()
     stopping = False
     while True:
-        _presence(presence, book)
+        _presence(presence, book, runtime.refusals)
         for item in ticks.drain():
             tick = runtime.refusals.decode(Tick, item.key, item.payload)
             if tick is None:
                 continue
             if tick.stop:
                 stopping = True
-            else:
+            elif tick.frame not in book.done:
                 book.ticks[tick.frame] = (tick.stamp_ns, time.monotonic())
                 book.stamps[tick.frame] = tick.stamp_ns
+                book.newest_tick = max(book.newest_tick, tick.frame)
         sample = deliveries.get(timeout_s=poll_s)
         fresh = []
         for item in ([sample] if sample else []) + deliveries.drain():
-            message = runtime.refusals.decode(DeliveredReport, item.key, item.payload)
+            message = admit(item, book, runtime.refusals, cell_id=runtime.cell_id)
             if message is None:
                 continue
             if clock == "realtime":
@@ -100,19 +130,55 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
             _ingest_live(runtime, book, fresh, records)
         for frame in sorted(book.ticks):
             waited = time.monotonic() - book.ticks[frame][1]
-            if book.complete(frame) or waited > deadline_s:
+            if frame in book.ticks and (book.complete(frame) or waited > deadline_s):
                 if waited > deadline_s:
                     log.warning("frame %d: deadline passed, missing vehicles %s", frame,
                                 sorted(book.live - set(book.pending.get(frame, {}))))
-                _finish(bus, runtime, book, frame, records, quality, scorer, latest_snapshot, update_log, clock)
+                _finish(bus, runtime, book, frame, records, quality, scorer, latest_snapshot, update_log, clock, frames)
+        book.prune()
         if stopping and not book.ticks:
             break
-    log.info("edge stops after %d frames; %d messages refused", runtime.frames_done, runtime.refusals.total)
+    log.info("edge stops after %d frames; %d messages refused, %d late and %d untimed reports dropped",
+             runtime.frames_done, runtime.refusals.total, book.late, book.untimed)
 
 
-def _presence(inbox, book: FrameBook) -> None:
+def admit(item, book: FrameBook, refusals: Refusals, *, cell_id: int) -> DeliveredReport | None:
+    """The delivered report of a sample, or None after refusing it.
+
+    Refused: anything that does not decode, an envelope whose vehicle or cell is not the key's,
+    an inner report that does not decode or names another vehicle or frame, and a second copy of
+    a report already in hand (so a bad or repeated message never displaces a good one).
+    """
+    message = refusals.decode(DeliveredReport, item.key, item.payload)
+    if message is None:
+        return None
+    try:
+        key_vehicle = keys.vehicle_id_of(item.key)
+    except ValueError:
+        key_vehicle = None
+    if key_vehicle != message.vehicle_id or message.cell_id != cell_id:
+        refusals.refuse(item.key, f"envelope of vehicle {message.vehicle_id}, cell {message.cell_id} on another key", size_bytes=len(item.payload))
+        return None
+    if not message.lost:
+        report = refusals.decode(VehicleReport, item.key, message.report)
+        if report is None:
+            return None
+        if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
+            refusals.refuse(item.key, "delivered envelope and inner report disagree on vehicle or frame", size_bytes=len(item.payload))
+            return None
+    if book.has(message):
+        refusals.refuse(item.key, f"second report of vehicle {message.vehicle_id} for frame {message.frame}", size_bytes=len(item.payload))
+        return None
+    return message
+
+
+def _presence(inbox, book: FrameBook, refusals: Refusals) -> None:
     for item in inbox.drain():
-        vehicle_id = keys.vehicle_id_of(item.key)
+        try:
+            vehicle_id = keys.vehicle_id_of(item.key)
+        except ValueError:
+            refusals.refuse(item.key, "liveliness token with no vehicle id in its key")
+            continue
         if item.deleted:
             book.live.discard(vehicle_id)
             log.info("vehicle %d left", vehicle_id)
@@ -136,8 +202,8 @@ def _ingest_live(runtime: EdgeRuntime, book: FrameBook, fresh: list, records: Js
 
 
 def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: JsonLines, quality, scorer, latest,
-            update_log=None, clock: str = "lockstep") -> EdgeFrame:
-    stamp_ns, _ = book.ticks[frame]
+            update_log=None, clock: str = "lockstep", frames: JsonLines | None = None) -> EdgeFrame:
+    stamp_ns, ticked = book.ticks[frame]
     delivered = book.take(frame)
     if clock == "realtime":
         late = [m for m in delivered if (frame, m.vehicle_id) not in book.ingested]
@@ -147,6 +213,9 @@ def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: Jso
         result = EdgeFrame(runtime.finish_frame(frame=frame, stamp_ns=stamp_ns), result_records, 0.0, 0.0, 0.0, 0)
     else:
         result = runtime.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=delivered)
+    if runtime.resumed and not any(u.kind == "snapshot" for u in result.updates):
+        result.updates.append(runtime.snapshot(frame=frame, stamp_ns=stamp_ns))  # put every local map right
+    runtime.resumed = False
     for update in result.updates:
         payload = update.encode()
         if update.kind == "snapshot":
@@ -166,11 +235,31 @@ def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: Jso
         "total_ms": totals, "bytes": sum(r.size_bytes for r in result.records),
         "edge_ms": result.edge_ms, "decode_ms": result.decode_ms, "match_ms": result.match_ms,
     }).encode(), block=False)
+    if frames is not None:
+        frames.write({"frame": frame, "reports": len(result.records), "lost": sum(r.lost for r in result.records),
+                      "wall_ms": (time.monotonic() - ticked) * 1e3, "edge_ms": result.edge_ms,
+                      "objects": len(runtime.map), "object_ids": [int(i) for i in runtime.map.object_ids()],
+                      "refused": runtime.refusals.total, "wall_time_s": time.time()})
     return result
 
 
+def resume(runtime: EdgeRuntime, log_path) -> int:
+    """Restore the map from a map-update log (an edge started again in its run folder); objects restored."""
+    from adamap.viewer import read_map_updates
+
+    path = Path(log_path)
+    if not path.exists():
+        log.warning("resume: no map-update log at %s; starting with an empty map", path)
+        return 0
+    updates = [u for u in (runtime.refusals.decode(MapUpdate, str(path), p) for p in read_map_updates(path)) if u is not None]
+    restored = restore_map(runtime.map, published_state(updates))
+    runtime.resumed = True
+    log.info("resumed from %d map updates up to frame %d: %d objects", len(updates), runtime.map.published.frame, restored)
+    return restored
+
+
 def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | None = None, deadline_s: float | None = None,
-         clock: str = "lockstep") -> None:
+         clock: str = "lockstep", resume_map: bool = False) -> None:
     """Build the edge runtime from the resolved config, open the transport and serve."""
     import torch
 
@@ -187,10 +276,13 @@ def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | No
     decoder = ShapeDecoder(Representation.load(config.representation.weights or None), refuse=refusals.refuse)
     runtime = EdgeRuntime(config, decoder=decoder, cell_id=cell_id, refusals=refusals)
     scorer = make_scorer(score_source, config) if score_source else None
+    if resume_map:
+        resume(runtime, Path(run_dir) / MAP_UPDATES)
     with (JsonLines(f"{run_dir}/{RECORDS}") as records, JsonLines(f"{run_dir}/{QUALITY}") as quality,
-          MapUpdateLog(f"{run_dir}/{MAP_UPDATES}") as update_log, Bus(transport) as bus):
+          MapUpdateLog(f"{run_dir}/{MAP_UPDATES}") as update_log, JsonLines(f"{run_dir}/{EDGE_FRAMES}") as frames,
+          Bus(transport) as bus):
         run(bus, runtime, records=records, quality=quality, scorer=scorer, update_log=update_log, clock=clock,
-            deadline_s=deadline_s if deadline_s is not None else _deadline_s(config, clock))
+            deadline_s=deadline_s if deadline_s is not None else _deadline_s(config, clock), frames=frames)
     refusals.close()
 
 

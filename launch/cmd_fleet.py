@@ -61,6 +61,7 @@ def edge(
     score: str = typer.Option(None, "--score", help="Score the map against this source's ground truth (e.g. town)."),
     deadline_s: float = typer.Option(None, "--deadline-s", min=0.0, help="Longest wait for a frame's reports (default: fleet.tick_deadline_ms, or realtime_deadline_ms in real time)."),
     clock: str = typer.Option("lockstep", "--clock", help="lockstep or realtime."),
+    resume: bool = typer.Option(False, "--resume", help="Restart: restore the map from the run folder's map-update log."),
     config: str = ConfigOpt,
     run_dir: str = typer.Option("runs/edge", "--run-dir", help="Run folder to write records and logs into."),
 ) -> None:
@@ -72,7 +73,8 @@ def edge(
         raise typer.BadParameter("give --connect (a router's endpoint) or --listen", param_hint="--connect")
     setup_logging("edge", run_dir)
     main(resolved, transport_config(mode="client" if connect else "peer", connect=connect, listen=listen, base=resolved.transport),
-         run_dir=run_dir, cell_id=cell, score_source=score, deadline_s=deadline_s, clock=_clock(clock))
+         run_dir=run_dir, cell_id=cell, score_source=score, deadline_s=deadline_s, clock=_clock(clock),
+         resume_map=resume)
 
 
 def vehicle(

@@ -37,14 +37,26 @@ class FleetProcesses:
 
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     logs: dict[str, object] = field(default_factory=dict)
+    retired: list = field(default_factory=list)
+    """(name, return code) of processes that ended and were started again."""
 
     def start(self, name: str, args: list[str], run_dir: Path) -> subprocess.Popen:
-        log = open(run_dir / f"{name}.out", "w")
+        log = open(run_dir / f"{name}.out", "a")
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen([sys.executable, "-m", "launch", *args], stdout=log, stderr=subprocess.STDOUT,
                                 env=env, start_new_session=True)
         self.procs[name], self.logs[name] = proc, log
         return proc
+
+    def retire(self, name: str) -> None:
+        """Forget an ended process of `name` (before starting it again); its log is closed."""
+        proc = self.procs.pop(name, None)
+        if proc is None:
+            return
+        if proc.poll() is None:
+            raise RuntimeError(f"{name} is still running; kill it first")
+        self.logs.pop(name).close()
+        self.retired.append((name, proc.returncode))
 
     def failed(self) -> list[str]:
         return [name for name, p in self.procs.items() if p.poll() not in (None, 0)]
@@ -60,6 +72,7 @@ class FleetProcesses:
     def stop(self, *, grace_s: float = 10.0) -> None:
         for proc in self.procs.values():
             if proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)  # a paused process (a fault test) must hear the SIGINT
                 proc.send_signal(signal.SIGINT)
         self.wait(grace_s)
         for proc in self.procs.values():
@@ -67,7 +80,8 @@ class FleetProcesses:
                 proc.kill()
                 proc.wait()
         for log in self.logs.values():
-            log.close()
+            if not log.closed:
+                log.close()
 
 
 def vehicle_groups(cav_ids: list[int], per_process: int) -> list[list[int]]:
@@ -98,41 +112,107 @@ def cav_ids_of(config: AdaMapConfig) -> list[int]:
 
 def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False, quiet: bool = False) -> Path:
     """Run a whole fleet to the end; returns its run folder (with summary.json)."""
-    run_dir = new_run_dir(config.fleet.out_dir, label=label)
-    save_config(config, run_dir / CONFIG)
-    port = config.fleet.router_port or free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    cav_ids = cav_ids_of(config)
-    groups = vehicle_groups(cav_ids, config.fleet.vehicles_per_process)
-    common = ["--config", str(run_dir / CONFIG), "--run-dir", str(run_dir)]
-    procs = FleetProcesses()
-    procs.start("emulator", ["emulator", "--listen", endpoint, "--clock", config.fleet.clock, *common], run_dir)
-    procs.start("edge", ["edge", "--connect", endpoint, "--score", config.fleet.source, "--clock", config.fleet.clock, *common], run_dir)
-    for i, group in enumerate(groups):
-        procs.start(f"vehicles-{i}", ["vehicle", "--connect", endpoint, "--vehicles", id_ranges(group),
-                                       "--agent", f"vehicles-{i}", "--clock", config.fleet.clock, *common], run_dir)
-    if view:
-        procs.start("viewer", ["view", "--connect", endpoint, "--save", str(run_dir / "map.rrd")], run_dir)
+    fleet = Fleet.create(config, label=label)
+    fleet.start_all(view=view)
     started = time.monotonic()
     interrupted = False
     try:
-        with Bus(transport_config(connect=(endpoint,))) as bus:
-            _wait_for_fleet(bus, cav_ids, procs, quiet=quiet)
-            _drive(bus, config, run_dir, procs, quiet=quiet)
+        with fleet.open_bus() as bus:
+            _wait_for_fleet(bus, fleet.cav_ids, fleet.procs, quiet=quiet)
+            _drive(bus, config, fleet.run_dir, fleet.procs, quiet=quiet)
     except KeyboardInterrupt:
         interrupted = True
         console.print("[yellow]interrupted: stopping the fleet[/yellow]")
     finally:
-        procs.wait(30.0)
-        procs.stop()
-    wall_s = time.monotonic() - started
+        fleet.procs.wait(30.0)
+        fleet.procs.stop()
+    return write_summary(fleet, wall_s=time.monotonic() - started, interrupted=interrupted)
+
+
+def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False) -> Path:
+    """summary.json of a finished fleet, computed from its run folder; returns the run folder."""
+    run_dir, config = fleet.run_dir, fleet.config
     summary = summarize(records_with_fidelity(run_dir), budget_ms=config.control.latency_budget_ms,
                         quality=read_jsonl(run_dir / QUALITY))
     summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir),
-                    "processes": {name: p.returncode for name, p in procs.procs.items()}})
+                    "processes": {name: p.returncode for name, p in fleet.procs.procs.items()}})
     summary["vehicle_diagnostics"] = _vehicle_diagnostics(run_dir)
     (run_dir / SUMMARY).write_text(json.dumps(summary, indent=2))
     return run_dir
+
+
+@dataclass
+class Fleet:
+    """One fleet's processes by role, startable one by one so that a caller (a test) can drive
+    faults: kill a role, start it again, run the clock itself.
+
+    Roles: "emulator" (also the Zenoh router), "edge", "vehicles-{i}" (the CAVs of
+    `groups[i]`), "viewer". Every process writes into `run_dir`.
+    """
+
+    config: AdaMapConfig
+    run_dir: Path
+    endpoint: str
+    cav_ids: list[int]
+    groups: list[list[int]]
+    procs: FleetProcesses = field(default_factory=FleetProcesses)
+
+    @classmethod
+    def create(cls, config: AdaMapConfig, *, label: str = "fleet", run_dir: Path | None = None) -> "Fleet":
+        """A fleet's plan: its run folder (with the resolved config), router endpoint and CAV groups."""
+        run_dir = Path(run_dir) if run_dir else new_run_dir(config.fleet.out_dir, label=label)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        save_config(config, run_dir / CONFIG)
+        endpoint = f"tcp/127.0.0.1:{config.fleet.router_port or free_port()}"
+        cav_ids = cav_ids_of(config)
+        return cls(config, run_dir, endpoint, cav_ids, vehicle_groups(cav_ids, config.fleet.vehicles_per_process))
+
+    def _common(self) -> list[str]:
+        return ["--config", str(self.run_dir / CONFIG), "--run-dir", str(self.run_dir), "--clock", self.config.fleet.clock]
+
+    def start(self, role: str, *, resume: bool = False, extra: list[str] | None = None) -> subprocess.Popen:
+        """Start (or start again) the process of `role`; `resume`: an edge restores its map from the run folder."""
+        if role == "emulator":
+            args = ["emulator", "--listen", self.endpoint, *self._common()]
+        elif role == "edge":
+            args = ["edge", "--connect", self.endpoint, "--score", self.config.fleet.source, *self._common(),
+                    *(["--resume"] if resume else [])]
+        elif role.startswith("vehicles-"):
+            group = self.groups[int(role.removeprefix("vehicles-"))]
+            args = ["vehicle", "--connect", self.endpoint, "--vehicles", id_ranges(group), "--agent", role, *self._common()]
+        elif role == "viewer":
+            args = ["view", "--connect", self.endpoint, "--save", str(self.run_dir / "map.rrd")]
+        else:
+            raise ValueError(f"no fleet role {role!r}")
+        self.procs.retire(role)
+        return self.procs.start(role, [*args, *(extra or [])], self.run_dir)
+
+    def start_all(self, *, view: bool = False) -> None:
+        """The router and emulator, the edge and every vehicle agent (and the viewer)."""
+        for role in ["emulator", "edge", *self.vehicle_roles(), *(["viewer"] if view else [])]:
+            self.start(role)
+
+    def vehicle_roles(self) -> list[str]:
+        return [f"vehicles-{i}" for i in range(len(self.groups))]
+
+    def kill(self, role: str, *, sig: int = signal.SIGKILL) -> None:
+        """Send `sig` (default: kill outright) to the process of `role`; waits for it to end unless it is a pause."""
+        proc = self.procs.procs[role]
+        proc.send_signal(sig)
+        if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
+            proc.wait(timeout=30)
+
+    def open_bus(self) -> Bus:
+        """A client session on the fleet's router (open it only after every process was started)."""
+        return Bus(transport_config(connect=(self.endpoint,), base=self.config.transport))
+
+    def wait_ready(self, bus: Bus, *, cav_ids: list[int] | None = None, timeout_s: float = 300.0) -> None:
+        """Until the edge and the vehicles `cav_ids` (default: all) hold their liveliness tokens."""
+        _wait_for_fleet(bus, self.cav_ids if cav_ids is None else cav_ids, self.procs, quiet=True, timeout_s=timeout_s)
+
+    def close(self, *, grace_s: float = 10.0) -> None:
+        """Stop every process still running (SIGINT, then kill) and close the logs."""
+        self.procs.stop(grace_s=grace_s)
 
 
 def _wait_for_fleet(bus: Bus, cav_ids: list[int], procs: FleetProcesses, *, quiet: bool, timeout_s: float = 300.0) -> None:

@@ -3,6 +3,7 @@
 Ports:
     subscribes  adamap/clock                         Tick
                 adamap/map/updates                   MapUpdate (into the agent's local map)
+                adamap/presence/edge/0 (liveliness)  whether an edge is up
     puts        adamap/vehicle/{vid}/descriptors     VehicleReport, per hosted vehicle per frame
                 adamap/clock/done/{agent}            FrameDone (lock-step)
     queries     adamap/cell/0/map/snapshot           MapUpdate snapshot, when it joins late
@@ -11,7 +12,11 @@ Ports:
 Per tick, each hosted vehicle in turn: sense, localize, transform, decide (control plane against
 the local map), encode, publish; its compute is measured on its own (thread CPU time, one thread).
 In lock-step the agent first waits (bounded) for the map update of the previous frame, so every
-vehicle decides on the same map; in real time it takes the latest tick and never waits.
+vehicle decides on the same map, but only while an edge is up: with the edge gone the vehicles
+go on deciding on the map they hold, and when an edge comes back they ask it for a snapshot. In
+both clocks the agent takes the newest tick (latest-only), so an agent that fell behind skips the
+frames it missed instead of working through stale ones; map updates are a FIFO (every delta
+counts).
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from adamap.schema import FrameDone, MapUpdate, Tick
 log = logging.getLogger(__name__)
 
 PORTS = {
-    "subscribes": {keys.clock(): "Tick", keys.map_updates(): "MapUpdate"},
+    "subscribes": {keys.clock(): "Tick", keys.map_updates(): "MapUpdate", keys.edge_presence(0): "liveliness"},
     "puts": {keys.vehicle_descriptors("{vid}"): "VehicleReport", keys.frame_done("{agent}"): "FrameDone"},
     "queries": {keys.map_snapshot(0): "MapUpdate"},
 }
@@ -58,8 +63,9 @@ def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) 
 def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, refusals: Refusals,
         diagnostics: JsonLines | None = None, map_wait_s: float = 5.0) -> int:
     """Serve ticks until a stop tick; returns the number of frames processed."""
-    ticks = bus.subscribe(keys.clock(), latest_only=1 if clock == "realtime" else None)
+    ticks = bus.subscribe(keys.clock(), latest_only=1)
     updates = bus.subscribe(keys.map_updates())
+    edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
         runtime.warm_up()
     for vehicle_id in runtimes:
@@ -68,6 +74,9 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     newest_update, frames = -1, 0
     while True:
         item = ticks.get(timeout_s=1.0)
+        if edge.poll():
+            log.info("%s: an edge came up; asking it for a snapshot", agent)
+            catch_up(bus, local_map, refusals)
         newest_update = max(newest_update, apply_updates(updates, local_map, refusals))
         if item is None:
             continue
@@ -76,7 +85,9 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             continue
         if tick.stop:
             break
-        if clock == "lockstep" and tick.frame > 0:
+        if ticks.dropped:
+            log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, ticks.dropped, tick.frame)
+        if clock == "lockstep" and tick.frame > 0 and edge.live:
             newest_update = _wait_for_update(updates, local_map, refusals, newest_update, tick.frame - 1, map_wait_s)
         for vehicle_id, runtime in runtimes.items():
             if tick.frame >= runtime.num_frames:
@@ -90,6 +101,26 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
         frames += 1
     log.info("%s stops after %d frames; %d messages refused", agent, frames, refusals.total)
     return frames
+
+
+class EdgeWatch:
+    """Whether the cell's edge holds its liveliness token; `poll` says when one (re)appeared."""
+
+    def __init__(self, inbox):
+        self.inbox = inbox
+        self.live = False
+        self.appearances = 0
+
+    def poll(self) -> bool:
+        came = False
+        for item in self.inbox.drain():
+            if item.deleted:
+                self.live = False
+            else:
+                came = came or not self.live
+                self.live = True
+        self.appearances += came
+        return came and self.appearances > 1
 
 
 def _wait_for_update(updates, local_map, refusals, newest: int, frame: int, wait_s: float) -> int:
