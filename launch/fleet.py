@@ -231,7 +231,10 @@ def _wait_for_fleet(bus: Bus, cav_ids: list[int], procs: FleetProcesses, *, quie
             if failed:
                 raise RuntimeError(f"processes failed at start: {', '.join(failed)} (see their .out files)")
             for item in presence.drain():
-                vid = keys.vehicle_id_of(item.key)
+                try:
+                    vid = keys.vehicle_id_of(item.key)
+                except ValueError:
+                    continue  # a token on a malformed key is no vehicle (the edge refuses it)
                 (live.discard if item.deleted else live.add)(vid)
             edge_up = edge_up or any(not item.deleted for item in edge.drain())
             progress.update(task, completed=len(live & set(cav_ids)))

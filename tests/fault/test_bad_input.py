@@ -1,0 +1,89 @@
+"""Bad input into a running fleet: a corpus of malformed messages on every key the agents
+subscribe (raw uplink, delivered uplink, clock, map updates, presence), between every two frames.
+
+Nothing crashes, each bad message is refused and counted in the run's `refused.jsonl` by every
+process that receives it, and the map, frame by frame, equals the map of the same run without
+them: the lock-step run is deterministic for one seed (object ids, centres to the millimetre,
+labels and states of two clean runs agree frame by frame), so the clean baseline and the fuzzed
+run must agree exactly.
+"""
+
+import collections
+import time
+
+import pytest
+
+from adamap import keys
+from conftest import BASELINE_FRAMES
+from corpus import corpus
+from harness import drive, edge_frames, map_by_frame, refused, running_fleet
+
+pytestmark = pytest.mark.slow
+
+SUBSCRIBERS = {
+    "vehicle": ["emulator"],
+    "cell": ["edge"],
+    "clock": ["edge", "emulator", "vehicles-0", "vehicles-1"],
+    "map": ["vehicles-0", "vehicles-1"],
+}
+"""Which processes decode (and so must refuse) a message on each key family."""
+BOGUS_TOKEN = "adamap/presence/vehicle/not-a-number"
+
+
+def _family(key: str) -> str:
+    return key.split("/")[1]
+
+
+def _inject(bus, messages) -> None:
+    for key, payload, _why in messages:
+        bus.put(key, payload)
+        if key == keys.clock():
+            time.sleep(0.1)  # ticks are latest-only in the agents: let each one be read (and refused)
+
+
+@pytest.fixture(scope="module")
+def fuzzed(baseline):
+    config, _, _, _ = baseline
+    sent: collections.Counter = collections.Counter()
+    with running_fleet(config, label="fuzzed") as (fleet, bus, clock):
+        bus.declare_token(BOGUS_TOKEN)
+
+        def before(frame):
+            messages = corpus(vehicle_id=fleet.cav_ids[0], frame=frame, oversize=frame == 1)
+            _inject(bus, messages)
+            sent.update(key for key, _, _ in messages)
+
+        seen = drive(clock, range(BASELINE_FRAMES), before=lambda f: before(f) if f > 0 else None)
+        time.sleep(1.0)  # the last round's refusals reach the files
+        clock_refused = clock.refusals.total
+    return fleet, seen, sent, clock_refused
+
+
+def test_nothing_crashes_and_every_frame_is_processed(fuzzed):
+    fleet, seen, _, _ = fuzzed
+    assert all(seen.updated.values()), seen.updated
+    assert all(p.returncode == 0 for p in fleet.procs.procs.values()), {n: p.returncode for n, p in fleet.procs.procs.items()}
+    assert [row["frame"] for row in edge_frames(fleet.run_dir)] == list(range(BASELINE_FRAMES))
+
+
+def test_each_bad_message_is_refused_by_every_receiver(fuzzed):
+    fleet, _, sent, clock_refused = fuzzed
+    rows = refused(fleet.run_dir)
+    got = collections.Counter((row["process"], row["key"]) for row in rows)
+    expected = collections.Counter()
+    for key, count in sent.items():
+        for process in SUBSCRIBERS[_family(key)]:
+            expected[(process, key)] += count
+    expected[("edge", BOGUS_TOKEN)] += 1
+    assert got == expected
+    assert all(row["reason"] for row in rows)
+    assert clock_refused == sent[keys.map_updates()] + 1  # the test's own clock refuses them too (and the token)
+
+
+def test_map_equals_the_map_without_bad_messages(baseline, fuzzed):
+    _, baseline_dir, _, _ = baseline
+    fleet, _, _, _ = fuzzed
+    clean, dirty = map_by_frame(baseline_dir), map_by_frame(fleet.run_dir)
+    assert sorted(clean) == list(range(BASELINE_FRAMES))
+    assert dirty == clean
+    assert [r["object_ids"] for r in edge_frames(fleet.run_dir)] == [r["object_ids"] for r in edge_frames(baseline_dir)]
