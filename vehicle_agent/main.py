@@ -87,6 +87,9 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             break
         if ticks.dropped:
             log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, ticks.dropped, tick.frame)
+        if clock == "lockstep" and newest_update >= tick.frame:
+            log.warning("%s skips frame %d: its map update is already out (this agent was stalled)", agent, tick.frame)
+            continue
         if clock == "lockstep" and tick.frame > 0 and edge.live:
             newest_update = _wait_for_update(updates, local_map, refusals, newest_update, tick.frame - 1, map_wait_s)
         for vehicle_id, runtime in runtimes.items():

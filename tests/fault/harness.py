@@ -61,14 +61,18 @@ class Drive:
 
 
 @contextlib.contextmanager
-def running_fleet(config: configs.AdaMapConfig, *, label: str, extra_roles: tuple = ()):
-    """Start a fleet, wait until it is up, yield (fleet, bus, clock); stop everything at the end."""
+def running_fleet(config: configs.AdaMapConfig, *, label: str, also=None):
+    """Start a fleet, wait until it is up, yield (fleet, bus, clock); stop everything at the end.
+
+    `also(fleet)` may start more processes (before this process opens Zenoh) and returns them;
+    they are stopped at the end too.
+    """
     fleet = Fleet.create(config, label=label)
-    bus = None
+    bus, others = None, []
     try:
         fleet.start_all()
-        for role, args in extra_roles:
-            fleet.procs.start(role, args(fleet), fleet.run_dir)
+        if also is not None:
+            others = also(fleet)
         bus = fleet.open_bus()
         fleet.wait_ready(bus, timeout_s=240.0)
         clock = FleetClock(bus, run_id=fleet.run_dir.name, rate_hz=config.town.rate_hz, mode="lockstep")
@@ -79,7 +83,23 @@ def running_fleet(config: configs.AdaMapConfig, *, label: str, extra_roles: tupl
     finally:
         if bus is not None:
             bus.close()
+        for proc in others:
+            stop_process(proc)
         fleet.close()
+
+
+def stop_process(proc, *, grace_s: float = 5.0) -> None:
+    """SIGINT, then kill; waits for the end."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def drive(clock: FleetClock, frames, *, before=None, deadline_s: float = DEADLINE_MS / 1e3 * 1.5) -> Drive:
