@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import DEADLINE_MS, drive, edge_frames, running_fleet
+from harness import DEADLINE_MS, drive, edge_frames, running_fleet, with_changes
 from launch.fleet import vehicle_diagnostics
 from adamap.records import read_jsonl
 
@@ -30,7 +30,7 @@ SUBSCRIBER = Path(__file__).parent / "procs" / "slow_subscriber.py"
 
 @pytest.fixture(scope="module")
 def pressed(baseline):
-    config = baseline[0]
+    config = with_changes(baseline[0], fleet__frames=FRAMES)
 
     def slow_viewer(fleet):
         return [subprocess.Popen([sys.executable, str(SUBSCRIBER), fleet.endpoint, str(SLOW_S),

@@ -18,6 +18,7 @@ def main(endpoint: str, sleep_s: float, out: str) -> None:
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/timeout_ms", "-1")  # the router may not be up yet
     with open(out, "a", buffering=1) as log, zenoh.open(conf) as session:
         def on_update(sample):
             time.sleep(sleep_s)  # the blocking work a viewer must not do here
