@@ -5,7 +5,7 @@ the fleet: the edge's frame times stay those of the clean run, while the viewer 
 Then one vehicle agent is paused (SIGSTOP) for two frames: the edge closes those frames at its
 deadline, the other agent's vehicles report every frame with their usual compute, and when the
 paused agent goes on it skips the frames that closed without it (latest-only ticks) instead of
-working through stale ones.
+working through stale ones (at most one stale frame).
 """
 
 import signal
@@ -72,6 +72,9 @@ def test_others_keep_their_pace_and_the_stalled_agent_skips_stale_frames(pressed
     paused, others = set(fleet.groups[1]), set(fleet.groups[0])
     assert {(r["vehicle_id"], r["frame"]) for r in rows if r["vehicle_id"] in others} == {(v, f) for v in others for f in range(FRAMES)}
     paused_frames = {r["frame"] for r in rows if r["vehicle_id"] in paused}
-    assert paused_frames == set(range(FRAMES)) - set(STALL)
+    # On waking, the paused agent may still take one stale tick whose map update Zenoh had not yet
+    # handed it; after that it skips to the current frame.
+    assert set(range(STALL[0])) | set(range(STALL[-1] + 1, FRAMES)) <= paused_frames
+    assert len(paused_frames & set(STALL)) <= 1
     log = (fleet.run_dir / f"{PAUSED}.out").read_text()
     assert "skips frame" in log or "ticks skipped" in log

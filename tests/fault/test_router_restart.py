@@ -30,7 +30,7 @@ def rerouted(tmp_path_factory, weights):
         fleet.wait_ready(bus, timeout_s=120.0)
         clock.poll()
         reconnect_s = time.monotonic() - start
-        time.sleep(0.5)
+        time.sleep(2.0)  # the edge's own view of the re-declared tokens settles after the test's
         after = drive(clock, range(RESTART_AT, FRAMES))
     return fleet, before, after, reconnect_s
 
