@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from adamap import keys
 from adamap.config import AdaMapConfig
 from adamap.mapping.global_map import GlobalMap, Observation
 from adamap.mapping.local_map import LocalMap
@@ -66,25 +67,27 @@ class EdgeRuntime:
         """True from a restore (`restore_map`) until the next frame's updates went out with a snapshot."""
         self._ingested_live = 0
 
-    def arrivals(self, delivered: list[DeliveredReport]) -> list[Arrival]:
-        """Decode each delivered report's inner report; refused ones are dropped."""
-        out = []
-        for message in delivered:
-            report = None
-            start = time.thread_time()
-            if not message.lost:
-                report = self.refusals.decode(VehicleReport, f"cell/{self.cell_id}/uplink/{message.vehicle_id}", message.report)
-                if report is None:
-                    continue
-                if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
-                    self.refusals.refuse(f"cell/{self.cell_id}/uplink/{message.vehicle_id}",
-                                         "delivered envelope and inner report disagree on vehicle or frame")
-                    continue
-            compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
-            out.append(Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3))
-        return sorted(out, key=lambda a: (a.arrival_ms, a.delivered.vehicle_id))
+    def arrival(self, message: DeliveredReport) -> Arrival | None:
+        """Decode a delivered report's inner report (timed: it is edge work); None after refusing it."""
+        report = None
+        start = time.thread_time()
+        if not message.lost:
+            key = keys.delivered_uplink(self.cell_id, message.vehicle_id)
+            report = self.refusals.decode(VehicleReport, key, message.report)
+            if report is None:
+                return None
+            if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
+                self.refusals.refuse(key, "delivered envelope and inner report disagree on vehicle or frame")
+                return None
+        compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
+        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3)
 
-    def process_frame(self, *, frame: int, stamp_ns: int, delivered: list[DeliveredReport]) -> EdgeFrame:
+    def arrivals(self, delivered: list) -> list[Arrival]:
+        """Arrivals of delivered reports (or arrivals already made), in emulated arrival order."""
+        out = [item if isinstance(item, Arrival) else self.arrival(item) for item in delivered]
+        return sorted((a for a in out if a is not None), key=lambda a: (a.arrival_ms, a.delivered.vehicle_id))
+
+    def process_frame(self, *, frame: int, stamp_ns: int, delivered: list) -> EdgeFrame:
         """Process one frame's reports (emulated arrival order) and build its map update."""
         arrivals = self.arrivals(delivered)
         received = [a for a in arrivals if a.report is not None]
@@ -188,7 +191,7 @@ class EdgeRuntime:
 
     # -- real time ------------------------------------------------------------------------------
 
-    def ingest_live(self, delivered: list[DeliveredReport], *, stamp_ns: int, received_wall_ns: dict[int, int]) -> list[LatencyRecord]:
+    def ingest_live(self, delivered: list, *, stamp_ns: int, received_wall_ns: dict[int, int]) -> list[LatencyRecord]:
         """Real time: process the reports in hand now as one batch; latencies measured on the wall clock.
 
         `received_wall_ns` maps each vehicle id to when its report reached the edge. A record's

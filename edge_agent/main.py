@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from adamap import keys
-from adamap.edge import EdgeFrame, EdgeRuntime, published_state, restore_map
+from adamap.edge import Arrival, EdgeFrame, EdgeRuntime, published_state, restore_map
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, MapUpdate, Tick, VehicleReport
+from adamap.schema import DeliveredReport, MapUpdate, Tick
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ class FrameBook:
     """Which reports of which frames have arrived, and which vehicles are live."""
 
     live: set[int] = field(default_factory=set)
-    pending: dict[int, dict[int, DeliveredReport]] = field(default_factory=dict)
+    pending: dict[int, dict[int, Arrival]] = field(default_factory=dict)
     ticks: dict[int, tuple[int, float]] = field(default_factory=dict)
     done: set[int] = field(default_factory=set)
     ingested: set[tuple[int, int]] = field(default_factory=set)
@@ -62,12 +62,13 @@ class FrameBook:
     untimed: int = 0
     newest_tick: int = -1
 
-    def add(self, message: DeliveredReport) -> None:
+    def add(self, arrival: Arrival) -> None:
+        message = arrival.delivered
         if message.frame in self.done:
             self.late += 1
             log.warning("late report of vehicle %d for finished frame %d dropped", message.vehicle_id, message.frame)
             return
-        self.pending.setdefault(message.frame, {})[message.vehicle_id] = message
+        self.pending.setdefault(message.frame, {})[message.vehicle_id] = arrival
 
     def has(self, message: DeliveredReport) -> bool:
         return message.vehicle_id in self.pending.get(message.frame, {})
@@ -85,7 +86,7 @@ class FrameBook:
         got = self.pending.get(frame, {})
         return self.live.issubset(got)
 
-    def take(self, frame: int) -> list[DeliveredReport]:
+    def take(self, frame: int) -> list[Arrival]:
         self.done.add(frame)
         self.ticks.pop(frame, None)
         return list(self.pending.pop(frame, {}).values())
@@ -118,14 +119,14 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
         sample = deliveries.get(timeout_s=poll_s)
         fresh = []
         for item in ([sample] if sample else []) + deliveries.drain():
-            message = admit(item, book, runtime.refusals, cell_id=runtime.cell_id)
-            if message is None:
+            arrival = admit(item, book, runtime)
+            if arrival is None:
                 continue
             if clock == "realtime":
-                fresh.append((message, time.time_ns()))
-                if message.frame in book.done:
+                fresh.append((arrival, time.time_ns()))
+                if arrival.delivered.frame in book.done:
                     continue  # a late report: it still goes into the map and the records, below
-            book.add(message)
+            book.add(arrival)
         if clock == "realtime":
             _ingest_live(runtime, book, fresh, records)
         for frame in sorted(book.ticks):
@@ -142,13 +143,14 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
              runtime.frames_done, runtime.refusals.total, book.late, book.untimed)
 
 
-def admit(item, book: FrameBook, refusals: Refusals, *, cell_id: int) -> DeliveredReport | None:
-    """The delivered report of a sample, or None after refusing it.
+def admit(item, book: FrameBook, runtime: EdgeRuntime) -> Arrival | None:
+    """The arrival (delivered report and its decoded inner report) of a sample, or None after refusing it.
 
     Refused: anything that does not decode, an envelope whose vehicle or cell is not the key's,
     an inner report that does not decode or names another vehicle or frame, and a second copy of
     a report already in hand (so a bad or repeated message never displaces a good one).
     """
+    refusals = runtime.refusals
     message = refusals.decode(DeliveredReport, item.key, item.payload)
     if message is None:
         return None
@@ -156,20 +158,13 @@ def admit(item, book: FrameBook, refusals: Refusals, *, cell_id: int) -> Deliver
         key_vehicle = keys.vehicle_id_of(item.key)
     except ValueError:
         key_vehicle = None
-    if key_vehicle != message.vehicle_id or message.cell_id != cell_id:
+    if key_vehicle != message.vehicle_id or message.cell_id != runtime.cell_id:
         refusals.refuse(item.key, f"envelope of vehicle {message.vehicle_id}, cell {message.cell_id} on another key", size_bytes=len(item.payload))
         return None
-    if not message.lost:
-        report = refusals.decode(VehicleReport, item.key, message.report)
-        if report is None:
-            return None
-        if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
-            refusals.refuse(item.key, "delivered envelope and inner report disagree on vehicle or frame", size_bytes=len(item.payload))
-            return None
     if book.has(message):
         refusals.refuse(item.key, f"second report of vehicle {message.vehicle_id} for frame {message.frame}", size_bytes=len(item.payload))
         return None
-    return message
+    return runtime.arrival(message)
 
 
 def _presence(inbox, book: FrameBook, refusals: Refusals) -> None:
@@ -189,16 +184,16 @@ def _presence(inbox, book: FrameBook, refusals: Refusals) -> None:
 def _ingest_live(runtime: EdgeRuntime, book: FrameBook, fresh: list, records: JsonLines) -> None:
     """Real time: put what just arrived into the map at once, frame by frame."""
     by_frame: dict[int, list] = {}
-    for message, received_ns in fresh:
-        by_frame.setdefault(message.frame, []).append((message, received_ns))
+    for arrival, received_ns in fresh:
+        by_frame.setdefault(arrival.delivered.frame, []).append((arrival, received_ns))
     for frame, items in by_frame.items():
         stamp_ns = book.stamps.get(frame)
         if stamp_ns is None:
             continue  # its tick is not in yet; it is processed when the frame closes
-        for record in runtime.ingest_live([m for m, _ in items], stamp_ns=stamp_ns,
-                                          received_wall_ns={m.vehicle_id: t for m, t in items}):
+        for record in runtime.ingest_live([a for a, _ in items], stamp_ns=stamp_ns,
+                                          received_wall_ns={a.delivered.vehicle_id: t for a, t in items}):
             records.write(record)
-        book.ingested.update((frame, m.vehicle_id) for m, _ in items)
+        book.ingested.update((frame, a.delivered.vehicle_id) for a, _ in items)
 
 
 def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: JsonLines, quality, scorer, latest,
@@ -206,9 +201,9 @@ def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: Jso
     stamp_ns, ticked = book.ticks[frame]
     delivered = book.take(frame)
     if clock == "realtime":
-        late = [m for m in delivered if (frame, m.vehicle_id) not in book.ingested]
+        late = [a for a in delivered if (frame, a.delivered.vehicle_id) not in book.ingested]
         now = time.time_ns()
-        result_records = runtime.ingest_live(late, stamp_ns=stamp_ns, received_wall_ns={m.vehicle_id: now for m in late}) if late else []
+        result_records = runtime.ingest_live(late, stamp_ns=stamp_ns, received_wall_ns={a.delivered.vehicle_id: now for a in late}) if late else []
         book.ingested = {key for key in book.ingested if key[0] != frame}
         result = EdgeFrame(runtime.finish_frame(frame=frame, stamp_ns=stamp_ns), result_records, 0.0, 0.0, 0.0, 0)
     else:
