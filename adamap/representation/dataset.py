@@ -149,10 +149,10 @@ def split_by_vehicle(objects: ObjectClouds, *, held_out: float, seed: int) -> tu
 class TownDatasetSpec:
     """Which town scans make the dataset: one town per seed, some CAVs, every `frame_step` frame."""
 
-    seeds: tuple[int, ...] = (0, 1, 2)
-    cavs: int = 30
+    seeds: tuple[int, ...] = (0, 1, 2, 3)
+    cavs: int = 40
     frames: int = 60
-    frame_step: int = 6
+    frame_step: int = 5
     min_points: int = 30
 
     def key(self) -> str:

@@ -1,0 +1,119 @@
+"""Training end to end on a tiny model, the profile dataset D, the benchmark and the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import typer
+from typer.testing import CliRunner
+
+from adamap.representation.bench import bench_baselines, bench_levels, draco, zstd_float32, zstd_int16
+from adamap.representation.dataset import _pack
+from adamap.representation.losses import cd_l1
+from adamap.representation.model import ModelShape, TunnelVAE
+from adamap.representation.profile import Profile, build_profile, load_profile
+from adamap.representation.runtime import Representation, load_model, save_weights
+from adamap.representation.train import TrainSettings, train_vae
+
+
+def _objects(count: int, *, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    found = []
+    for k in range(count):
+        n = int(rng.integers(30, 300))
+        p = rng.uniform(-1, 1, (n, 3))
+        face = rng.integers(0, 3, n)
+        p[np.arange(n), face] = np.sign(p[np.arange(n), face])
+        found.append((p, rng.uniform([3.5, 1.6, 1.3], [5, 2, 1.9]), k // 2, k % 5, 10.0))
+    return _pack(found)
+
+
+def test_train_vae_writes_weights_metrics_and_config(tmp_path):
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    settings = TrainSettings(base_steps=4, tunnel_steps=2, batch=4, eval_objects=4, log_every=2, emd_points=16)
+    lines = []
+    result = train_vae(_objects(20), out_dir=tmp_path, settings=settings, shape=shape, log=lines.append)
+    assert result.weights_path.exists() and load_model(result.weights_path).shape == shape
+    metrics = json.loads(result.metrics_path.read_text())
+    assert set(metrics["per_rf"]) == {"4", "8", "16", "32", "64"}
+    for row in metrics["per_rf"].values():
+        assert row["objects"] == 4 and row["cd_l1_m_mean"] > 0 and 0 <= row["fscore_10cm"] <= 1
+    config = json.loads(result.config_path.read_text())
+    assert config["settings"]["base_steps"] == 4
+    assert {line["rf"] for line in config["history"]} == {4, 8, 16, 32, 64}
+    assert any("RF 64" in line for line in lines)
+
+
+@pytest.fixture(scope="module")
+def untrained(tmp_path_factory):
+    model = TunnelVAE()
+    last = model.decoder.layers[-1]
+    with torch.no_grad():  # a decoder that outputs one spread cloud: fast exact EMD, unlike a collapsed one
+        last.weight.zero_()
+        last.bias.copy_(torch.from_numpy(_objects(1, seed=9).resampled(1024, rng=np.random.default_rng(0))[0].reshape(-1)))
+    path = save_weights(model, tmp_path_factory.mktemp("w") / "vae.npz")
+    return path, Representation.load(path)
+
+
+def test_profile_levels_round_trip(untrained, tmp_path):
+    _, rep = untrained
+    objects = _objects(3, seed=1)
+    clouds = objects.resampled(1024, rng=np.random.default_rng(0))
+    profile = build_profile(rep, clouds, objects.sizes, objects.num_points)
+    assert len(profile.levels) == 10
+    level = profile.level(64, "float16")
+    assert level.latent_bytes == 32 and profile.level(64, "int8").latent_bytes == 18
+    np.testing.assert_array_equal(level.num_points, objects.num_points)
+    np.testing.assert_allclose(level.loss, level.cd_m + 1e-4 * level.emd_m)
+    assert level.encode_ms > 0 and level.decode_ms > 0
+    loaded = load_profile(profile.save(tmp_path / "profile.npz"))
+    assert isinstance(loaded, Profile)
+    again = loaded.level(16, "int8")
+    np.testing.assert_array_equal(again.cd_m, profile.level(16, "int8").cd_m)
+    assert again.precision == "int8" and again.rf == 16
+    with pytest.raises(KeyError):
+        loaded.level(12)
+
+
+def test_baseline_codecs():
+    points = np.random.default_rng(0).uniform(-2, 2, (500, 3)).astype(np.float32)
+    size, back = zstd_float32(points)
+    assert size > 0 and np.array_equal(back, points)
+    size, back = zstd_int16(points)
+    assert size < points.nbytes and np.abs(back - points).max() <= 0.005 + 1e-6
+    size, back = draco(points)
+    assert size < points.nbytes and cd_l1(points, back) < 0.01
+
+
+def test_bench_levels_and_baselines(untrained):
+    _, rep = untrained
+    objects = _objects(3, seed=2)
+    clouds = objects.resampled(1024, rng=np.random.default_rng(0))
+    levels = bench_levels(rep, objects, clouds, with_emd=False)
+    assert len(levels) == 10
+    assert levels["rf64_float16"]["bytes_per_object"] == 32
+    assert levels["rf4_int8"]["compression_ratio_mean"] == pytest.approx(np.mean(objects.num_points * 12 / 258))
+    baselines = bench_baselines(objects)
+    assert baselines["zstd_float32"]["cd_m_mean"] == 0.0
+    assert 0 < baselines["draco_1cm"]["cd_m_mean"] < 0.01
+
+
+def test_cli_registers_train_vae_and_bench_representation(untrained, tmp_path):
+    from launch import cmd_representation
+
+    app, bench, train = typer.Typer(), typer.Typer(), typer.Typer()
+    cmd_representation.register(app, bench, train)
+    app.add_typer(bench, name="bench")
+    app.add_typer(train, name="train")
+    weights, _ = untrained
+    holdout = _objects(2, seed=3).save(tmp_path / "holdout.npz")
+    runner = CliRunner()
+    figure = tmp_path / "figure.png"
+    result = runner.invoke(app, ["bench", "representation", "--json", "--no-emd", "--weights", str(weights), "--holdout", str(holdout), "--figure", str(figure)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["objects"] == 2 and "draco_1cm" in data["baselines"]
+    assert figure.read_bytes()[:4] == b"\x89PNG"
+    help_text = runner.invoke(app, ["train", "vae", "--help"]).output
+    assert "--steps" in help_text and "--out" in help_text
