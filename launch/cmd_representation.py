@@ -15,16 +15,16 @@ def register(app: typer.Typer, bench: typer.Typer, train: typer.Typer) -> None:
 
 
 def train_vae_command(
-    steps: int = typer.Option(1500, "--steps", min=1, help="Steps of the base stage (encoder, RF 4 tunnel, decoder)."),
-    tunnel_steps: int = typer.Option(300, "--tunnel-steps", min=1, help="Steps of each later tunnel's stage."),
+    steps: int = typer.Option(600, "--steps", min=1, help="Steps of the base stage (encoder, RF 4 tunnel, decoder)."),
+    tunnel_steps: int = typer.Option(120, "--tunnel-steps", min=1, help="Steps of each later tunnel's stage."),
     batch: int = typer.Option(32, "--batch", min=2, help="Objects per step."),
     out: str = typer.Option("runs/vae", "--out", help="Folder for vae.npz, metrics.json, train_config.json, holdout.npz, profile.npz."),
-    seeds: str = typer.Option("0,1,2,3", "--seeds", help="Town seeds whose scans make the dataset."),
+    seeds: str = typer.Option("0,1", "--seeds", help="Town seeds whose scans make the dataset."),
     cavs: int = typer.Option(40, "--cavs", min=1, help="CAVs whose scans are used per town."),
     frames: int = typer.Option(60, "--frames", min=1, help="Frames per town."),
     frame_step: int = typer.Option(5, "--frame-step", min=1, help="Use every this many frame."),
     cache: str = typer.Option("runs/cache", "--cache", help="Folder of the cached object dataset (.npz)."),
-    eval_objects: int = typer.Option(256, "--eval-objects", min=1, help="Held-out objects scored in metrics.json."),
+    eval_objects: int = typer.Option(128, "--eval-objects", min=1, help="Held-out objects scored in metrics.json."),
     seed: int = typer.Option(0, "--seed", help="Seed of the split, batches and initial weights."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
 ) -> None:
@@ -36,7 +36,12 @@ def train_vae_command(
     resolved = common.load(config)
     spec = TownDatasetSpec(seeds=tuple(int(s) for s in seeds.split(",") if s.strip()), cavs=cavs, frames=frames, frame_step=frame_step)
     settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed)
-    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, log=typer.echo)
+    command = (
+        f"adamap train vae --steps {steps} --tunnel-steps {tunnel_steps} --batch {batch} --out {out} --seeds {seeds} "
+        f"--cavs {cavs} --frames {frames} --frame-step {frame_step} --cache {cache} --eval-objects {eval_objects} --seed {seed}"
+        + (f" --config {config}" if config else "")
+    )
+    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command, log=typer.echo)
     for rf, row in result.metrics["per_rf"].items():
         typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
 

@@ -58,7 +58,7 @@ def untrained(tmp_path_factory):
 
 def test_profile_levels_round_trip(untrained, tmp_path):
     _, rep = untrained
-    objects = _objects(3, seed=1)
+    objects = _objects(2, seed=1)
     clouds = objects.resampled(1024, rng=np.random.default_rng(0))
     profile = build_profile(rep, clouds, objects.sizes, objects.num_points)
     assert len(profile.levels) == 10

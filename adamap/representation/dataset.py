@@ -149,7 +149,7 @@ def split_by_vehicle(objects: ObjectClouds, *, held_out: float, seed: int) -> tu
 class TownDatasetSpec:
     """Which town scans make the dataset: one town per seed, some CAVs, every `frame_step` frame."""
 
-    seeds: tuple[int, ...] = (0, 1, 2, 3)
+    seeds: tuple[int, ...] = (0, 1)
     cavs: int = 40
     frames: int = 60
     frame_step: int = 5

@@ -24,8 +24,9 @@ def train_release(
     settings: TrainSettings = TrainSettings(),
     config: RepresentationConfig = RepresentationConfig(),
     cache_dir: str | Path = "runs/cache",
-    holdout_objects: int = 96,
-    profile_objects: int = 256,
+    holdout_objects: int = 64,
+    profile_objects: int = 128,
+    command: str = "",
     log=print,
 ) -> TrainResult:
     """Build (or read the cached) town dataset, train, and write the files shipped in weights/.
@@ -50,4 +51,49 @@ def train_release(
     profile = build_profile(rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta)
     profile.save(Path(out_dir) / "profile.npz")
     log(f"profile of {len(profiled)} objects x {len(profile.levels)} levels written")
+    if command:
+        write_readme(out_dir, command=command)
     return result
+
+
+def write_readme(out_dir: str | Path, *, command: str) -> Path:
+    """README.md beside the weights: the command that made them and their measured quality."""
+    out_dir = Path(out_dir)
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    config = json.loads((out_dir / "train_config.json").read_text())
+    dataset, settings = config["dataset"], config["settings"]
+    lines = [
+        "# Shipped weights of the representation module",
+        "",
+        "The VAE with early-exit tunnels (RF 4, 8, 16, 32, 64) as `adamap.representation.Representation.load()`",
+        "reads it, with its profile dataset D (`profile.npz`) and a sample of held-out objects (`holdout.npz`).",
+        "Every file here was written by:",
+        "",
+        "```",
+        command,
+        "```",
+        "",
+        f"Data: {dataset.get('objects')} object clouds of {dataset.get('vehicles')} vehicles cut from the built-in town "
+        f"(seeds {dataset.get('seeds')}, {dataset.get('cavs')} CAVs, every {dataset.get('frame_step')}th of {dataset.get('frames')} frames, "
+        f">= {dataset.get('min_points')} points); {int(settings['held_out'] * 100)} % of the vehicles held out.",
+        f"Training: {settings['base_steps']} steps of the base stage, {settings['tunnel_steps']} per later tunnel, batch {settings['batch']}, "
+        f"{metrics['train_s'] / 60:.1f} minutes on {settings['threads']} thread(s).",
+        "",
+        f"Quality on {metrics['objects']} held-out objects (vehicles never seen in training), float16 weights, float32 latents,",
+        "true scale, from `metrics.json`:",
+        "",
+        "| RF | latent bytes (float16) | CD-L1 mean (m) | CD-L1 p95 (m) | EMD (m) | F@5cm | F@10cm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for rf, row in metrics["per_rf"].items():
+        lines.append(
+            f"| {rf} | {2 * 1024 // int(rf)} | {row['cd_l1_m_mean']:.4f} | {row['cd_l1_m_p95']:.4f} | {row['emd_m_mean']:.4f} | "
+            f"{row['fscore_5cm']:.3f} | {row['fscore_10cm']:.3f} |"
+        )
+    sample = metrics.get("shipped_sample", {})
+    if sample:
+        lines += ["", "CD-L1 mean (m) of the shipped held-out sample through the float16 wire format (checked by "
+                  "`tests/test_representation_shipped.py`): " + ", ".join(f"RF {rf} {row['cd_l1_m_mean']:.4f}" for rf, row in sample.items()) + "."]
+    path = out_dir / "README.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

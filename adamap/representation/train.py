@@ -28,19 +28,25 @@ from adamap.representation.runtime import Representation, load_model, save_weigh
 class TrainSettings:
     """How long and how hard to train; saved beside the weights."""
 
-    base_steps: int = 1500
+    base_steps: int = 600
     """Steps of stage 0 (base encoder, RF 4 tunnel, base decoder)."""
-    tunnel_steps: int = 300
+    tunnel_steps: int = 120
     """Steps of each later stage (one tunnel's tail and head)."""
     batch: int = 32
     """Objects per step."""
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Adam learning rate at the start of each stage (cosine decay to 5 % of it)."""
-    emd_points: int = 256
-    """Points of the random subsample on which the training EMD term is solved."""
+    emd_points: int = 128
+    """Points of the random subsample on which the training EMD term is solved (exact assignment).
+
+    256 costs 2.6 s per batch of 32 on this shared CPU while the reconstructions are still
+    collapsed (near-tied costs); 128 is about 8x cheaper, and beta = 1e-4 weighs the term lightly."""
+    emd_warmup: int = 100
+    """First steps of the base stage without the EMD term (its assignment is slowest and least
+    informative while the decoder still outputs a collapsed cloud)."""
     held_out: float = 0.2
     """Share of the vehicles held out for evaluation."""
-    eval_objects: int = 256
+    eval_objects: int = 128
     """Held-out objects scored in the metrics file (exact EMD on all points is the slow part)."""
     seed: int = 0
     """Seed of the split, the batches and the initial weights."""
@@ -69,12 +75,12 @@ def _batch(objects: ObjectClouds, indices: np.ndarray, *, rng, num_points: int) 
     return torch.from_numpy(clouds), torch.from_numpy(half.astype(np.float32))
 
 
-def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng) -> dict:
+def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng, with_emd: bool = True) -> dict:
     """The training loss of one batch and its parts (tensors)."""
     recon, mu, logvar = model(clouds, rf=rf)
     recon_m, clouds_m = recon * half, clouds * half
     cd = chamfer_l1(recon_m, clouds_m, search="kdtree").mean()
-    emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng).mean()
+    emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng).mean() if with_emd else torch.zeros(())
     kl = kl_divergence(mu, logvar).mean()
     return {"loss": cd + config.beta * emd + config.kl_weight * kl, "cd": cd, "emd": emd, "kl": kl}
 
@@ -98,7 +104,8 @@ def train_stage(model, objects, train_idx, val, *, tunnel, steps, settings, conf
     history, start, running = [], time.perf_counter(), []
     for step in range(1, steps + 1):
         clouds, half = _batch(objects, rng.choice(train_idx, settings.batch), rng=rng, num_points=model.shape.num_points)
-        parts = step_loss(model, clouds, half, rf=rf, config=config, emd_points=settings.emd_points, rng=rng)
+        with_emd = tunnel > 0 or step > settings.emd_warmup
+        parts = step_loss(model, clouds, half, rf=rf, config=config, emd_points=settings.emd_points, rng=rng, with_emd=with_emd)
         optimizer.zero_grad()
         parts["loss"].backward()
         optimizer.step()
