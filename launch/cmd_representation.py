@@ -15,16 +15,16 @@ def register(app: typer.Typer, bench: typer.Typer, train: typer.Typer) -> None:
 
 
 def train_vae_command(
-    steps: int = typer.Option(600, "--steps", min=1, help="Steps of the base stage (encoder, RF 4 tunnel, decoder)."),
-    tunnel_steps: int = typer.Option(120, "--tunnel-steps", min=1, help="Steps of each later tunnel's stage."),
-    batch: int = typer.Option(32, "--batch", min=2, help="Objects per step."),
+    steps: int = typer.Option(500, "--steps", min=1, help="Steps of the base stage (encoder, RF 4 tunnel, decoder)."),
+    tunnel_steps: int = typer.Option(60, "--tunnel-steps", min=1, help="Steps of each later tunnel's stage."),
+    batch: int = typer.Option(16, "--batch", min=2, help="Objects per step."),
     out: str = typer.Option("runs/vae", "--out", help="Folder for vae.npz, metrics.json, train_config.json, holdout.npz, profile.npz."),
     seeds: str = typer.Option("0,1", "--seeds", help="Town seeds whose scans make the dataset."),
     cavs: int = typer.Option(40, "--cavs", min=1, help="CAVs whose scans are used per town."),
     frames: int = typer.Option(60, "--frames", min=1, help="Frames per town."),
     frame_step: int = typer.Option(5, "--frame-step", min=1, help="Use every this many frame."),
     cache: str = typer.Option("runs/cache", "--cache", help="Folder of the cached object dataset (.npz)."),
-    eval_objects: int = typer.Option(128, "--eval-objects", min=1, help="Held-out objects scored in metrics.json."),
+    eval_objects: int = typer.Option(64, "--eval-objects", min=1, help="Held-out objects scored in metrics.json."),
     seed: int = typer.Option(0, "--seed", help="Seed of the split, batches and initial weights."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
 ) -> None:

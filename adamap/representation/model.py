@@ -18,6 +18,12 @@ import torch
 from torch import nn
 
 
+INITIAL_LOGVAR = -8.0
+"""Initial log-variance of every latent: a small sampling noise at first, so that the decoder
+learns to use the latents instead of collapsing to the mean shape (unit noise on a fresh
+256-dim latent drowns its mean); the KL term raises it where a dimension is not needed."""
+
+
 @dataclass(frozen=True)
 class ModelShape:
     """Sizes of a TunnelVAE; stored beside the weights so that `load` rebuilds the same model."""
@@ -75,6 +81,8 @@ class Tail(nn.Module):
         self.hidden = nn.Sequential(nn.Linear(width_in, width_in), nn.ReLU())
         self.mean = nn.Linear(width_in, width_out)
         self.logvar = nn.Linear(width_in, width_out)
+        nn.init.zeros_(self.logvar.weight)
+        nn.init.constant_(self.logvar.bias, INITIAL_LOGVAR)
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         hidden = self.hidden(features)

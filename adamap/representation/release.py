@@ -25,7 +25,7 @@ def train_release(
     config: RepresentationConfig = RepresentationConfig(),
     cache_dir: str | Path = "runs/cache",
     holdout_objects: int = 64,
-    profile_objects: int = 128,
+    profile_objects: int = 64,
     command: str = "",
     log=print,
 ) -> TrainResult:

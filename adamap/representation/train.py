@@ -28,11 +28,11 @@ from adamap.representation.runtime import Representation, load_model, save_weigh
 class TrainSettings:
     """How long and how hard to train; saved beside the weights."""
 
-    base_steps: int = 600
+    base_steps: int = 500
     """Steps of stage 0 (base encoder, RF 4 tunnel, base decoder)."""
-    tunnel_steps: int = 120
+    tunnel_steps: int = 60
     """Steps of each later stage (one tunnel's tail and head)."""
-    batch: int = 32
+    batch: int = 16
     """Objects per step."""
     lr: float = 2e-3
     """Adam learning rate at the start of each stage (cosine decay to 5 % of it)."""
@@ -46,7 +46,7 @@ class TrainSettings:
     informative while the decoder still outputs a collapsed cloud)."""
     held_out: float = 0.2
     """Share of the vehicles held out for evaluation."""
-    eval_objects: int = 128
+    eval_objects: int = 64
     """Held-out objects scored in the metrics file (exact EMD on all points is the slow part)."""
     seed: int = 0
     """Seed of the split, the batches and the initial weights."""
