@@ -27,6 +27,7 @@ def train_vae_command(
     eval_objects: int = typer.Option(64, "--eval-objects", min=1, help="Held-out objects scored in metrics.json."),
     seed: int = typer.Option(0, "--seed", help="Seed of the split, batches and initial weights."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
+    evaluate_only: bool = typer.Option(False, "--evaluate-only", help="Keep OUT/vae.npz (and OUT/train.log) and only score it and write the other files."),
 ) -> None:
     """Train the VAE with early-exit tunnels stage by stage on town scans and write its files."""
     from adamap.representation.dataset import TownDatasetSpec
@@ -41,7 +42,10 @@ def train_vae_command(
         f"--cavs {cavs} --frames {frames} --frame-step {frame_step} --cache {cache} --eval-objects {eval_objects} --seed {seed}"
         + (f" --config {config}" if config else "")
     )
-    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command, log=typer.echo)
+    if evaluate_only:
+        command = command.replace(" --evaluate-only", "")
+        command = f"{command} > {out}/train.log  # trains and writes vae.npz\n{command} --evaluate-only  # scores it, writes the rest"
+    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command, evaluate_only=evaluate_only, log=typer.echo)
     for rf, row in result.metrics["per_rf"].items():
         typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
 
@@ -52,11 +56,12 @@ def bench_representation_command(
     weights: str = typer.Option(None, "--weights", help="Weights .npz; default the shipped ones."),
     holdout: str = typer.Option(None, "--holdout", help="Held-out objects .npz; default the sample shipped with the weights."),
     no_emd: bool = typer.Option(False, "--no-emd", help="Skip the exact EMD (the slow part)."),
+    objects: int = typer.Option(None, "--objects", min=1, help="Use only the first this many held-out objects."),
 ) -> None:
     """Every level (RF x precision) beside zstd and Draco, on held-out objects, one thread."""
     from adamap.representation.bench import bench_representation
 
-    result = bench_representation(weights=weights, holdout=holdout, with_emd=not no_emd, figure=figure)
+    result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure)
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return

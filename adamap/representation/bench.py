@@ -17,6 +17,7 @@ import zstandard
 from adamap.representation.codec import PRECISIONS, latent_size_bytes, quantize
 from adamap.representation.dataset import ObjectClouds, load_objects
 from adamap.representation.frames import to_metric_box_frame
+from adamap.representation.evaluate import EMD_POINTS
 from adamap.representation.losses import cd_l1, emd_exact
 from adamap.representation.runtime import WEIGHTS_DIR, Representation
 
@@ -90,7 +91,8 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
             recon_m = to_metric_box_frame(recon, size=objects.sizes)
             cd = np.array([cd_l1(truth_m[i], recon_m[i]) for i in range(len(clouds))])
             cd_raw = np.array([cd_l1(_raw_metric(objects, i), recon_m[i]) for i in range(len(clouds))])
-            emd = [emd_exact(truth_m[i], recon_m[i]) for i in range(len(clouds))] if with_emd else [np.nan]
+            rng = np.random.default_rng(0)
+            emd = [emd_exact(truth_m[i], recon_m[i], points=EMD_POINTS, rng=rng) for i in range(len(clouds))] if with_emd else [np.nan]
             size = latent_size_bytes(rf, precision)
             result[f"rf{rf}_{precision}"] = {
                 "rf": rf, "precision": precision,
@@ -107,12 +109,16 @@ def holdout_clouds(objects: ObjectClouds, *, num_points: int = 1024) -> np.ndarr
     return objects.resampled(num_points, rng=np.random.default_rng(HOLDOUT_SEED))
 
 
-def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1) -> dict:
-    """Measure every level and the baselines on held-out objects; optionally draw the figure."""
+def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, objects_max: int | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1) -> dict:
+    """Measure every level and the baselines on held-out objects (the first `objects_max` of
+    them, if given); optionally draw the figure."""
     torch.set_num_threads(threads)
     rep = Representation.load(weights, threads=threads)
     objects = load_objects(holdout or DEFAULT_HOLDOUT)
     clouds = holdout_clouds(objects, num_points=rep.num_points)
+    if objects_max is not None and objects_max < len(objects):
+        keep = np.arange(objects_max)
+        objects, clouds = objects.subset(keep), clouds[keep]
     result = {
         "objects": len(objects),
         "raw_points_mean": float(objects.num_points.mean()),

@@ -33,13 +33,18 @@ def reconstruct(rep: Representation, clouds: np.ndarray, *, rf: int, precision: 
     return rep.decode(list(latents), [rf] * len(clouds))
 
 
-def object_errors(clouds: np.ndarray, recon: np.ndarray, sizes: np.ndarray, *, with_emd: bool = True) -> ObjectErrors:
+EMD_POINTS = 256
+"""Points of the random subsamples on which evaluation solves the exact EMD (None: all points)."""
+
+
+def object_errors(clouds: np.ndarray, recon: np.ndarray, sizes: np.ndarray, *, with_emd: bool = True, emd_points: int | None = EMD_POINTS) -> ObjectErrors:
     """Errors of reconstructions against inputs, both (K, N, 3) box frame, box `sizes` (K, 3)."""
+    rng = np.random.default_rng(0)
     truth_m = to_metric_box_frame(clouds, size=sizes)
     recon_m = to_metric_box_frame(recon, size=sizes)
     count = len(clouds)
     cd = np.array([cd_l1(truth_m[i], recon_m[i]) for i in range(count)])
-    emd = np.array([emd_exact(truth_m[i], recon_m[i]) for i in range(count)]) if with_emd else np.full(count, np.nan)
+    emd = np.array([emd_exact(truth_m[i], recon_m[i], points=emd_points, rng=rng) for i in range(count)]) if with_emd else np.full(count, np.nan)
     f5 = np.array([f_score(truth_m[i], recon_m[i], tau=0.05) for i in range(count)])
     f10 = np.array([f_score(truth_m[i], recon_m[i], tau=0.10) for i in range(count)])
     return ObjectErrors(cd_m=cd, emd_m=emd, f5=f5, f10=f10)

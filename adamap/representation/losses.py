@@ -62,10 +62,18 @@ def emd_train(a: torch.Tensor, b: torch.Tensor, *, points: int = 256, rng: np.ra
     return (sub_a - matched).norm(dim=-1).mean(dim=1)
 
 
-def emd_exact(a: np.ndarray, b: np.ndarray) -> float:
-    """Exact EMD (mean matched distance) between two clouds of equal size (N, 3)."""
+def emd_exact(a: np.ndarray, b: np.ndarray, *, points: int | None = None, rng: np.random.Generator | None = None) -> float:
+    """Exact EMD (mean matched distance) between two clouds of equal size (N, 3).
+
+    `points` given: the exact EMD of random `points`-point subsamples of each (seeded by `rng`).
+    On all 1024 points of a poor reconstruction the assignment took 2 to 24 s per object here.
+    """
     if len(a) != len(b):
         raise ValueError(f"EMD needs equal sizes, got {len(a)} and {len(b)}")
+    if points is not None and points < len(a):
+        rng = rng or np.random.default_rng(0)
+        a = a[rng.choice(len(a), points, replace=False)]
+        b = b[rng.choice(len(b), points, replace=False)]
     cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
     rows, cols = linear_sum_assignment(cost)
     return float(cost[rows, cols].mean())

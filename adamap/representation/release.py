@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from adamap.representation.dataset import TownDatasetSpec, split_by_vehicle, tow
 from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
 from adamap.representation.runtime import Representation
-from adamap.representation.train import TrainResult, TrainSettings, train_vae
+from adamap.representation.train import TrainResult, TrainSettings, evaluate_weights, train_vae
 
 
 def train_release(
@@ -27,6 +28,7 @@ def train_release(
     holdout_objects: int = 64,
     profile_objects: int = 64,
     command: str = "",
+    evaluate_only: bool = False,
     log=print,
 ) -> TrainResult:
     """Build (or read the cached) town dataset, train, and write the files shipped in weights/.
@@ -36,7 +38,12 @@ def train_release(
     """
     objects = town_objects(spec, cache_dir=cache_dir, log=log)
     info = {**asdict(spec), "objects": len(objects), "vehicles": int(len(np.unique(objects.vehicle_keys)))}
-    result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, log=log)
+    if evaluate_only:
+        history = history_from_log(Path(out_dir) / "train.log")
+        train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
+        result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, train_s=train_s, history=history, log=log)
+    else:
+        result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, log=log)
     _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
     order = np.random.default_rng(settings.seed + 3).permutation(test_idx)
     rep = Representation.load(result.weights_path, threads=settings.threads)
@@ -54,6 +61,28 @@ def train_release(
     if command:
         write_readme(out_dir, command=command)
     return result
+
+
+_PROGRESS = re.compile(r"RF\s+(\d+) \[[# ]*\] (\d+)/(\d+) loss ([\d.]+) cd ([\d.]+) m emd ([\d.]+) m kl ([\d.]+) \| held-out cd ([\d.]+) m \| (\d+)s")
+
+
+def history_from_log(path: Path) -> list[dict]:
+    """The progress lines of a training log (what `train_stage` printed), as history records."""
+    if not path.exists():
+        return []
+    names = ("rf", "step", "steps", "loss", "cd", "emd", "kl", "val_cd_m", "elapsed_s")
+    history = []
+    for match in _PROGRESS.finditer(path.read_text()):
+        values = match.groups()
+        history.append({name: (int(v) if name in ("rf", "step", "steps") else float(v)) for name, v in zip(names, values)})
+    return history
+
+
+def _last_per_rf(history: list[dict]) -> list[dict]:
+    last = {}
+    for line in history:
+        last[line["rf"]] = line
+    return list(last.values())
 
 
 def write_readme(out_dir: str | Path, *, command: str) -> Path:

@@ -18,7 +18,7 @@ import torch
 
 from adamap.config import RepresentationConfig
 from adamap.representation.dataset import ObjectClouds, split_by_vehicle
-from adamap.representation.evaluate import evaluate
+from adamap.representation.evaluate import EMD_POINTS, evaluate
 from adamap.representation.losses import chamfer_l1, emd_train, kl_divergence
 from adamap.representation.model import ModelShape, TunnelVAE, set_stage
 from adamap.representation.runtime import Representation, load_model, save_weights
@@ -166,12 +166,25 @@ def train_vae(
         history += train_stage(model, objects, train_idx, (val_clouds, val_half), tunnel=tunnel, steps=steps, settings=settings, config=config, rng=rng, log=log)
     train_s = time.perf_counter() - start
     weights_path = save_weights(model, out_dir / "vae.npz")
+    result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=dataset_info, train_s=train_s, history=history, log=log)
+    log(f"wrote {weights_path}, {result.metrics_path}, {result.config_path} after {train_s:.0f}s of training")
+    return result
+
+
+def evaluate_weights(objects: ObjectClouds, *, out_dir: str | Path, settings: TrainSettings, config: RepresentationConfig, dataset_info: dict | None, train_s: float | None, history: list, log=print) -> TrainResult:
+    """Score out_dir/vae.npz (float16, as written) on the held-out split; write metrics.json and train_config.json."""
+    out_dir = Path(out_dir)
+    weights_path = out_dir / "vae.npz"
     rep = Representation(load_model(weights_path))
-    eval_clouds = objects.resampled(shape.num_points, rng=np.random.default_rng(settings.seed + 2), indices=eval_idx)
+    _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
+    eval_idx = np.random.default_rng(settings.seed + 1).permutation(test_idx)[: settings.eval_objects]
+    eval_clouds = objects.resampled(rep.num_points, rng=np.random.default_rng(settings.seed + 2), indices=eval_idx)
+    log(f"scoring {len(eval_idx)} held-out objects")
     metrics = {
         "split": "held-out vehicles",
         "objects": int(len(eval_idx)),
         "train_s": train_s,
+        "emd_points": EMD_POINTS,
         "per_rf": evaluate(rep, eval_clouds, objects.sizes[eval_idx]),
     }
     metrics_path = out_dir / "metrics.json"
@@ -180,9 +193,8 @@ def train_vae(
     config_path.write_text(json.dumps({
         "settings": asdict(settings),
         "representation": {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(config).items()},
-        "shape": asdict(shape),
+        "shape": asdict(rep.model.shape),
         "dataset": dataset_info or {},
         "history": history,
     }, indent=2))
-    log(f"wrote {weights_path}, {metrics_path}, {config_path} after {train_s:.0f}s of training")
     return TrainResult(weights_path=weights_path, metrics_path=metrics_path, config_path=config_path, metrics=metrics)
