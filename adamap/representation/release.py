@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from adamap.representation.dataset import TownDatasetSpec, split_by_vehicle, tow
 from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
 from adamap.representation.runtime import Representation
-from adamap.representation.train import TrainResult, TrainSettings, train_vae
+from adamap.representation.train import TrainResult, TrainSettings, evaluate_weights, train_vae
 
 
 def train_release(
@@ -24,8 +25,10 @@ def train_release(
     settings: TrainSettings = TrainSettings(),
     config: RepresentationConfig = RepresentationConfig(),
     cache_dir: str | Path = "runs/cache",
-    holdout_objects: int = 96,
-    profile_objects: int = 256,
+    holdout_objects: int = 64,
+    profile_objects: int = 64,
+    command: str = "",
+    evaluate_only: bool = False,
     log=print,
 ) -> TrainResult:
     """Build (or read the cached) town dataset, train, and write the files shipped in weights/.
@@ -35,7 +38,12 @@ def train_release(
     """
     objects = town_objects(spec, cache_dir=cache_dir, log=log)
     info = {**asdict(spec), "objects": len(objects), "vehicles": int(len(np.unique(objects.vehicle_keys)))}
-    result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, log=log)
+    if evaluate_only:
+        history = history_from_log(Path(out_dir) / "train.log")
+        train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
+        result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, train_s=train_s, history=history, log=log)
+    else:
+        result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, log=log)
     _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
     order = np.random.default_rng(settings.seed + 3).permutation(test_idx)
     rep = Representation.load(result.weights_path, threads=settings.threads)
@@ -50,4 +58,71 @@ def train_release(
     profile = build_profile(rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta)
     profile.save(Path(out_dir) / "profile.npz")
     log(f"profile of {len(profiled)} objects x {len(profile.levels)} levels written")
+    if command:
+        write_readme(out_dir, command=command)
     return result
+
+
+_PROGRESS = re.compile(r"RF\s+(\d+) \[[# ]*\] (\d+)/(\d+) loss ([\d.]+) cd ([\d.]+) m emd ([\d.]+) m kl ([\d.]+) \| held-out cd ([\d.]+) m \| (\d+)s")
+
+
+def history_from_log(path: Path) -> list[dict]:
+    """The progress lines of a training log (what `train_stage` printed), as history records."""
+    if not path.exists():
+        return []
+    names = ("rf", "step", "steps", "loss", "cd", "emd", "kl", "val_cd_m", "elapsed_s")
+    history = []
+    for match in _PROGRESS.finditer(path.read_text()):
+        values = match.groups()
+        history.append({name: (int(v) if name in ("rf", "step", "steps") else float(v)) for name, v in zip(names, values)})
+    return history
+
+
+def _last_per_rf(history: list[dict]) -> list[dict]:
+    last = {}
+    for line in history:
+        last[line["rf"]] = line
+    return list(last.values())
+
+
+def write_readme(out_dir: str | Path, *, command: str) -> Path:
+    """README.md beside the weights: the command that made them and their measured quality."""
+    out_dir = Path(out_dir)
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    config = json.loads((out_dir / "train_config.json").read_text())
+    dataset, settings = config["dataset"], config["settings"]
+    lines = [
+        "# Shipped weights of the representation module",
+        "",
+        "The VAE with early-exit tunnels (RF 4, 8, 16, 32, 64) as `adamap.representation.Representation.load()`",
+        "reads it, with its profile dataset D (`profile.npz`) and a sample of held-out objects (`holdout.npz`).",
+        "Every file here was written by:",
+        "",
+        "```",
+        command,
+        "```",
+        "",
+        f"Data: {dataset.get('objects')} object clouds of {dataset.get('vehicles')} vehicles cut from the built-in town "
+        f"(seeds {dataset.get('seeds')}, {dataset.get('cavs')} CAVs, every {dataset.get('frame_step')}th of {dataset.get('frames')} frames, "
+        f">= {dataset.get('min_points')} points); {int(settings['held_out'] * 100)} % of the vehicles held out.",
+        f"Training: {settings['base_steps']} steps of the base stage, {settings['tunnel_steps']} per later tunnel, batch {settings['batch']}, "
+        f"{metrics['train_s'] / 60:.1f} minutes on {settings['threads']} thread(s).",
+        "",
+        f"Quality on {metrics['objects']} held-out objects (vehicles never seen in training), float16 weights, float32 latents,",
+        "true scale, from `metrics.json`:",
+        "",
+        "| RF | latent bytes (float16) | CD-L1 mean (m) | CD-L1 p95 (m) | EMD (m) | F@5cm | F@10cm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for rf, row in metrics["per_rf"].items():
+        lines.append(
+            f"| {rf} | {2 * 1024 // int(rf)} | {row['cd_l1_m_mean']:.4f} | {row['cd_l1_m_p95']:.4f} | {row['emd_m_mean']:.4f} | "
+            f"{row['fscore_5cm']:.3f} | {row['fscore_10cm']:.3f} |"
+        )
+    sample = metrics.get("shipped_sample", {})
+    if sample:
+        lines += ["", "CD-L1 mean (m) of the shipped held-out sample through the float16 wire format (checked by "
+                  "`tests/test_representation_shipped.py`): " + ", ".join(f"RF {rf} {row['cd_l1_m_mean']:.4f}" for rf, row in sample.items()) + "."]
+    path = out_dir / "README.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -18,7 +18,7 @@ import torch
 
 from adamap.config import RepresentationConfig
 from adamap.representation.dataset import ObjectClouds, split_by_vehicle
-from adamap.representation.evaluate import evaluate
+from adamap.representation.evaluate import EMD_POINTS, evaluate
 from adamap.representation.losses import chamfer_l1, emd_train, kl_divergence
 from adamap.representation.model import ModelShape, TunnelVAE, set_stage
 from adamap.representation.runtime import Representation, load_model, save_weights
@@ -28,19 +28,25 @@ from adamap.representation.runtime import Representation, load_model, save_weigh
 class TrainSettings:
     """How long and how hard to train; saved beside the weights."""
 
-    base_steps: int = 1500
+    base_steps: int = 500
     """Steps of stage 0 (base encoder, RF 4 tunnel, base decoder)."""
-    tunnel_steps: int = 300
+    tunnel_steps: int = 60
     """Steps of each later stage (one tunnel's tail and head)."""
-    batch: int = 32
+    batch: int = 16
     """Objects per step."""
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Adam learning rate at the start of each stage (cosine decay to 5 % of it)."""
-    emd_points: int = 256
-    """Points of the random subsample on which the training EMD term is solved."""
+    emd_points: int = 128
+    """Points of the random subsample on which the training EMD term is solved (exact assignment).
+
+    256 costs 2.6 s per batch of 32 on this shared CPU while the reconstructions are still
+    collapsed (near-tied costs); 128 is about 8x cheaper, and beta = 1e-4 weighs the term lightly."""
+    emd_warmup: int = 100
+    """First steps of the base stage without the EMD term (its assignment is slowest and least
+    informative while the decoder still outputs a collapsed cloud)."""
     held_out: float = 0.2
     """Share of the vehicles held out for evaluation."""
-    eval_objects: int = 256
+    eval_objects: int = 64
     """Held-out objects scored in the metrics file (exact EMD on all points is the slow part)."""
     seed: int = 0
     """Seed of the split, the batches and the initial weights."""
@@ -69,12 +75,12 @@ def _batch(objects: ObjectClouds, indices: np.ndarray, *, rng, num_points: int) 
     return torch.from_numpy(clouds), torch.from_numpy(half.astype(np.float32))
 
 
-def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng) -> dict:
+def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng, with_emd: bool = True) -> dict:
     """The training loss of one batch and its parts (tensors)."""
     recon, mu, logvar = model(clouds, rf=rf)
     recon_m, clouds_m = recon * half, clouds * half
     cd = chamfer_l1(recon_m, clouds_m, search="kdtree").mean()
-    emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng).mean()
+    emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng).mean() if with_emd else torch.zeros(())
     kl = kl_divergence(mu, logvar).mean()
     return {"loss": cd + config.beta * emd + config.kl_weight * kl, "cd": cd, "emd": emd, "kl": kl}
 
@@ -98,7 +104,8 @@ def train_stage(model, objects, train_idx, val, *, tunnel, steps, settings, conf
     history, start, running = [], time.perf_counter(), []
     for step in range(1, steps + 1):
         clouds, half = _batch(objects, rng.choice(train_idx, settings.batch), rng=rng, num_points=model.shape.num_points)
-        parts = step_loss(model, clouds, half, rf=rf, config=config, emd_points=settings.emd_points, rng=rng)
+        with_emd = tunnel > 0 or step > settings.emd_warmup
+        parts = step_loss(model, clouds, half, rf=rf, config=config, emd_points=settings.emd_points, rng=rng, with_emd=with_emd)
         optimizer.zero_grad()
         parts["loss"].backward()
         optimizer.step()
@@ -159,12 +166,25 @@ def train_vae(
         history += train_stage(model, objects, train_idx, (val_clouds, val_half), tunnel=tunnel, steps=steps, settings=settings, config=config, rng=rng, log=log)
     train_s = time.perf_counter() - start
     weights_path = save_weights(model, out_dir / "vae.npz")
+    result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=dataset_info, train_s=train_s, history=history, log=log)
+    log(f"wrote {weights_path}, {result.metrics_path}, {result.config_path} after {train_s:.0f}s of training")
+    return result
+
+
+def evaluate_weights(objects: ObjectClouds, *, out_dir: str | Path, settings: TrainSettings, config: RepresentationConfig, dataset_info: dict | None, train_s: float | None, history: list, log=print) -> TrainResult:
+    """Score out_dir/vae.npz (float16, as written) on the held-out split; write metrics.json and train_config.json."""
+    out_dir = Path(out_dir)
+    weights_path = out_dir / "vae.npz"
     rep = Representation(load_model(weights_path))
-    eval_clouds = objects.resampled(shape.num_points, rng=np.random.default_rng(settings.seed + 2), indices=eval_idx)
+    _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
+    eval_idx = np.random.default_rng(settings.seed + 1).permutation(test_idx)[: settings.eval_objects]
+    eval_clouds = objects.resampled(rep.num_points, rng=np.random.default_rng(settings.seed + 2), indices=eval_idx)
+    log(f"scoring {len(eval_idx)} held-out objects")
     metrics = {
         "split": "held-out vehicles",
         "objects": int(len(eval_idx)),
         "train_s": train_s,
+        "emd_points": EMD_POINTS,
         "per_rf": evaluate(rep, eval_clouds, objects.sizes[eval_idx]),
     }
     metrics_path = out_dir / "metrics.json"
@@ -173,9 +193,8 @@ def train_vae(
     config_path.write_text(json.dumps({
         "settings": asdict(settings),
         "representation": {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(config).items()},
-        "shape": asdict(shape),
+        "shape": asdict(rep.model.shape),
         "dataset": dataset_info or {},
         "history": history,
     }, indent=2))
-    log(f"wrote {weights_path}, {metrics_path}, {config_path} after {train_s:.0f}s of training")
     return TrainResult(weights_path=weights_path, metrics_path=metrics_path, config_path=config_path, metrics=metrics)
