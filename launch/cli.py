@@ -53,6 +53,7 @@ def _register_parts() -> None:
         cmd_foundation,
         cmd_mapping,
         cmd_perception,
+        cmd_representation,
         cmd_security,
         cmd_viewer,
         cmd_world,
@@ -67,6 +68,7 @@ def _register_parts() -> None:
     cmd_control.register(app, bench)
     cmd_mapping.register(app, bench)
     cmd_world.register(app, bench, scenario)
+    cmd_representation.register(app, bench, train)
     cmd_viewer.register(app)
     cmd_security.register(app)
 
