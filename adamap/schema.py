@@ -384,10 +384,9 @@ class ObjectDescriptor(Message):
             for i, value in enumerate(values):
                 if type(value) is not int:
                     raise _fail(f"{where}[{i}].{name}", f"expected an integer, got {type(value).__name__}")
-            array = np.array(values, dtype=object if hi > 2**62 else np.int64) if values else np.zeros(0, np.int64)
-            bad = np.flatnonzero((array < 0) | (array > hi)) if len(values) else []
-            if len(bad):
-                raise _fail(f"{where}[{int(bad[0])}].{name}", f"{values[int(bad[0])]!r} out of range [0, {hi}]")
+            if values and (min(values) < 0 or max(values) > hi):
+                i = next(i for i, value in enumerate(values) if not 0 <= value <= hi)
+                raise _fail(f"{where}[{i}].{name}", f"{values[i]!r} out of range [0, {hi}]")
             ints[name] = values
         scalars = list(zip(ints["track_id"], ints["label"], ints["shape_codec"], ints["rf"], ints["num_points"], ints["stamp_ns"]))
         shapes = columns[6]
@@ -395,12 +394,11 @@ class ObjectDescriptor(Message):
             return []
         centers = np.frombuffer(b"".join(d[1] for d in items), "<f4").reshape(-1, 3).astype(np.float64)
         small = np.frombuffer(b"".join(d[2] for d in items), "<f2").reshape(-1, 19).astype(np.float64)
-        _check_rows(centers, lambda rows: (np.abs(rows) <= 1e5).all(axis=1), where, "center_m", "out of range [-1e5, 1e5] m")
-        _check_rows(small, lambda rows: np.isfinite(rows).all(axis=1), where, "attributes", "holds NaN or infinity")
-        _check_rows(small[:, 0:1], lambda rows: (np.abs(rows) <= 10).all(axis=1), where, "yaw_rad", "out of range [-10, 10]")
-        _check_rows(small[:, 1:4], lambda rows: ((rows >= 0) & (rows <= 50)).all(axis=1), where, "size_m", "box size out of range [0, 50] m")
-        _check_rows(small[:, 4:7], lambda rows: (np.abs(rows) <= 200).all(axis=1), where, "velocity_mps", "speed out of range [-200, 200] m/s")
-        _check_rows(small[:, 7:9], lambda rows: ((rows >= 0) & (rows <= 1)).all(axis=1), where, "existence_probability", "probability out of range [0, 1]")
+        if not (np.abs(centers).max() <= 1e5 and np.isfinite(small).all() and _attributes_in_bounds(small)):
+            _check_rows(centers, lambda rows: (np.abs(rows) <= 1e5).all(axis=1), where, "center_m", "out of range [-1e5, 1e5] m")
+            _check_rows(small, lambda rows: np.isfinite(rows).all(axis=1), where, "attributes", "holds NaN or infinity")
+            for name, columns_, ok, what in _ATTRIBUTE_BOUNDS:
+                _check_rows(small[:, columns_], ok, where, name, what)
         covariance = np.zeros((len(items), 4, 4))
         covariance[:, _TRIU[0], _TRIU[1]] = small[:, 9:19]
         covariance = covariance + np.triu(covariance, 1).transpose(0, 2, 1)
@@ -413,6 +411,22 @@ class ObjectDescriptor(Message):
             )
             for k, (track_id, label, codec, rf, num_points, age_ns) in enumerate(scalars)
         ]
+
+
+_ATTRIBUTE_BOUNDS = (
+    ("yaw_rad", slice(0, 1), lambda rows: (np.abs(rows) <= 10).all(axis=1), "out of range [-10, 10]"),
+    ("size_m", slice(1, 4), lambda rows: ((rows >= 0) & (rows <= 50)).all(axis=1), "box size out of range [0, 50] m"),
+    ("velocity_mps", slice(4, 7), lambda rows: (np.abs(rows) <= 200).all(axis=1), "speed out of range [-200, 200] m/s"),
+    ("existence_probability", slice(7, 9), lambda rows: ((rows >= 0) & (rows <= 1)).all(axis=1), "probability out of range [0, 1]"),
+)
+_LOWER = np.array([-10, 0, 0, 0, -200, -200, -200, 0, 0])
+_UPPER = np.array([10, 50, 50, 50, 200, 200, 200, 1, 1])
+
+
+def _attributes_in_bounds(small: np.ndarray) -> bool:
+    """Whether every descriptor's yaw, size, velocity and probabilities lie in their bounds."""
+    head = small[:, :9]
+    return bool(((head >= _LOWER) & (head <= _UPPER)).all())
 
 
 def _check_rows(values: np.ndarray, ok, where: str, name: str, what: str) -> None:
