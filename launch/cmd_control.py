@@ -13,8 +13,8 @@ from adamap.control.agd import optimise_rf
 from adamap.control.latency import LatencyBudget
 from adamap.control.rate import RatePredictor
 from adamap.control.selection import select_objects
-from adamap.control.synthetic import grid_town, synthetic_profile
-from adamap.control.visibility import predict_points
+from adamap.control.synthetic import TownScene, grid_town, synthetic_profile
+from adamap.control.visibility import ObjectBoxes, predict_points
 from adamap.policies import POLICIES, describe
 
 
@@ -36,9 +36,12 @@ def bench_control(
     trials: int = typer.Option(200, help="CAV scenes to decide."),
     vehicles: int = typer.Option(150, help="Vehicles in the town (the first 150 are CAVs); more make denser scenes."),
     seed: int = typer.Option(0, help="Seed of the town and of the scenes."),
+    scene: str = typer.Option("town", help="town: the built-in town's traffic (default); grid: a synthetic grid town whose --vehicles sets the density."),
 ) -> None:
     """Decision time of selection and RF optimisation for CAV scenes of a 150-CAV town."""
-    figures = measure_decisions(objects=objects, trials=trials, vehicles=vehicles, seed=seed)
+    if scene not in ("town", "grid"):
+        raise typer.BadParameter(f"{scene!r}: choose town or grid", param_hint="--scene")
+    figures = measure_decisions(objects=objects, trials=trials, vehicles=vehicles, seed=seed, scene=scene)
     if json_output:
         typer.echo(json.dumps(figures, indent=2))
         return
@@ -48,10 +51,24 @@ def bench_control(
         typer.echo(f"{part:9s} wall p50 {row['wall_p50_ms']:.2f} ms  p99 {row['wall_p99_ms']:.2f} ms   thread-cpu p50 {row['cpu_p50_ms']:.2f} ms  p99 {row['cpu_p99_ms']:.2f} ms")
 
 
-def measure_decisions(*, objects: int, trials: int, vehicles: int = 150, seed: int = 0) -> dict:
-    """Time `select_objects` and `optimise_rf` on scenes of a grid town (150 CAVs, 400 m)."""
+def town_scene(*, seed: int = 0, frame: int = 20) -> TownScene:
+    """The built-in town's vehicles at `frame` as a scene: every vehicle a CAV, LiDARs on their roofs."""
+    from adamap.world.sources import open_source
+
+    source = open_source("town", seed=seed, frames=frame + 1)
+    truth = source.truth(frame)
+    lidar = np.array([source.world_from_lidar(int(v), frame)[:3, 3] for v in truth.vehicle_ids])
+    return TownScene(boxes=ObjectBoxes(truth.centers, truth.sizes, truth.yaws), lidar_m=lidar,
+                     cav_ids=np.arange(len(truth.vehicle_ids)))
+
+
+def measure_decisions(*, objects: int, trials: int, vehicles: int = 150, seed: int = 0, scene: str = "town") -> dict:
+    """Time `select_objects` and `optimise_rf` on CAV scenes of the built-in town (or a grid town)."""
     rng = np.random.default_rng(seed)
-    town = grid_town(vehicles=max(vehicles, 150), cavs=150, size_m=400.0, seed=seed)
+    if scene == "town":
+        town = town_scene(seed=seed)
+    else:
+        town = grid_town(vehicles=max(vehicles, 150), cavs=150, size_m=400.0, seed=seed)
     viewers = {int(vehicle_id): town.lidar_m[vehicle_id] for vehicle_id in town.cav_ids}
     profile, profile_name = _profile(seed)
     control, lidar = ControlConfig(), LidarConfig()
@@ -73,7 +90,8 @@ def measure_decisions(*, objects: int, trials: int, vehicles: int = 150, seed: i
     summary = {part: _percentiles(values) for part, values in times.items()}
     return {
         "trials": trials,
-        "scene": f"synthetic grid town, {len(town.boxes)} vehicles of which 150 CAVs, 400 m",
+        "scene": (f"built-in town (seed {seed}), {len(town.boxes)} vehicles, all CAVs" if scene == "town"
+                  else f"synthetic grid town, {len(town.boxes)} vehicles of which 150 CAVs, 400 m"),
         "profile": profile_name,
         "mean_objects": float(np.mean(counts)),
         "mean_selected": float(np.mean(selected)),
