@@ -25,13 +25,15 @@ def bench_schema(
     encoded = [sample_report(rng, objects=objects).encode() for _ in range(reports)]
     from adamap.schema import VehicleReport
 
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.thread_time()
     for payload in encoded:
         VehicleReport.decode(payload)
     decode_us = (time.perf_counter() - start) / reports * 1e6
+    decode_cpu_us = (time.thread_time() - start_cpu) / reports * 1e6
     result = {
         "objects_per_report": objects,
         "bytes_per_report_mean": float(np.mean([len(p) for p in encoded])),
         "decode_us_per_report": decode_us,
+        "decode_cpu_us_per_report": decode_cpu_us,
     }
     typer.echo(json.dumps(result) if json_out else "\n".join(f"{k}: {v:.1f}" for k, v in result.items()))
