@@ -117,7 +117,7 @@ class PerceptionConfig:
     measurement_noise_m: float = 0.15
     """Standard deviation of a detected centre, metres."""
     smoothing: float = 0.3
-    """Weight of a new detection in the running box size, height and yaw of a track."""
+    """Weight of a new detection in the running box height and yaw of a track."""
     extract_margin_m: float = 0.3
     """Margin around a predicted box within which its points are taken from a new scan, metres."""
     refit_min_points: int = 10

@@ -27,11 +27,44 @@ SIZE_PRIORS_M: dict[str, tuple[float, float, float]] = {
 }
 """Typical full length, width, height of each body type in VEHICLE_TYPES, metres."""
 
+PICKUP_SIZE_M = (5.6, 2.1, 1.9)
+"""Typical size of a low truck (a pickup: seen no taller than PICKUP_HEIGHT_M), metres."""
+
+TALL_TRUCK_SIZE_M = (6.8, 2.3, 2.6)
+"""Typical size of a truck taller than PICKUP_HEIGHT_M (a box truck), metres."""
+
+PICKUP_HEIGHT_M = 2.0
+"""A truck no taller than this is a pickup, shorter than a box truck, metres."""
+
+
+def typical_size(label: str, height_m: float) -> np.ndarray:
+    """(3,) the size a partly seen vehicle of body type `label` is grown to; a truck's depends
+    on its seen height `height_m` (a low one is a pickup)."""
+    if label == "truck":
+        return np.array(PICKUP_SIZE_M if height_m <= PICKUP_HEIGHT_M else TALL_TRUCK_SIZE_M)
+    return np.array(SIZE_PRIORS_M[label])
+
+
+SIZE_LIMITS_M: dict[str, tuple[float, float, float]] = {
+    "sedan": (5.1, 1.95, 1.56),
+    "suv": (5.1, 2.05, 1.9),
+    "van": (5.7, 2.1, 2.35),
+    "truck": (7.7, 2.47, 2.98),
+    "bus": (12.5, 2.7, 3.4),
+}
+"""Largest full length, width, height of each body type, metres: no vehicle of the type is
+bigger. A track never learns a longer side than its type's limit (a longer cluster is two
+vehicles, or a vehicle and scenery, fused)."""
+
 MAX_WIDTH_M = 2.8
 """No vehicle is wider than this: a longer visible side is the vehicle's length."""
 
-COMPLETE_SHARE = 0.85
+COMPLETE_SHARE = 0.92
 """A visible extent at least this share of the prior counts as fully seen."""
+
+HIDDEN_BELOW_M = 0.6
+"""A vehicle whose lowest seen point is higher above the ground than this is seen over
+something in front of it: what shows is its roof, the middle of its length."""
 
 FIT_POINTS = 256
 """Points used for the heading search (a strided subset of larger clusters)."""
@@ -75,28 +108,34 @@ def _closeness(xy: np.ndarray, angles: np.ndarray, floor_m: float) -> np.ndarray
     return (1.0 / distance).sum(axis=0)
 
 
-def classify(length_m: float, width_m: float, height_m: float, *, slack: float = 1.15) -> str:
-    """The smallest body type whose prior holds the visible extents (each a lower bound)."""
+def classify(length_m: float, width_m: float, height_m: float) -> str:
+    """The smallest body type whose size limits hold the visible extents (each a lower bound)."""
     for label in VEHICLE_TYPES:
-        prior_l, prior_w, prior_h = SIZE_PRIORS_M[label]
-        if length_m <= prior_l * slack and width_m <= prior_w * slack and height_m <= prior_h + 0.15:
+        limit_l, limit_w, limit_h = SIZE_LIMITS_M[label]
+        if length_m <= limit_l and width_m <= limit_w and height_m <= limit_h:
             return label
     return VEHICLE_TYPES[-1]
 
 
-def complete_extent(lo: float, hi: float, prior: float, *, sensor: float = 0.0) -> tuple[float, float]:
-    """Interval [lo, hi] along one box axis, grown to `prior` away from the sensor if short.
+def complete_extent(
+    lo: float, hi: float, prior: float, *, sensor: float = 0.0, share: float = COMPLETE_SHARE, middle_seen: bool = False
+) -> tuple[float, float]:
+    """Interval [lo, hi] along one box axis, grown to `prior` if shorter than `share` of it.
 
     The face nearest the sensor (coordinate `sensor` on this axis) is the one that was seen;
-    when the sensor lies within [lo, hi] the interval is grown on both sides.
+    when the sensor lies within [lo, hi], or when `middle_seen` (the vehicle's lower part was
+    hidden by something in front of it: what showed is its roof, the middle of its length),
+    the interval is grown on both sides.
     """
-    if hi - lo >= COMPLETE_SHARE * prior:
+    if hi - lo >= share * prior:
         return lo, hi
+    middle = (lo + hi) / 2
+    if middle_seen:
+        return middle - prior / 2, middle + prior / 2
     if sensor <= lo:
         return lo, lo + prior
     if sensor >= hi:
         return hi - prior, hi
-    middle = (lo + hi) / 2
     return middle - prior / 2, middle + prior / 2
 
 
@@ -128,8 +167,8 @@ def fit_box(
 
     `label` forces the body type (a tracker that knows it); otherwise it comes from the
     visible extents. `yaw_rad` (a track's heading, LiDAR frame) replaces the L-shape search:
-    it is the length axis. `size_m` (3,) (a track's size) replaces the class prior as the
-    size a partly seen vehicle is grown to.
+    it is the length axis. `size_m` (3,) (a track's learned size) replaces the class prior as
+    the size a partly seen vehicle is grown to, and then any shorter extent is grown to it.
     """
     xy = points[:, :2].astype(np.float64)
     if yaw_rad is None:
@@ -148,9 +187,14 @@ def fit_box(
     top = float(points[:, 2].max())
     visible = np.array([hi[0] - lo[0], hi[1] - lo[1], max(top - ground_z, 0.1)])
     label = label or classify(*visible)
-    prior = np.array(SIZE_PRIORS_M[label]) if size_m is None else np.asarray(size_m, dtype=np.float64)
-    (l0, l1), (w0, w1) = (complete_extent(lo[i], hi[i], prior[i]) for i in range(2))
-    height = visible[2] if visible[2] >= COMPLETE_SHARE * prior[2] else prior[2]
+    learned = size_m is not None
+    prior = typical_size(label, visible[2]) if size_m is None else np.asarray(size_m, dtype=np.float64)
+    share = 1.0 if learned else COMPLETE_SHARE
+    hidden_below = float(points[:, 2].min()) - ground_z > HIDDEN_BELOW_M
+    (l0, l1), (w0, w1) = (
+        complete_extent(lo[i], hi[i], prior[i], share=share, middle_seen=hidden_below) for i in range(2)
+    )
+    height = visible[2] if visible[2] >= share * prior[2] else prior[2]
     size = np.array([l1 - l0, w1 - w0, height])
     center_xy = axes.T @ np.array([(l0 + l1) / 2, (w0 + w1) / 2])
     yaw = float(np.arctan2(axes[0, 1], axes[0, 0]))

@@ -34,7 +34,9 @@ class Detection:
 
     `center_m` (3,) metres, `size_m` (3,) full length, width, height, `yaw_rad` heading of the
     length axis (modulo pi), `label` one of VEHICLE_TYPES, `confidence` in (0, 1),
-    `point_indices` (K,) int64 rows of the frame's `points_in_lidar`.
+    `point_indices` (K,) int64 rows of the frame's `points_in_lidar`, `visible_m` (3,) the
+    extents of the points along the box's length, width and height (lower bounds of the
+    vehicle's size; None: the whole box was seen).
     """
 
     center_m: np.ndarray
@@ -43,6 +45,7 @@ class Detection:
     label: str
     confidence: float
     point_indices: np.ndarray
+    visible_m: np.ndarray | None = None
 
 
 @dataclass
@@ -174,7 +177,7 @@ class ClusterDetector:
         if box.size_m[0] > config.max_length_m or box.size_m[1] > config.max_width_m:
             return None
         confidence = float(1.0 - np.exp(-len(points) / 40.0))
-        return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices)
+        return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices, box.seen_share * box.size_m)
 
 
 def nearest_axis(theta: float, yaw: float) -> float:

@@ -212,7 +212,9 @@ class HybridLocalizer:
                 points[idx], ground_z=float(ground_lidar[row]), label=tracks.labels[row],
                 yaw_rad=float(yaws_lidar[row]), size_m=tracks.sizes[row],
             )
-            detections.append(Detection(box.center_m, box.size_m, box.yaw_rad, box.label, tracks.confidences[row], idx))
+            detections.append(
+                Detection(box.center_m, box.size_m, box.yaw_rad, box.label, tracks.confidences[row], idx, box.seen_share * box.size_m)
+            )
             kept.append(row)
         return Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar), kept
 

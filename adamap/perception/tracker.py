@@ -1,7 +1,8 @@
 """The multi-object Kalman tracker, in the world frame.
 
 Each track holds a constant-velocity Kalman state [X, Y, dX, dY] (see `kalman.py`) and running
-averages of its box height above the centre, size and yaw. Every frame: `predict(stamp_ns)`
+averages of its box height above the centre and yaw, and its learned size: from the largest
+extents its boxes' points have shown (see `learned_size`), its body type classified from them. Every frame: `predict(stamp_ns)`
 moves all tracks to the new time (their boxes for this frame), then `update(boxes)` associates
 the frame's detections with the predictions (Hungarian on centre distance, gated), corrects
 the matched tracks, starts a track for each unmatched detection and ends tracks that went
@@ -18,6 +19,7 @@ from adamap.config import PerceptionConfig
 from adamap.geometry import transform_boxes, wrap_angle
 from adamap.perception import kalman
 from adamap.perception.association import Association, associate
+from adamap.perception.boxfit import COMPLETE_SHARE, SIZE_LIMITS_M, classify, typical_size
 from adamap.perception.detection import Detection
 
 
@@ -26,7 +28,8 @@ class Boxes:
     """Oriented boxes in one frame of reference.
 
     `centers` (N, 3) metres, `sizes` (N, 3) length, width, height, `yaws` (N,) radians,
-    `labels` N body types, `confidences` (N,).
+    `labels` N body types, `confidences` (N,), `visible` (N, 3) the extents of each box's
+    points along its length, width and height (None: the sizes).
     """
 
     centers: np.ndarray
@@ -34,6 +37,11 @@ class Boxes:
     yaws: np.ndarray
     labels: list[str]
     confidences: np.ndarray
+    visible: np.ndarray | None = None
+
+    def visible_extents(self) -> np.ndarray:
+        """(N, 3) the seen extents (the sizes where none were given)."""
+        return self.sizes if self.visible is None else self.visible
 
     def __len__(self) -> int:
         return len(self.centers)
@@ -46,7 +54,8 @@ class Boxes:
         centers, yaws = transform_boxes(world_from_lidar, centers, yaws)
         sizes = np.array([d.size_m for d in detections]).reshape(-1, 3)
         confidences = np.array([d.confidence for d in detections], dtype=np.float64)
-        return cls(centers, sizes, yaws, [d.label for d in detections], confidences)
+        visible = np.array([d.size_m if d.visible_m is None else d.visible_m for d in detections]).reshape(-1, 3)
+        return cls(centers, sizes, yaws, [d.label for d in detections], confidences, visible)
 
 
 @dataclass
@@ -95,6 +104,7 @@ class _Tracks:
     P: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     z: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sizes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    extents: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     yaws: np.ndarray = field(default_factory=lambda: np.zeros(0))
     labels: list = field(default_factory=list)
     confidences: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -102,7 +112,7 @@ class _Tracks:
     misses: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def keep(self, rows: np.ndarray) -> None:
-        for name in ("track_ids", "x", "P", "z", "sizes", "yaws", "confidences", "hits", "misses"):
+        for name in ("track_ids", "x", "P", "z", "sizes", "extents", "yaws", "confidences", "hits", "misses"):
             setattr(self, name, getattr(self, name)[rows])
         self.labels = [self.labels[i] for i in rows]
 
@@ -170,11 +180,12 @@ class MultiObjectTracker:
         model = self._model(self.default_dt_s)
         t.x[rows], t.P[rows] = kalman.update(t.x[rows], t.P[rows], boxes.centers[cols, :2], model.H, model.R)
         t.z[rows] += alpha * (boxes.centers[cols, 2] - t.z[rows])
-        t.sizes[rows] += alpha * (boxes.sizes[cols] - t.sizes[rows])
+        t.extents[rows] = np.maximum(t.extents[rows], boxes.visible_extents()[cols])
         t.yaws[rows] = smooth_yaw(t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha)
         t.confidences[rows] = boxes.confidences[cols]
-        for row, col in zip(rows, cols):
-            t.labels[row] = boxes.labels[col]
+        for row in rows:
+            t.labels[row] = classify(*t.extents[row])
+            t.sizes[row] = learned_size(t.extents[row], t.labels[row])
         t.hits[rows] += 1
         t.misses[rows] = 0
 
@@ -188,13 +199,29 @@ class MultiObjectTracker:
         t.track_ids = np.concatenate([t.track_ids, new_ids])
         t.x, t.P = np.concatenate([t.x, x]), np.concatenate([t.P, P])
         t.z = np.concatenate([t.z, boxes.centers[cols, 2]])
-        t.sizes = np.concatenate([t.sizes, boxes.sizes[cols]])
+        extents = boxes.visible_extents()[cols]
+        t.extents = np.concatenate([t.extents, extents])
+        t.sizes = np.concatenate([t.sizes, [learned_size(e, boxes.labels[c]) for e, c in zip(extents, cols)]]).reshape(-1, 3)
         t.yaws = np.concatenate([t.yaws, boxes.yaws[cols]])
         t.labels = t.labels + [boxes.labels[c] for c in cols]
         t.confidences = np.concatenate([t.confidences, boxes.confidences[cols]])
         t.hits = np.concatenate([t.hits, np.ones(len(cols), np.int64)])
         t.misses = np.concatenate([t.misses, np.zeros(len(cols), np.int64)])
         return new_ids
+
+
+def learned_size(extents: np.ndarray, label: str) -> np.ndarray:
+    """(3,) a track's size from the largest extents (3,) its boxes' points have shown.
+
+    Seen extents are lower bounds of the vehicle's size, so the largest over the track's life is
+    the best one: a vehicle seen end-on and later from the side keeps its full length. Per
+    axis, an extent of at least COMPLETE_SHARE of the body type's typical size counts as fully
+    seen and is the size (no longer than the type's limit); a shorter one is grown to the
+    typical size.
+    """
+    extents = np.minimum(np.asarray(extents, dtype=np.float64), SIZE_LIMITS_M[label])
+    prior = typical_size(label, float(extents[2]))
+    return np.where(extents >= COMPLETE_SHARE * prior, extents, np.maximum(extents, prior))
 
 
 def smooth_yaw(
