@@ -100,6 +100,9 @@ class PerceptionConfig:
     """Half width of the ego vehicle's box around the sensor (see ego_half_length_m), metres."""
     max_floating_m: float = 1.2
     """A cluster whose lowest point is higher above the ground is no vehicle (a tree crown), metres."""
+    max_floating_mapped_m: float = 2.5
+    """With an HD map (the static scenery, trees included, removed first): the same bound, higher,
+    so that a vehicle whose roof alone shows over another vehicle is kept, metres."""
     min_object_height_m: float = 0.6
     """A cluster whose highest point is lower above the ground is no vehicle (a kerb), metres."""
     max_length_m: float = 14.0

@@ -3,7 +3,9 @@
 `ClusterDetector`: remove the ground and the static scenery (the source's HD map when given,
 else a local lowest-point ground estimate), cluster what remains on a bird's-eye-view grid,
 fit an oriented box with class size priors to each cluster, keep the clusters shaped like a
-vehicle. Detections are in the LiDAR frame.
+vehicle. Detections are in the LiDAR frame. With the HD map, a cluster may float higher above
+the ground (`max_floating_mapped_m`: the trees are gone with the static scenery, so what floats
+is the roof of a vehicle that shows over another vehicle).
 
 Fragments: occlusion (a pole, a vehicle in front) and the wide spacing of far LiDAR rings split
 one vehicle into several clusters. Clusters are fitted largest first; a smaller cluster whose
@@ -108,9 +110,10 @@ class ClusterDetector:
         rows = [foreground.indices[c] for c in clusters]
         ground = foreground.ground_z_of(centroids, rows)
         groups = _group_by_priors(centroids, priors)
-        return self._fit_groups(points, rows, centroids, ground, groups, priors)
+        floating_m = self.config.max_floating_m if background is None else self.config.max_floating_mapped_m
+        return self._fit_groups(points, rows, centroids, ground, groups, priors, floating_m)
 
-    def _fit_groups(self, points, rows, centroids, ground, groups, priors) -> list[Detection]:
+    def _fit_groups(self, points, rows, centroids, ground, groups, priors, floating_m: float) -> list[Detection]:
         """Boxes of the cluster groups, largest first, smaller ones joining accepted boxes."""
         config = self.config
         sizes = np.array([sum(len(rows[c]) for c in g[1]) for g in groups])
@@ -127,7 +130,7 @@ class ClusterDetector:
                 fragments.extend(members)
                 continue
             indices = np.concatenate([rows[c] for c in members])
-            detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors)
+            detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors, floating_m)
             if detection is None:
                 fragments.extend(members)
             else:
@@ -136,7 +139,7 @@ class ClusterDetector:
         for detection, owner, members in accepted:
             if len(members) > 1 and len(detection.point_indices) < sum(len(rows[c]) for c in members):
                 indices = np.concatenate([rows[c] for c in members])
-                detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors) or detection
+                detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors, floating_m) or detection
             detections.append(detection)
         return _attach_fragments(detections, [rows[f] for f in fragments], centroids[fragments])
 
@@ -160,12 +163,18 @@ class ClusterDetector:
         return Foreground(np.flatnonzero(keep & off_ego), ground_z_of)
 
     def _box(
-        self, points: np.ndarray, indices: np.ndarray, ground_z: float, owner: int | None, priors: TrackPriors | None
+        self,
+        points: np.ndarray,
+        indices: np.ndarray,
+        ground_z: float,
+        owner: int | None,
+        priors: TrackPriors | None,
+        floating_m: float,
     ) -> Detection | None:
         config = self.config
         lowest = float(points[:, 2].min()) - ground_z
         tallest = float(points[:, 2].max()) - ground_z
-        if lowest > config.max_floating_m or tallest < config.min_object_height_m:
+        if lowest > floating_m or tallest < config.min_object_height_m:
             return None
         if owner is None:
             box = fit_box(points, ground_z=ground_z)
