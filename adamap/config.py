@@ -81,7 +81,7 @@ class PerceptionConfig:
     """hybrid (RLE switch), detection (detector every frame, the No_Track ablation) or tracking."""
     rle_threshold_m: float = 0.5
     """Relative localization error under which the tracker's output is used next frame."""
-    rle_share: float = 0.9
+    rle_share: float = 0.8
     """Share of the matched objects whose RLE must be under the threshold to use the tracker."""
     cell_m: float = 0.3
     """Cell of the bird's-eye-view grid the clustering joins points on, metres."""
