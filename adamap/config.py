@@ -115,6 +115,9 @@ class PerceptionConfig:
     """Detections before a new track is confirmed: reported by the tracker, counted in the RLE."""
     track_max_misses: int = 3
     """Frames a track survives without a detection."""
+    report_max_misses: int = 1
+    """Hybrid, in a tracking frame: a confirmed track is reported when it went unmatched in at most
+    this many frames in a row up to the last one (its prediction coasts over a missed detection)."""
     process_noise: float = 4.0
     """Acceleration noise of the constant-velocity Kalman model, m/s^2."""
     measurement_noise_m: float = 0.15

@@ -34,6 +34,9 @@ from adamap.world.source import SensorFrame, StaticBackground
 
 MODES = ("hybrid", "detection", "tracking")
 
+UNSEEN = np.full(3, np.nan)
+"""Seen extents of a box that must not teach its track a size (see `MultiObjectTracker`)."""
+
 
 @dataclass
 class LocalizedObject:
@@ -159,8 +162,11 @@ class HybridLocalizer:
         return (tracks.hits >= self.config.confirm_hits) & (tracks.misses == 0)
 
     def _tracked_objects(self, frame: SensorFrame, predicted: TrackSet) -> list[LocalizedObject]:
-        """The tracker's output for this frame: reportable tracks, with their points."""
-        rows = np.flatnonzero(self._reportable(predicted))
+        """The tracker's output for this frame: confirmed tracks detected in one of the last
+        `report_max_misses` + 1 frames (a vehicle the detector missed once is still there), with
+        their points."""
+        coasting = predicted.misses <= self.config.report_max_misses
+        rows = np.flatnonzero((predicted.hits >= self.config.confirm_hits) & coasting)
         indices = self._extract(frame, predicted, rows)
         return [_tracked_object(predicted, row, idx) for row, idx in zip(rows, indices)]
 
@@ -198,7 +204,9 @@ class HybridLocalizer:
         """A box fitted to each track's extracted points (world frame) and the tracks it fits.
 
         The box keeps the track's heading, size and body type: only its position is measured
-        (the extents of the points along the track's axes, grown from the seen faces)."""
+        (the extents of the points along the track's axes, grown from the seen faces). The points
+        were taken inside the track's own box, so their extents say nothing new about its size:
+        the re-fit teaches the track no size (UNSEEN)."""
         points = frame.points_in_lidar[:, :3]
         detections, kept = [], []
         to_lidar = lidar_from_world(frame.world_from_lidar)
@@ -212,9 +220,7 @@ class HybridLocalizer:
                 points[idx], ground_z=float(ground_lidar[row]), label=tracks.labels[row],
                 yaw_rad=float(yaws_lidar[row]), size_m=tracks.sizes[row],
             )
-            detections.append(
-                Detection(box.center_m, box.size_m, box.yaw_rad, box.label, tracks.confidences[row], idx, box.seen_share * box.size_m)
-            )
+            detections.append(Detection(box.center_m, tracks.sizes[row], box.yaw_rad, box.label, tracks.confidences[row], idx, UNSEEN))
             kept.append(row)
         return Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar), kept
 

@@ -180,7 +180,7 @@ class MultiObjectTracker:
         model = self._model(self.default_dt_s)
         t.x[rows], t.P[rows] = kalman.update(t.x[rows], t.P[rows], boxes.centers[cols, :2], model.H, model.R)
         t.z[rows] += alpha * (boxes.centers[cols, 2] - t.z[rows])
-        t.extents[rows] = np.maximum(t.extents[rows], boxes.visible_extents()[cols])
+        t.extents[rows] = np.fmax(t.extents[rows], boxes.visible_extents()[cols])
         t.yaws[rows] = smooth_yaw(t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha)
         t.confidences[rows] = boxes.confidences[cols]
         for row in rows:
@@ -199,7 +199,7 @@ class MultiObjectTracker:
         t.track_ids = np.concatenate([t.track_ids, new_ids])
         t.x, t.P = np.concatenate([t.x, x]), np.concatenate([t.P, P])
         t.z = np.concatenate([t.z, boxes.centers[cols, 2]])
-        extents = boxes.visible_extents()[cols]
+        extents = np.where(np.isnan(boxes.visible_extents()[cols]), boxes.sizes[cols], boxes.visible_extents()[cols])
         t.extents = np.concatenate([t.extents, extents])
         t.sizes = np.concatenate([t.sizes, [learned_size(e, boxes.labels[c]) for e, c in zip(extents, cols)]]).reshape(-1, 3)
         t.yaws = np.concatenate([t.yaws, boxes.yaws[cols]])
