@@ -49,7 +49,7 @@ SIZE_LIMITS_M: dict[str, tuple[float, float, float]] = {
     "sedan": (5.1, 1.95, 1.56),
     "suv": (5.1, 2.05, 1.9),
     "van": (5.7, 2.1, 2.35),
-    "truck": (7.7, 2.47, 2.98),
+    "truck": (7.7, 2.47, 3.25),
     "bus": (12.5, 2.7, 3.4),
 }
 """Largest full length, width, height of each body type, metres: no vehicle of the type is
