@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adamap.perception.boxfit import SIZE_PRIORS_M, classify, complete_extent, fit_box, lshape_yaw
+from adamap.perception.boxfit import SIZE_PRIORS_M, classify, complete_extent, fit_box, lshape_yaw, typical_size
 from adamap.perception.detection import ClusterDetector
 from adamap.perception.synthetic import FlatGround, scan_boxes, truth_boxes
 
@@ -98,3 +98,32 @@ def test_detector_finds_ray_cast_vehicles():
             assert len(overlap) >= 0.9 * len(hits)
         labels = {detections[int(np.argmin(np.linalg.norm(centers[:, :2] - c[:2], axis=1)))].label for c in truth.centers}
         assert "bus" in labels and "sedan" in labels
+
+
+def test_classify_tells_tall_trucks_from_buses_by_width_and_length():
+    assert classify(6.8, 2.3, 3.1) == "truck"  # a tall box truck is no bus
+    assert classify(6.8, 2.52, 3.1) == "bus"  # wider than any truck
+    assert classify(9.0, 2.3, 3.0) == "bus"  # longer than any truck
+
+
+def test_low_and_tall_trucks_grow_to_different_lengths():
+    assert typical_size("truck", 1.9)[0] < typical_size("truck", 2.6)[0]
+    assert np.allclose(typical_size("sedan", 1.4), SIZE_PRIORS_M["sedan"])
+
+
+def test_roof_only_view_is_grown_on_both_sides():
+    # Only the middle of a car's roof shows over a vehicle in front: its centre is the roof's.
+    center = np.array([25.0, 0.0])
+    roof = np.array([[x, y, 1.4] for x in np.arange(24.3, 25.7, 0.1) for y in np.arange(-0.8, 0.8, 0.1)])
+    box = fit_box(roof, ground_z=0.0)
+    assert np.linalg.norm(box.center_m[:2] - center) < 0.1
+    # The same points low on the body are its near end: the box grows away from the sensor.
+    low = roof - [0.0, 0.0, 1.0]
+    assert fit_box(low, ground_z=0.0).center_m[0] > center[0] + 1.0
+
+
+def test_a_learned_size_grows_any_shorter_extent():
+    points = visible_faces([20.0, 0.0], 7.2, 2.3, 2.6, 0.0)  # the rear face of a 7.2 m truck
+    box = fit_box(points, ground_z=0.0, label="truck", yaw_rad=0.0, size_m=np.array([7.2, 2.3, 2.6]))
+    assert box.center_m[0] == pytest.approx(20.0, abs=0.1)
+    assert box.size_m[0] == pytest.approx(7.2)

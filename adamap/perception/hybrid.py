@@ -9,6 +9,15 @@ detected centre; it is taken over the tracks the tracker would report (confirmed
 from the new scan inside them) and only the tracker's time counts in that frame's latency; the
 detector still runs in that frame, off the latency path, to keep the tracker honest and to
 give the next RLE. Otherwise the next frame uses the detector's output and its time counts.
+A tracking frame reports the confirmed tracks that were detected in one of the last
+`report_max_misses` + 1 frames (a track coasts over one missed detection).
+
+A vehicle the detector sees first in a tracking frame is not reported in that frame, though
+the detector has already found it: its box comes out only when the detector is done, so
+reporting it would make the frame's output wait for the detector, and the frame's latency
+would honestly be the detector's (the paper counts only the tracker's time in a tracking
+frame). It is reported once its track is confirmed (`confirm_hits` detections, so that its
+velocity is known), in the next detection frame or the frame after confirmation.
 
 Modes: "hybrid" (above), "detection" (the detector's output every frame: the No_Track
 ablation) and "tracking" (the tracker alone: seeded by the detector over the first
