@@ -116,17 +116,3 @@ def test_seen_extents_never_exceed_the_body_types_limit():
     tracker.update(Boxes(np.array([[0.0, 0.0, 0.7]]), np.array([[5.2, 1.8, 1.45]]), np.zeros(1), ["sedan"], np.ones(1), unseen))
     assert np.allclose(tracker.snapshot().sizes[0], [4.6, 1.8, 1.45])
 
-
-def test_a_sure_length_axis_turns_a_swapped_track():
-    tracker = MultiObjectTracker(PerceptionConfig())
-    tracker.predict(0)
-    tracker.update(Boxes(np.array([[0.0, 0.0, 0.7]]), np.array([[4.6, 1.8, 1.45]]), np.zeros(1), ["sedan"], np.ones(1), np.array([[1.8, 1.7, 1.45]])))
-    tracker.predict(STEP_NS)
-    turned = np.array([np.pi / 2])
-    unsure = np.array([[2.0, 1.8, 1.45]])  # no side longer than a width: a swap is ignored
-    tracker.update(Boxes(np.array([[0.0, 0.0, 0.7]]), np.array([[4.6, 1.8, 1.45]]), turned, ["sedan"], np.ones(1), unsure))
-    assert abs(np.cos(tracker.snapshot().yaws[0])) > 0.99
-    tracker.predict(2 * STEP_NS)
-    sure = np.array([[4.5, 1.8, 1.45]])
-    tracker.update(Boxes(np.array([[0.0, 0.0, 0.7]]), np.array([[4.6, 1.8, 1.45]]), turned, ["sedan"], np.ones(1), sure))
-    assert abs(np.cos(tracker.snapshot().yaws[0] - np.pi / 2)) > 0.99

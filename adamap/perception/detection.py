@@ -25,7 +25,7 @@ import numpy as np
 
 from adamap.config import PerceptionConfig
 from adamap.geometry import invert, wrap_angle
-from adamap.perception.boxfit import FIT_POINTS, MAX_WIDTH_M, fit_box, lshape_yaw
+from adamap.perception.boxfit import FIT_POINTS, fit_box, lshape_yaw
 from adamap.perception.clustering import cluster_bev, local_ground_z
 from adamap.world.source import SensorFrame, StaticBackground
 
@@ -181,26 +181,12 @@ class ClusterDetector:
         else:
             yaw = float(priors.yaws[owner])
             if not priors.headed[owner]:
-                yaw = _prior_axis(points, yaw)
+                yaw = nearest_axis(lshape_yaw(points[:: max(1, len(points) // FIT_POINTS), :2].astype(np.float64)), yaw)
             box = fit_box(points, ground_z=ground_z, label=priors.labels[owner], yaw_rad=yaw, size_m=priors.sizes[owner])
         if box.size_m[0] > config.max_length_m or box.size_m[1] > config.max_width_m:
             return None
         confidence = float(1.0 - np.exp(-len(points) / 40.0))
         return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices, box.seen_share * box.size_m)
-
-
-def _prior_axis(points: np.ndarray, track_yaw: float) -> float:
-    """The length axis of a standing track's points (n, 3): of the L-shape's two axes, the one
-    along a side longer than any vehicle's width, else the one nearest the track's heading."""
-    xy = points[:: max(1, len(points) // FIT_POINTS), :2].astype(np.float64)
-    theta = lshape_yaw(xy)
-    axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
-    projected = xy @ axes.T
-    extents = projected.max(axis=0) - projected.min(axis=0)
-    if extents.max() >= MAX_WIDTH_M:
-        long_axis = theta if extents[0] >= extents[1] else theta + np.pi / 2
-        return float(track_yaw + wrap_angle(2 * (long_axis - track_yaw)) / 2)
-    return nearest_axis(theta, track_yaw)
 
 
 def nearest_axis(theta: float, yaw: float) -> float:

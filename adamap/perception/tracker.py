@@ -19,7 +19,7 @@ from adamap.config import PerceptionConfig
 from adamap.geometry import transform_boxes, wrap_angle
 from adamap.perception import kalman
 from adamap.perception.association import Association, associate
-from adamap.perception.boxfit import COMPLETE_SHARE, MAX_WIDTH_M, SIZE_LIMITS_M, classify, typical_size
+from adamap.perception.boxfit import COMPLETE_SHARE, SIZE_LIMITS_M, classify, typical_size
 from adamap.perception.detection import Detection
 
 
@@ -181,10 +181,7 @@ class MultiObjectTracker:
         t.x[rows], t.P[rows] = kalman.update(t.x[rows], t.P[rows], boxes.centers[cols, :2], model.H, model.R)
         t.z[rows] += alpha * (boxes.centers[cols, 2] - t.z[rows])
         t.extents[rows] = np.fmax(t.extents[rows], boxes.visible_extents()[cols])
-        certain = boxes.visible_extents()[cols, 0] >= MAX_WIDTH_M
-        turned = certain & (np.abs(wrap_angle(2 * (boxes.yaws[cols] - t.yaws[rows])) / 2) >= np.pi / 4)
-        t.extents[rows[turned]] = t.extents[rows[turned]][:, [1, 0, 2]]
-        t.yaws[rows] = smooth_yaw(t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha, certain=certain)
+        t.yaws[rows] = smooth_yaw(t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha)
         t.confidences[rows] = boxes.confidences[cols]
         for row in rows:
             t.labels[row] = classify(*t.extents[row])
@@ -228,28 +225,17 @@ def learned_size(extents: np.ndarray, label: str) -> np.ndarray:
 
 
 def smooth_yaw(
-    track_yaw: np.ndarray,
-    measured_yaw: np.ndarray,
-    velocity: np.ndarray,
-    *,
-    weight: float,
-    moving_mps: float = 1.5,
-    certain: np.ndarray | None = None,
+    track_yaw: np.ndarray, measured_yaw: np.ndarray, velocity: np.ndarray, *, weight: float, moving_mps: float = 1.5
 ) -> np.ndarray:
     """Running heading of tracks (K,) from box headings (K,) known modulo pi.
 
     A measurement more than 45 degrees off (a box whose length and width were swapped) is
-    ignored, unless `certain` (K,) says the box's length axis is sure (a side longer than any
-    vehicle's width lies along it): then the track turns to it at once (its birth heading had
-    length and width swapped). The result points along the velocity where the track moves
-    faster than `moving_mps`.
+    ignored. The result points along the velocity where the track moves faster than
+    `moving_mps`.
     """
     delta = wrap_angle(2 * (measured_yaw - track_yaw)) / 2
-    swapped = np.abs(delta) >= np.pi / 4
-    delta = np.where(swapped, 0.0, delta)
+    delta = np.where(np.abs(delta) < np.pi / 4, delta, 0.0)
     yaw = wrap_angle(track_yaw + weight * delta)
-    if certain is not None:
-        yaw = np.where(swapped & certain, wrap_angle(measured_yaw), yaw)
     heading = np.arctan2(velocity[:, 1], velocity[:, 0])
     moving = np.hypot(velocity[:, 0], velocity[:, 1]) > moving_mps
     flipped = np.abs(wrap_angle(yaw - heading)) > np.pi / 2
