@@ -81,7 +81,7 @@ class PerceptionConfig:
     """hybrid (RLE switch), detection (detector every frame, the No_Track ablation) or tracking."""
     rle_threshold_m: float = 0.5
     """Relative localization error under which the tracker's output is used next frame."""
-    rle_share: float = 0.9
+    rle_share: float = 0.8
     """Share of the matched objects whose RLE must be under the threshold to use the tracker."""
     cell_m: float = 0.3
     """Cell of the bird's-eye-view grid the clustering joins points on, metres."""
@@ -100,6 +100,9 @@ class PerceptionConfig:
     """Half width of the ego vehicle's box around the sensor (see ego_half_length_m), metres."""
     max_floating_m: float = 1.2
     """A cluster whose lowest point is higher above the ground is no vehicle (a tree crown), metres."""
+    max_floating_mapped_m: float = 2.5
+    """With an HD map (the static scenery, trees included, removed first): the same bound, higher,
+    so that a vehicle whose roof alone shows over another vehicle is kept, metres."""
     min_object_height_m: float = 0.6
     """A cluster whose highest point is lower above the ground is no vehicle (a kerb), metres."""
     max_length_m: float = 14.0
@@ -112,12 +115,15 @@ class PerceptionConfig:
     """Detections before a new track is confirmed: reported by the tracker, counted in the RLE."""
     track_max_misses: int = 3
     """Frames a track survives without a detection."""
+    report_max_misses: int = 1
+    """Hybrid, in a tracking frame: a confirmed track is reported when it went unmatched in at most
+    this many frames in a row up to the last one (its prediction coasts over a missed detection)."""
     process_noise: float = 4.0
     """Acceleration noise of the constant-velocity Kalman model, m/s^2."""
     measurement_noise_m: float = 0.15
     """Standard deviation of a detected centre, metres."""
     smoothing: float = 0.3
-    """Weight of a new detection in the running box size, height and yaw of a track."""
+    """Weight of a new detection in the running box height and yaw of a track."""
     extract_margin_m: float = 0.3
     """Margin around a predicted box within which its points are taken from a new scan, metres."""
     refit_min_points: int = 10
