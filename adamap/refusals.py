@@ -25,10 +25,10 @@ class Refusals:
         self.counts: Counter[str] = Counter()
         self._file = JsonLines(Path(run_dir) / REFUSED) if run_dir else None
 
-    def decode(self, message_type: type[Envelope], key: str, payload: bytes):
-        """The decoded message, or None after refusing it."""
+    def decode(self, message_type: type[Envelope], key: str, payload: bytes, **options):
+        """The decoded message, or None after refusing it (`options` go to the decoder)."""
         try:
-            return message_type.decode(payload)
+            return message_type.decode(payload, **options)
         except SchemaError as error:
             self.refuse(key, str(error), size_bytes=len(payload))
             return None

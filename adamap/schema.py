@@ -272,7 +272,7 @@ class Envelope(Message):
         return msgpack.packb(wire, use_bin_type=True)
 
     @classmethod
-    def decode(cls, payload: bytes):
+    def decode(cls, payload: bytes, **options):
         """Decode and validate `payload`; raises SchemaError for anything malformed."""
         where = cls.__name__
         if not isinstance(payload, (bytes, bytearray, memoryview)):
@@ -291,7 +291,7 @@ class Envelope(Message):
         kind = data.pop("type", None)
         if kind != cls.__name__:
             raise _fail(where, f"message type {str(kind)[:40]!r}, expected {cls.__name__!r}")
-        return cls._from_wire(data, where)
+        return cls._from_wire(data, where, **options)
 
 
 def _vec(n: int, *, lo: float = -1e7, hi: float = 1e7) -> Arr:
@@ -481,10 +481,25 @@ class VehicleReport(Envelope):
         return wire
 
     @classmethod
-    def _from_wire(cls, data, where: str):
+    def decode_header(cls, payload: bytes) -> VehicleReport:
+        """Decode and validate every field but the descriptors' contents (objects comes back empty).
+
+        For relays such as the channel emulator, which route a report by its header and forward
+        its bytes untouched; the receiver decodes it in full. The object list must still be a list
+        of at most MAX_OBJECTS descriptor arrays.
+        """
+        return cls.decode(payload, header_only=True)
+
+    @classmethod
+    def _from_wire(cls, data, where: str, *, header_only: bool = False):
         if isinstance(data, dict) and "objects" in data:
             objects = data.pop("objects")
             report = super()._from_wire({**data, "objects": []}, where)
+            if header_only:
+                if not isinstance(objects, list) or len(objects) > MAX_OBJECTS or not all(
+                        type(item) is list and len(item) == 9 for item in objects):
+                    raise _fail(f"{where}.objects", f"expected a list of at most {MAX_OBJECTS} descriptor arrays")
+                return report
             report.objects = ObjectDescriptor._from_wire_arrays(objects, f"{where}.objects", report.stamp_ns)
             return report
         return super()._from_wire(data, where)

@@ -50,7 +50,7 @@ class Emulator:
         `sent_s` None (lock-step): the report enters the radio when its vehicle's compute is
         done, at its sensing stamp plus its measured compute time.
         """
-        report = self.refusals.decode(VehicleReport, key, payload)
+        report = self.refusals.decode(VehicleReport, key, payload, header_only=True)  # the edge reads the rest
         if report is None:
             return None
         if sent_s is None:

@@ -224,3 +224,13 @@ def test_encoded_size_is_what_travels_and_grows_with_latents():
     empty.objects = [sample_descriptor(rng, rf=64, stamp_ns=empty.stamp_ns) for _ in range(10)]
     ten = len(empty.encode()) - base
     assert ten <= 10 * 100  # an RF 64 float16 object with all its fields: at most 100 bytes
+
+
+def test_header_decode_validates_the_envelope_and_skips_descriptors():
+    report = sample_report(np.random.default_rng(7), objects=5, vehicle_id=3)
+    header = VehicleReport.decode_header(report.encode())
+    assert (header.vehicle_id, header.frame, header.objects) == (3, report.frame, [])
+    with pytest.raises(SchemaError, match="descriptor arrays"):
+        VehicleReport.decode_header(_payload(objects=[[1, 2]]))
+    with pytest.raises(SchemaError, match="VehicleReport.frame"):
+        VehicleReport.decode_header(_payload(frame=-1))
