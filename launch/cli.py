@@ -54,6 +54,7 @@ def _register_parts() -> None:
         cmd_mapping,
         cmd_perception,
         cmd_representation,
+        cmd_router,
         cmd_security,
         cmd_viewer,
         cmd_world,
@@ -63,6 +64,7 @@ def _register_parts() -> None:
     cmd_channel.register(app, bench, channel)
     cmd_fleet.register(app, fleet)
     cmd_clock.register(app)
+    cmd_router.register(app)
     cmd_evaluate.register(app)
     cmd_perception.register(app, bench)
     cmd_control.register(app, bench)
