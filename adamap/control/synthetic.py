@@ -1,8 +1,8 @@
 """Synthetic stand-ins for the control plane's inputs, for tests and benchmarks.
 
-`synthetic_profile` is shaped like `adamap.representation.profile.Profile` (levels RF x
-precision with per-object losses: the loss falls with the raw point count and rises with RF);
-it carries made-up numbers and is never a measurement. `grid_town` places vehicles along a grid
+`synthetic_profile` is an `adamap.representation.profile.Profile` (levels RF x precision with
+per-object losses: the loss falls with the raw point count and rises with RF) of made-up numbers,
+never a measurement. `grid_town` places vehicles along a grid
 of roads, for the selection's scenes when the real town is not at hand.
 """
 
@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from adamap.control.selection import ObjectBoxes
+from adamap.representation.codec import latent_size_bytes
+from adamap.representation.profile import Profile, ProfileLevel
 
 RFS = (4, 8, 16, 32, 64)
 PRECISIONS = ("float16", "int8")
@@ -23,42 +25,7 @@ BODY_SIZES_M = np.array(
 BODY_SHARES = np.array([0.45, 0.25, 0.15, 0.1, 0.05])
 
 
-@dataclass
-class SyntheticLevel:
-    """One level, with the fields of `ProfileLevel` (arrays: one entry per object)."""
-
-    rf: int
-    precision: str
-    latent_bytes: int
-    num_points: np.ndarray
-    cd_m: np.ndarray
-    emd_m: np.ndarray
-    loss: np.ndarray
-    encode_ms: float
-    decode_ms: float
-
-
-@dataclass
-class SyntheticProfile:
-    """A Profile-shaped dataset D."""
-
-    levels: list[SyntheticLevel]
-
-    def level(self, rf: int, precision: str) -> SyntheticLevel:
-        """The level of this RF and precision; KeyError when absent."""
-        for level in self.levels:
-            if level.rf == rf and level.precision == precision:
-                return level
-        raise KeyError((rf, precision))
-
-
-def latent_bytes(rf: int, precision: str, *, num_points: int = 1024) -> int:
-    """Latent size of a level: 1024 / RF values of 2 bytes, or of 1 byte plus a 4-byte scale."""
-    values = num_points // rf
-    return 2 * values if precision == "float16" else values + 4
-
-
-def synthetic_profile(*, objects: int = 400, seed: int = 0, beta: float = 1e-4) -> SyntheticProfile:
+def synthetic_profile(*, objects: int = 400, seed: int = 0, beta: float = 1e-4) -> Profile:
     """Losses CD + beta EMD of `objects` made-up objects at every level."""
     rng = np.random.default_rng(seed)
     num_points = np.exp(rng.uniform(np.log(20), np.log(5000), objects)).astype(np.int64)
@@ -71,10 +38,10 @@ def synthetic_profile(*, objects: int = 400, seed: int = 0, beta: float = 1e-4) 
             cd = cd * np.exp(0.05 * rng.standard_normal(objects))
             emd = 3.0 * cd
             levels.append(
-                SyntheticLevel(
+                ProfileLevel(
                     rf=rf,
                     precision=precision,
-                    latent_bytes=latent_bytes(rf, precision),
+                    latent_bytes=latent_size_bytes(rf, precision),
                     num_points=num_points,
                     cd_m=cd,
                     emd_m=emd,
@@ -83,7 +50,7 @@ def synthetic_profile(*, objects: int = 400, seed: int = 0, beta: float = 1e-4) 
                     decode_ms=0.15 + 0.01 * np.log2(rf),
                 )
             )
-    return SyntheticProfile(levels=levels)
+    return Profile(levels=levels)
 
 
 @dataclass
