@@ -2,14 +2,14 @@
 
 import pytest
 
-from harness import Drive, drive, fault_config, running_fleet, untrained_weights
+from harness import Drive, drive, fault_config, running_fleet, shipped_weights
 
 BASELINE_FRAMES = 6
 
 
 @pytest.fixture(scope="session")
-def weights(tmp_path_factory):
-    return untrained_weights(tmp_path_factory.mktemp("weights"))
+def weights():
+    return shipped_weights()
 
 
 @pytest.fixture(scope="session")

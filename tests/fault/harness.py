@@ -26,18 +26,11 @@ DEADLINE_MS = 3000.0
 """The edge's wait for a frame's reports in these tests (the default is 30 s)."""
 
 
-def untrained_weights(folder: Path) -> Path:
-    """VAE weights for the fleet: the shipped ones if present, else an untrained (seeded) model."""
-    from adamap.representation.runtime import DEFAULT_WEIGHTS, save_weights
+def shipped_weights() -> Path:
+    """The VAE weights the fleet runs with: the ones shipped with adamap."""
+    from adamap.representation.runtime import DEFAULT_WEIGHTS
 
-    if DEFAULT_WEIGHTS.exists():
-        return DEFAULT_WEIGHTS
-    import torch
-
-    from adamap.representation.model import TunnelVAE
-
-    torch.manual_seed(0)
-    return save_weights(TunnelVAE(), folder / "vae.npz")
+    return DEFAULT_WEIGHTS
 
 
 def fault_config(out_dir: Path, weights: Path, *, cavs: int = 3, frames: int = 6, per_process: int = 2, **changes) -> configs.AdaMapConfig:
