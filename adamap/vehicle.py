@@ -21,11 +21,10 @@ from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
 from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
-from adamap.schema import ObjectDescriptor, VehicleReport
+from adamap.schema import LABELS, ObjectDescriptor, VehicleReport
 from adamap.shapes import ShapeEncoder, ShapeRequest
 from adamap.world.source import SensorFrame, background_of
 
-LABEL_OF = {"sedan": "sedan", "suv": "suv", "van": "van", "truck": "truck", "bus": "bus"}
 
 
 def _ms(start: float) -> float:
@@ -164,7 +163,7 @@ class VehicleRuntime:
             codec = request.codec if shape else "none"
             descriptors.append(ObjectDescriptor(
                 track_id=int(obj.track_id), center_m=np.asarray(obj.center_m, float), yaw_rad=float(obj.yaw_rad),
-                size_m=np.asarray(obj.size_m, float), label=LABEL_OF.get(obj.label, "unknown"),
+                size_m=np.asarray(obj.size_m, float), label=obj.label if obj.label in LABELS else "unknown",
                 label_probability=float(np.clip(obj.confidence, 0, 1)), existence_probability=float(np.clip(obj.confidence, 0, 1)),
                 velocity_mps=np.asarray(obj.velocity_mps, float), kalman_covariance=np.asarray(obj.kalman_covariance, float),
                 shape_codec=codec, rf=request.rf if codec.startswith("vae") else 0, shape=shape,
