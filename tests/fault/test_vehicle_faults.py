@@ -24,7 +24,8 @@ KILLED = "vehicles-1"
 
 @pytest.fixture(scope="module")
 def lossy(tmp_path_factory, weights):
-    config = fault_config(tmp_path_factory.mktemp("vehicles"), weights, cavs=4, frames=FRAMES,
+    # 8 CAVs (4 per agent): about 56 reports, so a 10 % loss rate loses none with odds of 0.3 %
+    config = fault_config(tmp_path_factory.mktemp("vehicles"), weights, cavs=8, per_process=4, frames=FRAMES,
                           channel__loss_rate=0.1, mapping__lost_after_s=0.2, mapping__remove_after_s=0.4)
     with running_fleet(config, label="vehicle-faults") as (fleet, bus, clock):
         seen = drive(clock, range(FRAMES), before=lambda f: fleet.kill(KILLED, sig=signal.SIGKILL) if f == KILL_AT else None)
