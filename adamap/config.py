@@ -2,7 +2,7 @@
 
 Each field carries a docstring (the string literal under it); `field_docs` reads them so that
 the CLI and `adamap config show` can explain every setting. Defaults follow the AdaMap paper
-and DESIGN.md "Units and defaults". A TOML file may set any subset of the fields, by section:
+and the project's units (ms, m, Hz, bytes in the names). A TOML file may set any subset of the fields, by section:
 
     [town]
     seed = 3

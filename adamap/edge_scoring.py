@@ -21,7 +21,7 @@ def make_scorer(spec: str, config: AdaMapConfig):
         if frame >= source.num_frames:
             return None
         truth = source.truth(frame)
-        rows = [truth.index_of(int(v)) for v in cavs if int(v) in set(truth.vehicle_ids.tolist())]
+        rows = np.flatnonzero(np.isin(truth.vehicle_ids, cavs))
         stamp_ns = int(round(frame * 1e9 / source.rate_hz))
         return map_quality(runtime.map.map_objects(), truth, truth.centers[rows, :2], config=config.mapping,
                            stamp_ns=stamp_ns, tracker=tracker)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -40,14 +39,6 @@ def ego_pose(frame: SensorFrame) -> np.ndarray:
     return np.array([t[0, 3], t[1, 3], t[2, 3], roll, pitch, yaw])
 
 
-@dataclass
-class StepOutput:
-    """A frame's report and what the vehicle learned about it (for the run's diagnostics)."""
-
-    report: VehicleReport
-    diagnostic: dict
-
-
 class VehicleRuntime:
     """The per-CAV state across frames: localizer, rate predictor, policy and shape encoder."""
 
@@ -69,6 +60,7 @@ class VehicleRuntime:
         self.score = score
         self._rng = np.random.default_rng(config.control.seed * 100_003 + vehicle_id)
         self._seen_feedback = -1
+        self._to_score = None
 
     @property
     def num_frames(self) -> int:
@@ -114,9 +106,17 @@ class VehicleRuntime:
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
                       "objects_sent": len(descriptors), "predicted_p": decision.predicted_p}
-        if self.score:
-            diagnostic.update(self._score(descriptors, localized, frame))
+        self._to_score = (descriptors, localized, frame) if self.score else None
         return report, diagnostic
+
+    def score_last(self) -> dict:
+        """The reconstruction CD of the last frame's report (evaluation only; call it after the
+        report is out, since it decodes the latents again)."""
+        if self._to_score is None:
+            return {}
+        descriptors, localized, frame = self._to_score
+        self._to_score = None
+        return self._score(descriptors, localized, frame)
 
     def _learn(self, local_map: LocalMap) -> None:
         state = local_map.vehicle(self.vehicle_id)

@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -291,5 +290,3 @@ def _vehicle_diagnostics(run_dir: Path) -> dict:
     return {"rows": len(rows), "objects_detected": sum(r.get("objects_detected", 0) for r in rows)}
 
 
-def new_run_id() -> str:
-    return uuid.uuid4().hex[:8]

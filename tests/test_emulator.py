@@ -34,13 +34,12 @@ def test_route_carries_the_same_bytes_and_the_delay():
 
 
 def test_bigger_reports_take_longer():
-    rng = np.random.default_rng(1)
-    small = sample_report(rng, objects=1, vehicle_id=4).encode()
-    big = sample_report(rng, objects=60, vehicle_id=5).encode()
     delays = []
-    for vid, payload in ((4, small), (5, big)):
+    for objects in (1, 60):  # the same vehicle at the same pose and time; only the size differs
+        report = sample_report(np.random.default_rng(1), objects=1, vehicle_id=4)
+        report.objects = report.objects * objects
         emulator = _emulator()
-        delays.append(DeliveredReport.decode(emulator.route(keys.vehicle_descriptors(vid), payload)[2]).delay_ms)
+        delays.append(DeliveredReport.decode(emulator.route(keys.vehicle_descriptors(4), report.encode())[2]).delay_ms)
     assert delays[1] > delays[0]
 
 
@@ -87,4 +86,4 @@ def test_lockstep_forwards_at_once_and_realtime_holds():
             if clock == "realtime":
                 assert held_ms >= delay_ms * 0.9
             else:
-                assert held_ms < delay_ms or held_ms < 50
+                assert held_ms < delay_ms  # forwarded at once: the delay only travels with it

@@ -32,6 +32,10 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
     local_map = LocalMap()
     for frame in range(3):
         report, diagnostic = runtime.step(frame, stamp_ns=frame * 100_000_000, local_map=local_map)
+        scored = runtime.score_last()
+        latents = [o for o in report.objects if o.shape_codec.startswith("vae")]
+        if latents:
+            assert scored["cd_m_mean"] > 0 and len(scored["cd_m"]) == len(latents)
         decoded = VehicleReport.decode(report.encode())
         assert decoded.vehicle_id == 1 and decoded.frame == frame and decoded.policy == policy
         t = decoded.timings_ms

@@ -99,7 +99,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             payload = report.encode()
             bus.put(keys.vehicle_descriptors(vehicle_id), payload)
             if diagnostics is not None:
-                diagnostics.write({**diagnostic, "size_bytes": len(payload)})
+                diagnostics.write({**diagnostic, **runtime.score_last(), "size_bytes": len(payload)})
         bus.put(keys.frame_done(agent), FrameDone(agent=agent, frame=tick.frame, vehicle_ids=list(runtimes)).encode())
         frames += 1
     log.info("%s stops after %d frames; %d messages refused", agent, frames, refusals.total)

@@ -19,12 +19,6 @@ from scipy.stats import rice
 from adamap.channel.pathloss import SPEED_OF_LIGHT_MPS
 
 
-def gudmundson_step(z: np.ndarray, *, moved_m: float, corr_m: float, rng: np.random.Generator) -> np.ndarray:
-    """Advance standard-normal shadowing states `z` (any shape) after moving `moved_m` metres."""
-    r = np.exp(-moved_m / corr_m)
-    return r * z + np.sqrt(1.0 - r * r) * rng.standard_normal(np.shape(z))
-
-
 def doppler_hz(*, speed_mps: float, carrier_hz: float) -> float:
     """Maximum Doppler shift v fc / c."""
     return speed_mps * carrier_hz / SPEED_OF_LIGHT_MPS

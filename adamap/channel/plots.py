@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import matplotlib
@@ -93,6 +92,3 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def with_bandwidth(config: ChannelConfig, bandwidth_hz: float) -> ChannelConfig:
-    """A copy of `config` with another bandwidth."""
-    return dataclasses.replace(config, bandwidth_hz=bandwidth_hz)

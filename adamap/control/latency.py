@@ -57,15 +57,6 @@ def report_latency_ms(
     )
 
 
-def object_costs(model: ProfileModel, positions: np.ndarray, budget: LatencyBudget):
-    """Per-object bytes (with the descriptor), encode and decode ms at ladder positions."""
-    return (
-        model.interpolate(model.latent_bytes, positions) + budget.descriptor_bytes,
-        model.interpolate(model.encode_ms, positions),
-        model.interpolate(model.decode_ms, positions),
-    )
-
-
 def latency_at_levels_ms(model: ProfileModel, levels: np.ndarray, budget: LatencyBudget, rates: RateSamples) -> np.ndarray:
     """(S,) sampled L_i of a report whose objects use ladder rungs `levels` (K,)."""
     levels = np.asarray(levels, dtype=np.int64)

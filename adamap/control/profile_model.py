@@ -108,14 +108,6 @@ class ProfileModel:
         upper = np.minimum(j + 1, len(values) - 1)
         return (1.0 - w) * values[j] + w * values[upper]
 
-    def level_index(self, rf: int, precision: str) -> int:
-        """The rung of a level; ValueError when it is not on the ladder."""
-        for index, (level_rf, level_precision) in enumerate(zip(self.rfs, self.precisions)):
-            if level_rf == rf and level_precision == precision:
-                return index
-        raise ValueError(f"level RF {rf} {precision} is not on the ladder")
-
-
 def effective_log2_rf(latent_bytes: int) -> float:
     """Ladder position of a level with this many latent bytes."""
     return float(np.log2(REFERENCE_LATENT_BYTES / latent_bytes))

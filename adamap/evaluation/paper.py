@@ -2,7 +2,7 @@
 
 They are only ever shown beside our measured figures, labelled "paper"; nothing is computed
 from them. The paper's reconstruction "loss" has no stated unit: it is quoted beside our CD in
-metres, never as equal (DESIGN.md).
+metres, never as equal.
 """
 
 from __future__ import annotations

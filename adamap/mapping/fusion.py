@@ -86,10 +86,6 @@ class ShapeGrids:
         self.sums[:, into] += self.sums[:, source]
         self._dirty[into] = True
 
-    def cell_of(self, points: np.ndarray) -> np.ndarray:
-        """(N,) flat cell index of box-frame points (N, 3), clipped into the grid."""
-        return self.cell_of_columns(np.ascontiguousarray(np.asarray(points, np.float32).T))
-
     def cell_of_columns(self, columns: np.ndarray) -> np.ndarray:
         """(N,) flat cell index of box-frame points given as columns (3, N), clipped into the grid."""
         index = ((columns + np.float32(1.0)) * np.float32(0.5 * self.grid)).astype(np.intp)

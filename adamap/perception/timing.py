@@ -1,7 +1,7 @@
 """How perception measures its own compute: thread CPU time, with every library on one thread.
 
 Thread CPU time is what one vehicle's work costs even on a machine that several agents share
-(DESIGN.md, "Time"); it is only honest when the work does not fan out to other threads, so
+(the lock-step time model, README "How it works"); it is only honest when the work does not fan out to other threads, so
 `single_thread()` pins torch, OpenBLAS and OpenMP to one thread first.
 """
 

@@ -1,6 +1,6 @@
 """Reconstruction losses and metrics: Chamfer (CD-L1), EMD and F-score.
 
-Conventions (DESIGN.md): CD-L1 = (mean over a of the distance to the nearest b + the same the
+Conventions: CD-L1 = (mean over a of the distance to the nearest b + the same the
 other way) / 2, distances not squared; EMD = mean matched distance of an exact one-to-one
 assignment; F-score at tau from unsquared nearest-neighbour distances.
 """

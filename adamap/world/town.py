@@ -6,7 +6,6 @@ cast on demand. Everything follows from the seed, so any process serves identica
 
 from __future__ import annotations
 
-import dataclasses
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -258,8 +257,3 @@ class TownSource:
         return built
 
 
-def town_source(*, seed: int = 0, cavs=None, frames=None, town: TownConfig | None = None,
-                lidar: LidarConfig | None = None) -> TownSource:
-    """A `TownSource` whose town config takes `seed`."""
-    town = dataclasses.replace(town or TownConfig(), seed=seed)
-    return TownSource(town, lidar, cavs=cavs, frames=frames)
