@@ -3,7 +3,8 @@
 import numpy as np
 
 from adamap.config import MappingConfig
-from adamap.mapping import GlobalMap, Observation, chamfer_l1
+from adamap.mapping import GlobalMap, Observation
+from adamap.representation.losses import cd_l1 as chamfer_l1
 from adamap.mapping.fusion import ShapeGrids
 from adamap.mapping.synthetic import box_surface_cloud, descriptor_at, frame_stamp_ns
 

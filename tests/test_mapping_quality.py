@@ -3,7 +3,8 @@
 import numpy as np
 
 from adamap.config import MappingConfig
-from adamap.mapping import GlobalMap, IdentityTracker, chamfer_l1, map_quality
+from adamap.mapping import GlobalMap, IdentityTracker, map_quality
+from adamap.representation.losses import cd_l1 as chamfer_l1
 from adamap.mapping.quality import box_to_world
 from adamap.mapping.synthetic import SyntheticTraffic, box_surface_cloud, frame_stamp_ns, observe
 from adamap.schema import MapObject

@@ -103,9 +103,10 @@ def test_the_vehicle_runtime_form_of_the_context():
     predictor = RatePredictor()
     predictor.observe(rate_bps=900e3, size_bytes=2000, transmission_ms=18.0, edge_ms=1.0)
     context = DecisionContext(
-        vehicle_id=4, lidar_position_m=np.array([0.0, 0.0, 2.5]), centers_m=objects.centers_m, sizes_m=objects.sizes_m,
-        yaws_rad=objects.yaws_rad, num_points=np.array([700]), viewers={5: np.array([30.0, 0.0, 2.5])},
-        has_good_shape=np.array([False]), rates=predictor, localize_ms=6.0, profile=PROFILE, rng=np.random.default_rng(0),
+        vehicle_id=4, lidar_position_m=np.array([0.0, 0.0, 2.5]), objects=objects, occluders=objects,
+        num_points=np.array([700]), viewers={5: np.array([30.0, 0.0, 2.5])}, has_good_shape=np.array([False]),
+        rates=predictor, localize_ms=6.0, previous_log2_rf=np.array([np.nan]), previous_lambda=0.0,
+        profile=PROFILE, rng=np.random.default_rng(0),
     )
     decision = make_policy("adamap", config=AdaMapConfig()).decide(context)
     assert decision.send[0] and decision.codecs[0].startswith("vae") and decision.predicted_p >= 0.99

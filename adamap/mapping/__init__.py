@@ -2,12 +2,12 @@
 
 from adamap.mapping.global_map import GlobalMap, IngestStats, Observation
 from adamap.mapping.local_map import LocalMap, predicted_center
-from adamap.mapping.quality import IdentityTracker, chamfer_l1, map_quality
+from adamap.mapping.quality import IdentityTracker, map_quality
 from adamap.mapping.reuse import apply_reuse, reuse_mask, reuse_saving, without_shape
 from adamap.mapping.updates import UpdatePublisher
 
 __all__ = [
     "GlobalMap", "IngestStats", "Observation", "LocalMap", "predicted_center", "IdentityTracker",
-    "chamfer_l1", "map_quality", "apply_reuse", "reuse_mask", "reuse_saving", "without_shape",
+    "map_quality", "apply_reuse", "reuse_mask", "reuse_saving", "without_shape",
     "UpdatePublisher",
 ]

@@ -21,6 +21,8 @@ from adamap.config import MappingConfig
 from adamap.mapping.local_map import predicted_center
 from adamap.schema import MapObject
 from adamap.world.source import GroundTruthBoxes
+from adamap.representation.frames import from_box_frame
+from adamap.representation.losses import cd_l1
 
 _INFEASIBLE = 1e9
 
@@ -50,17 +52,9 @@ def match_truth(centers_xy: np.ndarray, truth_xy: np.ndarray, *, gate_m: float) 
     return rows[ok], cols[ok]
 
 
-def chamfer_l1(a: np.ndarray, b: np.ndarray) -> float:
-    """CD-L1 between point sets (N, 3) and (M, 3): (mean nearest a->b + mean nearest b->a) / 2."""
-    return 0.5 * (float(cKDTree(b).query(a)[0].mean()) + float(cKDTree(a).query(b)[0].mean()))
-
-
 def box_to_world(cloud_box: np.ndarray, *, center_m: np.ndarray, yaw_rad: float, size_m: np.ndarray) -> np.ndarray:
     """(N, 3) world points of a box-frame cloud (unit half-sizes) placed in a box."""
-    scaled = np.asarray(cloud_box, np.float64) * (np.asarray(size_m, np.float64) / 2.0)
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return scaled @ rotation.T + np.asarray(center_m, np.float64)
+    return from_box_frame(cloud_box, center=center_m, size=size_m, yaw=yaw_rad)
 
 
 def map_quality(
@@ -125,8 +119,8 @@ def _fidelity(objects, centers, map_index, truth_index, truth: GroundTruthBoxes,
         cloud = np.asarray(obj.shape_points, np.float64)
         placed = box_to_world(cloud, center_m=centers[m], yaw_rad=obj.yaw_rad, size_m=obj.size_m)
         true_placed = box_to_world(cloud, center_m=truth.centers[t], yaw_rad=float(truth.yaws[t]), size_m=truth.sizes[t])
-        in_map_box.append(chamfer_l1(placed, surface))
-        in_true_box.append(chamfer_l1(true_placed, surface))
+        in_map_box.append(cd_l1(placed, surface))
+        in_true_box.append(cd_l1(true_placed, surface))
     return {
         "shapes_scored": len(in_map_box),
         "shape_cd_l1_m_mean": float(np.mean(in_map_box)) if in_map_box else None,
