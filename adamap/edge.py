@@ -19,12 +19,12 @@ import numpy as np
 
 from adamap import keys
 from adamap.config import AdaMapConfig
-from adamap.mapping.global_map import GlobalMap, Observation
+from adamap.mapping.global_map import GlobalMap
 from adamap.mapping.local_map import LocalMap
 from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
-from adamap.schema import LABELS, DeliveredReport, MapUpdate, VehicleReport, VehicleState
+from adamap.schema import LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, VehicleReport, VehicleState
 from adamap.shapes import ShapeDecoder
 
 
@@ -36,6 +36,8 @@ class Arrival:
     report: VehicleReport | None
     arrival_ms: float
     decode_ms: float = 0.0
+    columns: DescriptorColumns | None = None
+    """The report's descriptors (the report's own `objects` stays empty at the edge)."""
 
 
 @dataclass
@@ -69,18 +71,19 @@ class EdgeRuntime:
 
     def arrival(self, message: DeliveredReport) -> Arrival | None:
         """Decode a delivered report's inner report (timed: it is edge work); None after refusing it."""
-        report = None
+        report, columns = None, None
         start = time.thread_time()
         if not message.lost:
             key = keys.delivered_uplink(self.cell_id, message.vehicle_id)
-            report = self.refusals.decode(VehicleReport, key, message.report)
-            if report is None:
+            decoded = self.refusals.decode(VehicleReport, key, message.report, columns=True)
+            if decoded is None:
                 return None
+            report, columns = decoded
             if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
                 self.refusals.refuse(key, "delivered envelope and inner report disagree on vehicle or frame")
                 return None
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
-        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3)
+        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns)
 
     def arrivals(self, delivered: list) -> list[Arrival]:
         """Arrivals of delivered reports (or arrivals already made), in emulated arrival order."""
@@ -131,30 +134,25 @@ class EdgeRuntime:
     def _ingest(self, batch: list[Arrival], *, stamp_ns: int):
         """Match a batch's descriptors into the map, decoding only the shapes it fuses (batched);
         (decode ms, match + fuse ms, the map's stats)."""
-        vehicle_positions = {a.report.vehicle_id: np.asarray(a.report.ego_pose[:3]) for a in batch}
-        observations = [
-            Observation(vehicle_id=a.report.vehicle_id, descriptor=obj, cloud_box=None,
-                        vehicle_position_m=vehicle_positions[a.report.vehicle_id])
-            for a in batch for obj in a.report.objects
-        ]
+        columns = DescriptorColumns.concat([a.columns for a in batch], [a.report.vehicle_id for a in batch])
 
         def decode_shapes(indices, points_per_view, offset):
-            return self.decoder.decode([observations[i].descriptor for i in indices], points=points_per_view,
-                                       offset=offset)
+            return self.decoder.decode(columns, indices, points=points_per_view, offset=offset)
 
-        stats = self.map.ingest(frame=batch[0].report.frame, stamp_ns=stamp_ns, observations=observations,
-                                decode_shapes=decode_shapes)
+        stats = self.map.ingest_columns(frame=batch[0].report.frame, stamp_ns=stamp_ns, columns=columns,
+                                        decode_shapes=decode_shapes)
         return stats.decode_ms, stats.match_ms + stats.fuse_ms, stats
 
     def _record(self, arrival: Arrival, *, queue_ms: float, edge_ms: float) -> LatencyRecord:
         message, report = arrival.delivered, arrival.report
         vehicle_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
-        objects = report.objects if report else []
+        columns = arrival.columns if arrival.columns is not None else DescriptorColumns.empty()
         rf_counts: dict[str, int] = {}
-        for obj in objects:
-            key = str(obj.rf) if obj.shape_codec.startswith("vae") else obj.shape_codec
+        for rf, codec in zip(columns.rf.tolist(), columns.codec.tolist()):
+            name = SHAPE_CODECS[codec]
+            key = str(rf) if name.startswith("vae") else name
             rf_counts[key] = rf_counts.get(key, 0) + 1
-        detected = int(report.timings_ms.get("objects_detected", len(objects))) if report else 0
+        detected = int(report.timings_ms.get("objects_detected", len(columns))) if report else 0
         self.vehicles[message.vehicle_id] = VehicleState(
             vehicle_id=message.vehicle_id,
             pose=np.asarray(report.ego_pose if report else self._last_pose(message.vehicle_id), dtype=np.float32),
@@ -166,8 +164,8 @@ class EdgeRuntime:
             vehicle_ms=vehicle_ms, size_bytes=message.size_bytes, transmission_ms=message.delay_ms,
             edge_queue_ms=queue_ms, edge_ms=edge_ms,
             total_ms=vehicle_ms + message.delay_ms + queue_ms + edge_ms, lost=message.lost,
-            objects_detected=detected, objects_sent=len(objects),
-            objects_with_latent=sum(1 for o in objects if o.shape_codec != "none"), rf_counts=rf_counts,
+            objects_detected=detected, objects_sent=len(columns),
+            objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts,
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},
             transmission_parts_ms=dict(message.delay_parts_ms),
             compute_clock=report.compute_clock if report else "thread_cpu",

@@ -13,6 +13,7 @@ Field names and meanings follow Autoware's ``DetectedObject`` where they overlap
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
@@ -32,6 +33,8 @@ MAP_OBJECT_STATES = ("tentative", "confirmed", "lost")
 UPDATE_KINDS = ("delta", "snapshot")
 COMPUTE_CLOCKS = ("thread_cpu", "wall")
 _DTYPES = ("float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8")
+_WIRE_DTYPES = {name: np.dtype(name).newbyteorder("<") for name in _DTYPES}
+_DTYPE_NAMES = {np.dtype(name): name for name in _DTYPES}
 
 
 class SchemaError(ValueError):
@@ -136,10 +139,12 @@ def _check_text(spec: Text, value, where: str):
 
 def array_to_wire(array: np.ndarray) -> dict:
     """A numpy array as the schema's {dtype, shape, data} map (little-endian bytes)."""
-    array = np.ascontiguousarray(array)
-    if array.dtype.name not in _DTYPES:
+    if array.dtype.byteorder == ">":
+        array = array.astype(array.dtype.newbyteorder("<"))
+    name = _DTYPE_NAMES.get(array.dtype)
+    if name is None:
         raise SchemaError(f"array dtype {array.dtype.name} cannot travel (use one of {_DTYPES})")
-    return {"dtype": array.dtype.name, "shape": list(array.shape), "data": array.astype(array.dtype.newbyteorder("<"), copy=False).tobytes()}
+    return {"dtype": name, "shape": list(array.shape), "data": array.tobytes()}
 
 
 def _check_array(spec: Arr, value, where: str):
@@ -163,10 +168,15 @@ def _check_array(spec: Arr, value, where: str):
     count = math.prod(shape)
     if len(data) != count * itemsize:
         raise _fail(where, f"{len(data)} data bytes for shape {shape} of {dtype}")
-    array = np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape).astype(dtype)
-    if array.dtype.kind == "f" and not np.isfinite(array).all():
-        raise _fail(where, "array holds NaN or infinity")
-    if array.size and (array.min() < spec.lo or array.max() > spec.hi):
+    array = np.frombuffer(data, dtype=_WIRE_DTYPES[dtype]).reshape(shape).astype(dtype)
+    if count <= 32:  # small arrays: Python comparisons beat two numpy reductions (NaN fails both ways)
+        lo, hi = spec.lo, spec.hi
+        in_range = all(lo <= v <= hi for v in array.ravel().tolist())
+    else:
+        in_range = not array.size or (array.min() >= spec.lo and array.max() <= spec.hi)
+    if not in_range:
+        if array.dtype.kind == "f" and not np.isfinite(array).all():
+            raise _fail(where, "array holds NaN or infinity")
         raise _fail(where, f"array values out of range [{spec.lo}, {spec.hi}]")
     return array
 
@@ -191,6 +201,10 @@ def _check_value(spec, value, where: str):
     if isinstance(spec, NumMap):
         if not isinstance(value, dict) or len(value) > spec.max_len:
             raise _fail(where, f"expected a map of at most {spec.max_len} numbers")
+        lo, hi = spec.lo, spec.hi
+        if all(type(key) is str and len(key) <= 32 for key in value) and all(
+                type(number) in (int, float) and lo <= number <= hi for number in value.values()):  # NaN fails too
+            return {key: float(number) for key, number in value.items()}
         item = Num(spec.lo, spec.hi)
         return {
             _check_text(Text(max_len=32), key, f"{where} key"): _check_num(item, number, f"{where}.{key}")
@@ -219,6 +233,8 @@ def _to_wire(value):
     if isinstance(value, Message):
         return value._to_wire()
     if isinstance(value, list):
+        if all(type(item) is int for item in value):
+            return value
         return [_to_wire(item) for item in value]
     if isinstance(value, np.generic):
         return value.item()
@@ -239,12 +255,22 @@ class Message:
         super().__init_subclass__(**kwargs)
         _MESSAGES[cls.__name__] = cls
 
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """The dataclass's field names, in order (cached: `dataclasses.fields` is slow per call)."""
+        names = cls.__dict__.get("_FIELD_NAMES")
+        if names is None:
+            names = tuple(f.name for f in fields(cls))
+            cls._FIELD_NAMES = names
+        return names
+
     def _to_wire(self) -> dict:
-        return {
-            f.name: _to_wire(getattr(self, f.name))
-            for f in fields(self)
-            if getattr(self, f.name) is not None
-        }
+        wire = {}
+        for name in self.field_names():
+            value = getattr(self, name)
+            if value is not None:
+                wire[name] = _to_wire(value)
+        return wire
 
     @classmethod
     def _from_wire(cls, data, where: str):
@@ -362,55 +388,187 @@ class ObjectDescriptor(Message):
 
     @classmethod
     def _from_wire_arrays(cls, items, where: str, report_stamp_ns: int) -> list[ObjectDescriptor]:
-        """Decode a report's descriptor arrays, validating the numeric blocks of all at once."""
+        """Decode a report's descriptor arrays into descriptors."""
+        return DescriptorColumns.from_wire(items, where, report_stamp_ns).descriptors()
+
+
+_INT_COLUMNS = ((0, "track_id"), (3, "label"), (4, "shape_codec"), (5, "rf"), (7, "num_points"), (8, "stamp_ns"))
+
+
+@dataclass
+class DescriptorColumns:
+    """K object descriptors as columns, as the edge reads them (no object per descriptor).
+
+    `track_id`, `label` (index into LABELS), `codec` (index into SHAPE_CODECS), `rf`,
+    `num_points`, `stamp_ns` (K,) int64; `center_m` (K, 3) float64; `attributes` (K, 19) float64
+    [yaw, size (3), velocity (3), label probability, existence probability, the covariance's
+    upper triangle (10)]; `shapes` the K shape byte strings. `vehicle_id` (K,) the reporting CAV
+    (set by `concat`, -1 within one report).
+    """
+
+    track_id: np.ndarray
+    center_m: np.ndarray
+    attributes: np.ndarray
+    label: np.ndarray
+    codec: np.ndarray
+    rf: np.ndarray
+    num_points: np.ndarray
+    stamp_ns: np.ndarray
+    shapes: list
+    vehicle_id: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.track_id)
+
+    @property
+    def yaw_rad(self) -> np.ndarray:
+        return self.attributes[:, 0]
+
+    @property
+    def size_m(self) -> np.ndarray:
+        return self.attributes[:, 1:4]
+
+    @property
+    def velocity_mps(self) -> np.ndarray:
+        return self.attributes[:, 4:7]
+
+    @property
+    def label_probability(self) -> np.ndarray:
+        return self.attributes[:, 7]
+
+    @property
+    def existence_probability(self) -> np.ndarray:
+        return self.attributes[:, 8]
+
+    @property
+    def has_shape(self) -> np.ndarray:
+        """(K,) whether a descriptor carries shape bytes."""
+        return (self.codec != 0) & np.fromiter(map(len, self.shapes), np.int64, len(self.shapes)).astype(bool)
+
+    def covariance(self) -> np.ndarray:
+        """(K, 4, 4) symmetric Kalman covariances."""
+        cov = np.zeros((len(self), 4, 4))
+        cov[:, _TRIU[0], _TRIU[1]] = self.attributes[:, 9:19]
+        return cov + np.triu(cov, 1).transpose(0, 2, 1)
+
+    def descriptors(self) -> list[ObjectDescriptor]:
+        """One `ObjectDescriptor` per row."""
+        attributes, covariance = self.attributes, self.covariance()
+        return [
+            ObjectDescriptor(
+                track_id=track_id, center_m=self.center_m[k], yaw_rad=float(attributes[k, 0]), size_m=attributes[k, 1:4].copy(),
+                label=LABELS[label], label_probability=float(attributes[k, 7]), existence_probability=float(attributes[k, 8]),
+                velocity_mps=attributes[k, 4:7].copy(), kalman_covariance=covariance[k], shape_codec=SHAPE_CODECS[codec],
+                rf=rf, shape=self.shapes[k], num_points=num_points, stamp_ns=stamp_ns,
+            )
+            for k, (track_id, label, codec, rf, num_points, stamp_ns) in enumerate(zip(
+                self.track_id.tolist(), self.label.tolist(), self.codec.tolist(), self.rf.tolist(),
+                self.num_points.tolist(), self.stamp_ns.tolist()))
+        ]
+
+    @classmethod
+    def from_descriptors(cls, descriptors: list[ObjectDescriptor], vehicle_ids=None) -> DescriptorColumns:
+        """Columns of `descriptors` (e.g. ones built in memory); `vehicle_ids` one per descriptor."""
+        count = len(descriptors)
+        cov = np.array([np.asarray(d.kalman_covariance, np.float64) for d in descriptors]).reshape(count, 4, 4)
+        attributes = np.zeros((count, 19))
+        for k, d in enumerate(descriptors):
+            attributes[k, 0] = d.yaw_rad
+            attributes[k, 1:4] = d.size_m
+            attributes[k, 4:7] = d.velocity_mps
+            attributes[k, 7:9] = d.label_probability, d.existence_probability
+        attributes[:, 9:19] = cov[:, _TRIU[0], _TRIU[1]]
+
+        def ints(values):
+            return np.fromiter(values, np.int64, count)
+
+        return cls(
+            track_id=ints(d.track_id for d in descriptors),
+            center_m=np.array([np.asarray(d.center_m, np.float64) for d in descriptors]).reshape(count, 3),
+            attributes=attributes, label=ints(LABELS.index(d.label) for d in descriptors),
+            codec=ints(SHAPE_CODECS.index(d.shape_codec) for d in descriptors), rf=ints(d.rf for d in descriptors),
+            num_points=ints(d.num_points for d in descriptors), stamp_ns=ints(d.stamp_ns for d in descriptors),
+            shapes=[bytes(d.shape) for d in descriptors],
+            vehicle_id=np.full(count, -1, np.int64) if vehicle_ids is None else np.asarray(vehicle_ids, np.int64),
+        )
+
+    @classmethod
+    def concat(cls, parts: list[DescriptorColumns], vehicle_ids: list[int]) -> DescriptorColumns:
+        """The rows of several reports' columns, each part's rows tagged with its CAV's id."""
+        if not parts:
+            return cls.empty()
+        counts = [len(part) for part in parts]
+
+        def join(name):
+            return np.concatenate([getattr(part, name) for part in parts])
+
+        return cls(
+            track_id=join("track_id"), center_m=join("center_m"), attributes=join("attributes"), label=join("label"),
+            codec=join("codec"), rf=join("rf"), num_points=join("num_points"), stamp_ns=join("stamp_ns"),
+            shapes=[shape for part in parts for shape in part.shapes],
+            vehicle_id=np.repeat(np.asarray(vehicle_ids, np.int64), counts),
+        )
+
+    @classmethod
+    def empty(cls) -> DescriptorColumns:
+        ints = np.zeros(0, np.int64)
+        return cls(ints, np.zeros((0, 3)), np.zeros((0, 19)), ints, ints, ints, ints, ints, [], ints)
+
+    @classmethod
+    def from_wire(cls, items, where: str, report_stamp_ns: int) -> DescriptorColumns:
+        """Decode and validate a report's descriptor arrays, the numeric blocks of all at once."""
         if not isinstance(items, list) or len(items) > MAX_OBJECTS:
             raise _fail(where, f"expected a list of at most {MAX_OBJECTS} objects")
+        if not items:
+            return cls.empty()
         for i, data in enumerate(items):
             if type(data) is not list or len(data) != 9:
                 raise _fail(f"{where}[{i}]", "expected a 9-item descriptor array")
-        columns = list(zip(*items)) if items else [()] * 9
-        for i, (center, small, shape) in enumerate(zip(columns[1], columns[2], columns[6])):
-            if type(center) is not bytes or len(center) != 12:
-                raise _fail(f"{where}[{i}].center_m", "expected 3 float32 values as bytes")
-            if type(small) is not bytes or len(small) != 38:
-                raise _fail(f"{where}[{i}].attributes", "expected 19 float16 values as bytes")
-            if type(shape) is not bytes or len(shape) > 4 * 1024 * 1024:
-                raise _fail(f"{where}[{i}].shape", "expected at most 4 MiB of bytes")
-        ints = {}
-        for column, name, hi in ((0, "track_id", 2**62), (3, "label", len(LABELS) - 1),
-                                 (4, "shape_codec", len(SHAPE_CODECS) - 1), (5, "rf", 1024),
-                                 (7, "num_points", 10_000_000), (8, "stamp_ns", report_stamp_ns)):
-            values = columns[column]
-            for i, value in enumerate(values):
-                if type(value) is not int:
-                    raise _fail(f"{where}[{i}].{name}", f"expected an integer, got {type(value).__name__}")
-            if values and (min(values) < 0 or max(values) > hi):
-                i = next(i for i, value in enumerate(values) if not 0 <= value <= hi)
-                raise _fail(f"{where}[{i}].{name}", f"{values[i]!r} out of range [0, {hi}]")
-            ints[name] = values
-        scalars = list(zip(ints["track_id"], ints["label"], ints["shape_codec"], ints["rf"], ints["num_points"], ints["stamp_ns"]))
-        shapes = columns[6]
-        if not items:
-            return []
-        centers = np.frombuffer(b"".join(d[1] for d in items), "<f4").reshape(-1, 3).astype(np.float64)
-        small = np.frombuffer(b"".join(d[2] for d in items), "<f2").reshape(-1, 19).astype(np.float64)
-        if not (np.abs(centers).max() <= 1e5 and np.isfinite(small).all() and _attributes_in_bounds(small)):
+        columns = list(zip(*items))
+        centers_raw, small_raw, shapes = columns[1], columns[2], list(columns[6])
+        if not (set(map(type, centers_raw)) == {bytes} == set(map(type, small_raw)) and set(map(len, centers_raw)) == {12}
+                and set(map(len, small_raw)) == {38} and set(map(type, shapes)) == {bytes}
+                and max(map(len, shapes)) <= 4 * 1024 * 1024):
+            for i, (center, small, shape) in enumerate(zip(centers_raw, small_raw, shapes)):
+                if type(center) is not bytes or len(center) != 12:
+                    raise _fail(f"{where}[{i}].center_m", "expected 3 float32 values as bytes")
+                if type(small) is not bytes or len(small) != 38:
+                    raise _fail(f"{where}[{i}].attributes", "expected 19 float16 values as bytes")
+                if type(shape) is not bytes or len(shape) > 4 * 1024 * 1024:
+                    raise _fail(f"{where}[{i}].shape", "expected at most 4 MiB of bytes")
+        int_columns = [columns[column] for column, _ in _INT_COLUMNS]
+        bounds = _INT_HI.copy()
+        bounds[-1] = report_stamp_ns
+        table = None
+        if set(map(type, itertools.chain.from_iterable(int_columns))) == {int}:
+            try:
+                table = np.array(int_columns, np.int64)
+            except OverflowError:
+                table = None
+        if table is None or table.min() < 0 or (table > bounds[:, None]).any():
+            for (column, name), values, hi in zip(_INT_COLUMNS, int_columns, bounds.tolist()):
+                for i, value in enumerate(values):
+                    if type(value) is not int:
+                        raise _fail(f"{where}[{i}].{name}", f"expected an integer, got {type(value).__name__}")
+                    if not 0 <= value <= hi:
+                        raise _fail(f"{where}[{i}].{name}", f"{value!r} out of range [0, {hi}]")
+        ints = dict(zip((name for _, name in _INT_COLUMNS), table))
+        centers = np.frombuffer(b"".join(centers_raw), "<f4").reshape(-1, 3).astype(np.float64)
+        small = np.frombuffer(b"".join(small_raw), "<f2").reshape(-1, 19).astype(np.float64)
+        if not ((np.abs(centers) <= 1e5).all() and ((small >= _SMALL_LO) & (small <= _SMALL_HI)).all()):  # NaN fails
             _check_rows(centers, lambda rows: (np.abs(rows) <= 1e5).all(axis=1), where, "center_m", "out of range [-1e5, 1e5] m")
             _check_rows(small, lambda rows: np.isfinite(rows).all(axis=1), where, "attributes", "holds NaN or infinity")
             for name, columns_, ok, what in _ATTRIBUTE_BOUNDS:
                 _check_rows(small[:, columns_], ok, where, name, what)
-        covariance = np.zeros((len(items), 4, 4))
-        covariance[:, _TRIU[0], _TRIU[1]] = small[:, 9:19]
-        covariance = covariance + np.triu(covariance, 1).transpose(0, 2, 1)
-        return [
-            cls(
-                track_id=track_id, center_m=centers[k], yaw_rad=float(small[k, 0]), size_m=small[k, 1:4].copy(),
-                label=LABELS[label], label_probability=float(small[k, 7]), existence_probability=float(small[k, 8]),
-                velocity_mps=small[k, 4:7].copy(), kalman_covariance=covariance[k], shape_codec=SHAPE_CODECS[codec],
-                rf=rf, shape=shapes[k], num_points=num_points, stamp_ns=report_stamp_ns - age_ns,
-            )
-            for k, (track_id, label, codec, rf, num_points, age_ns) in enumerate(scalars)
-        ]
+        return cls(
+            track_id=ints["track_id"], center_m=centers, attributes=small, label=ints["label"],
+            codec=ints["shape_codec"], rf=ints["rf"], num_points=ints["num_points"],
+            stamp_ns=report_stamp_ns - ints["stamp_ns"], shapes=shapes, vehicle_id=np.full(len(items), -1, np.int64),
+        )
+
+
+_INT_HI = np.array([2**62, len(LABELS) - 1, len(SHAPE_CODECS) - 1, 1024, 10_000_000, 0], np.int64)
+"""Upper bounds of the integer columns of `_INT_COLUMNS` (the last, the stamp offset, is the report's stamp)."""
 
 
 _ATTRIBUTE_BOUNDS = (
@@ -423,10 +581,10 @@ _LOWER = np.array([-10, 0, 0, 0, -200, -200, -200, 0, 0])
 _UPPER = np.array([10, 50, 50, 50, 200, 200, 200, 1, 1])
 
 
-def _attributes_in_bounds(small: np.ndarray) -> bool:
-    """Whether every descriptor's yaw, size, velocity and probabilities lie in their bounds."""
-    head = small[:, :9]
-    return bool(((head >= _LOWER) & (head <= _UPPER)).all())
+_FLOAT16_MAX = 65504.0
+_SMALL_LO = np.concatenate([_LOWER, np.full(10, -_FLOAT16_MAX)])
+_SMALL_HI = np.concatenate([_UPPER, np.full(10, _FLOAT16_MAX)])
+"""Bounds of a descriptor's 19 float16 attributes (finite covariance entries: float16 overflows to inf)."""
 
 
 def _check_rows(values: np.ndarray, ok, where: str, name: str, what: str) -> None:
@@ -491,7 +649,15 @@ class VehicleReport(Envelope):
         return cls.decode(payload, header_only=True)
 
     @classmethod
-    def _from_wire(cls, data, where: str, *, header_only: bool = False):
+    def decode_columns(cls, payload: bytes) -> tuple[VehicleReport, DescriptorColumns]:
+        """Decode and validate a report, its descriptors as `DescriptorColumns` (objects stays empty).
+
+        What the edge reads: the same validation as `decode`, without an object per descriptor.
+        """
+        return cls.decode(payload, columns=True)
+
+    @classmethod
+    def _from_wire(cls, data, where: str, *, header_only: bool = False, columns: bool = False):
         if isinstance(data, dict) and "objects" in data:
             objects = data.pop("objects")
             report = super()._from_wire({**data, "objects": []}, where)
@@ -500,8 +666,13 @@ class VehicleReport(Envelope):
                         type(item) is list and len(item) == 9 for item in objects):
                     raise _fail(f"{where}.objects", f"expected a list of at most {MAX_OBJECTS} descriptor arrays")
                 return report
-            report.objects = ObjectDescriptor._from_wire_arrays(objects, f"{where}.objects", report.stamp_ns)
+            table = DescriptorColumns.from_wire(objects, f"{where}.objects", report.stamp_ns)
+            if columns:
+                return report, table
+            report.objects = table.descriptors()
             return report
+        if columns:
+            raise _fail(where, "missing field 'objects'")
         return super()._from_wire(data, where)
 
 
@@ -589,9 +760,9 @@ class MapObject(Message):
     def changed_fields(self) -> dict:
         """The fields this (delta) object sets, by name, without `object_id`."""
         return {
-            f.name: getattr(self, f.name)
-            for f in fields(self)
-            if f.name != "object_id" and getattr(self, f.name) is not None
+            name: getattr(self, name)
+            for name in self.field_names()
+            if name != "object_id" and getattr(self, name) is not None
         }
 
 

@@ -19,7 +19,7 @@ import zstandard
 
 from adamap.representation.codec import encode_latent, latent_size_bytes
 from adamap.representation.frames import resample, to_box_frame
-from adamap.schema import ObjectDescriptor
+from adamap.schema import SHAPE_CODECS, DescriptorColumns, ObjectDescriptor
 
 ZSTD_LEVEL = 3
 INT16_STEP_M = 0.01
@@ -115,55 +115,65 @@ class ShapeDecoder:
         self._refuse = refuse
         self._last_layers: dict[tuple[int, int], tuple] = {}
 
-    def decode(self, descriptors: list[ObjectDescriptor], *, points: int | None = None,
+    def decode(self, descriptors: list[ObjectDescriptor] | DescriptorColumns, indices=None, *, points: int | None = None,
                offset: int = 0) -> list[np.ndarray | None]:
-        out: list[np.ndarray | None] = [None] * len(descriptors)
+        """Box-frame clouds of `descriptors` (a list, or `DescriptorColumns` and the rows
+        `indices` of it to decode, default all), in order; None where a descriptor has no shape."""
+        columns = descriptors if isinstance(descriptors, DescriptorColumns) else DescriptorColumns.from_descriptors(descriptors)
+        rows = np.arange(len(columns)) if indices is None else np.asarray(indices, np.int64)
+        out: list[np.ndarray | None] = [None] * len(rows)
+        codecs = [SHAPE_CODECS[c] for c in columns.codec[rows].tolist()]
+        rf_of = columns.rf[rows].tolist()
         groups: dict[tuple[int, str], list[int]] = {}
-        for i, d in enumerate(descriptors):
-            if d.shape_codec.startswith("vae"):
-                groups.setdefault((d.rf, d.shape_codec.removeprefix("vae-")), []).append(i)
-            elif d.shape_codec.startswith("zstd"):
+        for k, codec in enumerate(codecs):
+            if codec.startswith("vae"):
+                groups.setdefault((rf_of[k], codec.removeprefix("vae-")), []).append(k)
+            elif codec.startswith("zstd"):
+                row = int(rows[k])
+                center, size, yaw = columns.center_m[row], columns.size_m[row], float(columns.yaw_rad[row])
                 try:
-                    world = decode_raw(d.shape, center=d.center_m, codec=d.shape_codec)
+                    world = decode_raw(columns.shapes[row], center=center, codec=codec)
                 except (ValueError, ShapeError) as error:
-                    self._refuse_shape(d, str(error))
+                    self._refuse_shape(int(columns.track_id[row]), str(error))
                     continue
                 if len(world):
-                    cloud = to_box_frame(world, center=d.center_m, size=d.size_m, yaw=d.yaw_rad)
-                    out[i] = cloud if points is None else _strided(cloud, points, offset)
+                    cloud = to_box_frame(world, center=center, size=size, yaw=yaw)
+                    out[k] = cloud if points is None else _strided(cloud, points, offset)
         vae, latents, rfs = [], [], []
         for (rf, precision), members in groups.items():
-            good, rows = self._latents(descriptors, members, rf=rf, precision=precision)
+            good, mu = self._latents(columns, rows, members, rf=rf, precision=precision)
             vae.extend(good)
-            latents.extend(rows)
+            latents.extend(mu)
             rfs.extend([rf] * len(good))
         if vae:
             if points is None:
                 clouds = self.representation.decode(latents, rfs)
             else:
                 clouds = self._decode_points(latents, rfs, points=points, offset=offset)
-            for i, cloud in zip(vae, clouds):
-                out[i] = cloud
+            for k, cloud in zip(vae, clouds):
+                out[k] = cloud
         return out
 
-    def _latents(self, descriptors, members: list[int], *, rf: int, precision: str) -> tuple[list[int], list[np.ndarray]]:
+    def _latents(self, columns: DescriptorColumns, rows: np.ndarray, members: list[int], *, rf: int,
+                 precision: str) -> tuple[list[int], list[np.ndarray]]:
         """The members' latents (float32 rows) that are well formed, refusing the others."""
+        shapes = [columns.shapes[int(rows[k])] for k in members]
+        tracks = [int(columns.track_id[int(rows[k])]) for k in members]
         try:
             expected = latent_size_bytes(rf, precision)
             if rf not in self.representation.rfs:
                 raise ValueError(f"RF {rf} is not one of the decoder's {tuple(self.representation.rfs)}")
         except ValueError as error:
-            for i in members:
-                self._refuse_shape(descriptors[i], str(error))
+            for track in tracks:
+                self._refuse_shape(track, str(error))
             return [], []
-        sized = [i for i in members if len(descriptors[i].shape) == expected]
-        for i in members:
-            if len(descriptors[i].shape) != expected:
-                self._refuse_shape(descriptors[i], f"latent of RF {rf} {precision} must be {expected} bytes, "
-                                                   f"got {len(descriptors[i].shape)}")
+        sized = [j for j, shape in enumerate(shapes) if len(shape) == expected]
+        for j, shape in enumerate(shapes):
+            if len(shape) != expected:
+                self._refuse_shape(tracks[j], f"latent of RF {rf} {precision} must be {expected} bytes, got {len(shape)}")
         if not sized:
             return [], []
-        raw = b"".join(descriptors[i].shape for i in sized)
+        raw = b"".join(shapes[j] for j in sized)
         if precision == "float16":
             mu = np.frombuffer(raw, "<f2").reshape(len(sized), -1).astype(np.float32)
         else:
@@ -173,13 +183,13 @@ class ShapeDecoder:
             bad_scale = ~np.isfinite(scale[:, 0]) | (scale[:, 0] < 0)
             mu[bad_scale] = np.nan
         ok = np.isfinite(mu).all(axis=1)
-        for k in np.flatnonzero(~ok):
-            self._refuse_shape(descriptors[sized[k]], "latent has non-finite entries or a bad scale")
-        return [sized[k] for k in np.flatnonzero(ok)], list(mu[ok])
+        for j in np.flatnonzero(~ok):
+            self._refuse_shape(tracks[sized[j]], "latent has non-finite entries or a bad scale")
+        return [members[sized[j]] for j in np.flatnonzero(ok)], list(mu[ok])
 
-    def _refuse_shape(self, descriptor: ObjectDescriptor, reason: str) -> None:
+    def _refuse_shape(self, track_id: int, reason: str) -> None:
         if self._refuse is not None:
-            self._refuse(f"shape of track {descriptor.track_id}", reason)
+            self._refuse(f"shape of track {track_id}", reason)
 
     def _decode_points(self, latents, rfs, *, points: int, offset: int) -> np.ndarray:
         """(B, points, 3) strided rows of the clouds `representation.decode` would give."""

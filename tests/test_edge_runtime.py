@@ -12,8 +12,8 @@ from adamap.testing.messages import sample_report
 class NoShapes:
     """A decoder stand-in that yields no clouds (the map then fuses nothing)."""
 
-    def decode(self, descriptors, **_):
-        return [None] * len(descriptors)
+    def decode(self, columns, indices, **_):
+        return [None] * len(indices)
 
 
 def _delivered(report: VehicleReport, *, delay_ms: float, lost: bool = False) -> DeliveredReport:

@@ -6,7 +6,8 @@ import numpy as np
 
 from adamap.config import MappingConfig
 from adamap.mapping import GlobalMap, LocalMap, UpdatePublisher
-from adamap.mapping.local_map import predicted_center
+from adamap.mapping.local_map import _plain, predicted_center
+from adamap.mapping.updates import object_delta
 from adamap.mapping.synthetic import SyntheticTraffic, frame_stamp_ns, observe, observation_at
 from adamap.schema import MapUpdate, VehicleState
 
@@ -117,3 +118,31 @@ def test_publisher_sends_snapshots_periodically_and_on_request():
             publisher.request_snapshot()
         kinds.append(publisher.publish(gmap, frame=frame, stamp_ns=frame_stamp_ns(frame)).kind)
     assert kinds == ["snapshot", "delta", "delta", "snapshot", "snapshot", "delta", "delta", "snapshot"]
+
+
+def test_the_map_wide_delta_follows_the_per_object_rules():
+    """`GlobalMap.delta` (every object at once) carries exactly what `object_delta` gives per object."""
+    config = MappingConfig(shape_resends_per_delta=0)  # no resends: map_objects() is then what delta sends
+    scene = SyntheticTraffic(num_vehicles=40, area_m=150.0, seed=5)
+    gmap, cav_ids = GlobalMap(config), np.arange(10)
+    changed_fields = set()
+    for frame in range(12):
+        stamp_ns = frame_stamp_ns(frame)
+        observations = observe(scene.truth(frame), cav_ids, frame=frame, seed=5, per_cav=8)
+        if frame in (4, 5, 6):  # some CAVs go silent: objects age, get lost, come back
+            observations = [obs for obs in observations if obs.vehicle_id < 4]
+        gmap.ingest(frame=frame, stamp_ns=stamp_ns, observations=observations)
+        expected = {}
+        for current in gmap.map_objects():
+            change = object_delta(current, gmap.published.object(current.object_id), now_ns=stamp_ns, config=config)
+            if change is not None:
+                expected[change.object_id] = change
+        update = gmap.delta(frame, stamp_ns)
+        got = {obj.object_id: obj for obj in update.objects}
+        assert set(got) == set(expected), frame
+        for object_id, obj in got.items():
+            assert _plain(obj) == _plain(expected[object_id]), (frame, object_id)
+            if frame:
+                changed_fields |= set(obj.changed_fields())
+    # the scene exercises more than the kinematics
+    assert {"center_m", "kalman_covariance", "state", "viewers", "shape_points"} <= changed_fields

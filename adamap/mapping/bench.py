@@ -5,7 +5,8 @@ vehicles within 50 m as real `VehicleReport`s with real VAE latents (`town_repor
 before the timed loop. Timed: `EdgeRuntime.process_frame`, what the fleet's edge runs, on the
 thread CPU clock: decode (the reports' msgpack and the VAE shapes), match (prediction,
 association, Kalman and attribute updates, lifecycle), fuse, and publish (building and
-encoding the delta, and the snapshot every `snapshot_every_frames`) reported apart; decode is
+encoding the delta, and the snapshot every `snapshot_every_frames`) reported apart, and `total_ms`
+all of it per frame; decode is
 also split into the reports' own decoding (msgpack and schema validation) and the shapes'. With the
 shipped weights absent, an untrained TunnelVAE of the same shape is used (decode time does not
 depend on training; the map's shapes then mean nothing).
@@ -128,6 +129,7 @@ def _split(rows: list[dict]) -> dict:
     parts = {name: np.array([r[name] for r in rows]) for name in names}
     out = {name: summary(values) for name, values in parts.items()}
     out["decode_match_fuse_ms"] = summary(parts["decode_ms"] + parts["match_ms"] + parts["fuse_ms"])
+    out["total_ms"] = summary(parts["decode_ms"] + parts["match_ms"] + parts["fuse_ms"] + parts["publish_ms"])
     out["frames"] = len(rows)
     return out
 

@@ -28,7 +28,7 @@ from adamap.mapping.local_map import LocalMap
 from adamap.mapping.matching import cluster_unmatched, match_to_objects
 from adamap.mapping.table import CONFIRMED, LOST, STATE_NAMES, TENTATIVE, ObjectTable
 from adamap.mapping.updates import object_delta, vehicle_changed
-from adamap.schema import LABELS, MapObject, MapUpdate, ObjectDescriptor, VehicleState
+from adamap.schema import LABELS, DescriptorColumns, MapObject, MapUpdate, ObjectDescriptor, VehicleState
 
 
 ShapeSource = Callable[[np.ndarray, int, int], list]
@@ -113,17 +113,34 @@ class GlobalMap:
         none), only those views are decoded; its time is `decode_ms`, apart from match and fuse.
         """
         start = time.thread_time()
-        batch = _batch(observations, stamp_ns=stamp_ns, config=self.config)
+        columns = DescriptorColumns.from_descriptors([obs.descriptor for obs in observations],
+                                                     [obs.vehicle_id for obs in observations])
+        clouds = [obs.cloud_box for obs in observations]
+        setup_ms = (time.thread_time() - start) * 1e3
+        stats = self._ingest(frame=frame, stamp_ns=stamp_ns, columns=columns, clouds=clouds, decode_shapes=decode_shapes)
+        stats.match_ms += setup_ms
+        return stats
+
+    def ingest_columns(self, *, frame: int, stamp_ns: int, columns: DescriptorColumns,
+                       decode_shapes: ShapeSource | None = None) -> IngestStats:
+        """`ingest` for descriptors as columns (`columns.vehicle_id` the reporting CAVs), as the
+        edge decodes them; shapes come only from `decode_shapes`."""
+        return self._ingest(frame=frame, stamp_ns=stamp_ns, columns=columns, clouds=None, decode_shapes=decode_shapes)
+
+    def _ingest(self, *, frame: int, stamp_ns: int, columns: DescriptorColumns, clouds: list | None,
+                decode_shapes: ShapeSource | None) -> IngestStats:
+        start = time.thread_time()
+        batch = _batch(columns, stamp_ns=stamp_ns, config=self.config)
         rows, matched, new_objects = self._associate(batch, stamp_ns=stamp_ns)
         touched = self._update(rows, batch, stamp_ns=stamp_ns)
         fuse_start = time.thread_time()
-        clouds_fused, decode_ms = self._fuse(rows, observations, batch, frame=frame, stamp_ns=stamp_ns,
+        clouds_fused, decode_ms = self._fuse(rows, clouds, batch, frame=frame, stamp_ns=stamp_ns,
                                              decode_shapes=decode_shapes)
         fuse_ms = (time.thread_time() - fuse_start) * 1e3 - decode_ms
         merged = self._merge_duplicates(touched)
         removed = self._age(stamp_ns=stamp_ns)
         match_ms = (time.thread_time() - start) * 1e3 - fuse_ms - decode_ms
-        return IngestStats(frame, len(observations), matched, new_objects, merged, removed, len(self.table),
+        return IngestStats(frame, len(columns), matched, new_objects, merged, removed, len(self.table),
                            clouds_fused, match_ms, fuse_ms, decode_ms)
 
     def _associate(self, batch: _Batch, *, stamp_ns: int) -> tuple[np.ndarray, int, int]:
@@ -195,17 +212,19 @@ class GlobalMap:
         np.add.at(votes, (group, batch.label), batch.label_probability)
         table.label_votes[touched] += votes
 
-    def _fuse(self, rows: np.ndarray, observations: list[Observation], batch: _Batch, *, frame: int, stamp_ns: int,
+    def _fuse(self, rows: np.ndarray, given: list | None, batch: _Batch, *, frame: int, stamp_ns: int,
               decode_shapes: ShapeSource | None) -> tuple[int, float]:
-        """Fuse the chosen views of each object; (views fused, ms spent decoding them)."""
-        has_cloud = np.fromiter((obs.cloud_box is not None and len(obs.cloud_box) > 0 for obs in observations), bool,
-                                len(observations))
+        """Fuse the chosen views of each object; (views fused, ms spent decoding them).
+        `given`: a box-frame cloud (or None) per descriptor, decoded beforehand."""
+        count = len(rows)
+        has_cloud = np.zeros(count, bool) if given is None else np.fromiter(
+            (cloud is not None and len(cloud) > 0 for cloud in given), bool, count)
         candidates = np.flatnonzero(has_cloud | (batch.has_shape if decode_shapes is not None else False))
         if len(candidates) == 0:
             return 0, 0.0
         chosen = candidates[choose_views(rows[candidates], batch.rf[candidates], batch.vehicle_ids[candidates],
                                          frame=frame, per_object=self.config.fuse_views_per_object)]
-        clouds: list = [observations[i].cloud_box for i in chosen]
+        clouds: list = [None] * len(chosen) if given is None else [given[i] for i in chosen]
         decode_ms = 0.0
         pending = [k for k, cloud in enumerate(clouds) if cloud is None or not len(cloud)]
         if pending:
@@ -287,34 +306,39 @@ class GlobalMap:
         """Every object with every attribute as published (float32 kinematics, float16 shape);
         `shape_points` is the downlink cloud and `shape_quality` the fused point count when it was
         made, or the whole fused cloud (float32) and its count now with `full_shapes`."""
-        return [self._map_object(row, full_shape=full_shapes) for row in range(len(self.table))]
+        current = self._current(full_shapes=full_shapes)
+        return [current.object(row, ALL_FIELDS) for row in range(len(self.table))]
 
-    def _map_object(self, row: int, *, full_shape: bool = False, may_resend: bool = False) -> MapObject:
+    def _current(self, *, full_shapes: bool = False, resend: set[int] = frozenset()) -> _Current:
+        """Every row's attributes as a subscriber receives them (making downlink shapes where due)."""
         table = self.table
-        x = table.x[row]
-        object_id = int(table.object_id[row])
-        quality = self.grids.quality(int(table.slot[row]))
-        if full_shape:
-            shape = self.fused_cloud(object_id) if quality else None
-        else:  # the downlink shape and the quality of that shape (what a subscriber holds)
-            shape = self._downlink_shape(row, quality, may_resend=may_resend)
-            quality = self._downlink[object_id][0] if shape is not None else 0
-        return MapObject(
-            object_id=object_id,
-            center_m=np.array([x[0], x[1], table.z_m[row]], np.float32),
-            yaw_rad=float(table.yaw_rad[row]),
-            size_m=table.size_m[row].astype(np.float32),
-            label=LABELS[int(np.argmax(table.label_votes[row]))],
-            existence_probability=float(np.clip(table.existence[row], 0.0, 1.0)),
-            velocity_mps=np.array([x[2], x[3], 0.0], np.float32),
+        x, count = table.x, len(table)
+        shapes, qualities = [], np.zeros(count, np.int64)
+        for row in range(count):
+            quality = self.grids.quality(int(table.slot[row]))
+            if full_shapes:
+                shape = self.fused_cloud(int(table.object_id[row])) if quality else None
+            else:
+                shape = self._downlink_shape(row, quality, may_resend=row in resend)
+                quality = self._downlink[int(table.object_id[row])][0] if shape is not None else 0
+            shapes.append(shape)
+            qualities[row] = quality
+        return _Current(
+            object_id=table.object_id.tolist(),
+            center_m=np.column_stack([x[:, 0], x[:, 1], table.z_m]).astype(np.float32),
+            yaw_rad=table.yaw_rad.tolist(),
+            size_m=table.size_m.astype(np.float32),
+            label=np.argmax(table.label_votes, axis=1) if count else np.zeros(0, np.int64),
+            existence=np.clip(table.existence, 0.0, 1.0).tolist(),
+            velocity_mps=np.column_stack([x[:, 2], x[:, 3], np.zeros(count)]).astype(np.float32),
             kalman_state=x.astype(np.float32),
-            kalman_covariance=table.P[row].astype(np.float32),
-            state=STATE_NAMES[int(table.state[row])],
-            last_seen_ns=int(table.last_seen_ns[row]),
-            viewers=list(table.viewers[row]),
-            shape_points=shape,
-            shape_quality=quality if quality else None,
-            shape_stamp_ns=int(table.shape_stamp_ns[row]) if quality else None,
+            kalman_covariance=table.P.astype(np.float32),
+            state=table.state.astype(np.int64),
+            last_seen_ns=table.last_seen_ns.tolist(),
+            viewers=table.viewers,
+            shape_points=shapes,
+            shape_quality=qualities,
+            shape_stamp_ns=table.shape_stamp_ns.tolist(),
         )
 
     def _downlink_shape(self, row: int, quality: int, *, may_resend: bool = False) -> np.ndarray | None:
@@ -356,14 +380,15 @@ class GlobalMap:
             self._vehicles[state.vehicle_id] = state
 
     def delta(self, frame: int, stamp_ns: int, *, edge_ms: float = 0.0, cell_id: int = 0) -> MapUpdate:
-        """Only the changed attributes of changed objects, the removed ids and changed CAV states."""
-        objects = []
-        resend = self._resend_rows()
-        for row in range(len(self.table)):
-            current = self._map_object(row, may_resend=row in resend)
-            change = object_delta(current, self.published.object(current.object_id), now_ns=stamp_ns, config=self.config)
-            if change is not None:
-                objects.append(change)
+        """Only the changed attributes of changed objects, the removed ids and changed CAV states.
+
+        The rules of `updates.object_delta`, applied to all objects at once: the published
+        state of every object is read from the mirror into arrays and compared with the map's.
+        """
+        current = self._current(resend=self._resend_rows())
+        changes = _changed_fields(current, [self.published.object(i) for i in current.object_id], now_ns=stamp_ns,
+                                  config=self.config)
+        objects = [current.object(row, names) for row, names in enumerate(changes) if names]
         vehicles = [s for vid, s in sorted(self._vehicles.items()) if vehicle_changed(s, self.published.vehicle(vid))]
         removed = sorted(set(self._removed))
         update = MapUpdate(frame=frame, stamp_ns=stamp_ns, kind="delta", cell_id=cell_id, objects=objects,
@@ -383,39 +408,137 @@ class GlobalMap:
         return update
 
 
-def _batch(observations: list[Observation], *, stamp_ns: int, config: MappingConfig) -> _Batch:
-    """The descriptors as arrays, their measurements propagated to the frame stamp."""
-    count = len(observations)
-    descriptors = [obs.descriptor for obs in observations]
-    centers = _rows([d.center_m for d in descriptors], count, (3,))
-    velocities = _rows([d.velocity_mps for d in descriptors], count, (3,))
-    covariance = _rows([d.kalman_covariance for d in descriptors], count, (4, 4))
+def _batch(columns: DescriptorColumns, *, stamp_ns: int, config: MappingConfig) -> _Batch:
+    """The descriptors' arrays, their measurements propagated to the frame stamp."""
     floor = np.diag([config.min_position_std_m**2] * 2 + [config.min_velocity_std_mps**2] * 2)
-    covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2)) + floor
-    z = np.concatenate([centers[:, :2], velocities[:, :2]], axis=1)
-    age_s = np.fromiter((stamp_ns - d.stamp_ns for d in descriptors), np.float64, count) / 1e9
+    covariance = columns.covariance() + floor
+    z = np.concatenate([columns.center_m[:, :2], columns.velocity_mps[:, :2]], axis=1)
+    age_s = (stamp_ns - columns.stamp_ns) / 1e9
     if np.any(age_s != 0):
         z, covariance = kalman.predict(z, covariance, age_s, accel_std_mps2=config.process_noise_mps2)
     return _Batch(
-        vehicle_ids=np.fromiter((obs.vehicle_id for obs in observations), np.int64, count),
+        vehicle_ids=columns.vehicle_id,
         z=z,
         R=covariance,
-        height_m=centers[:, 2],
-        yaw_rad=np.fromiter((d.yaw_rad for d in descriptors), np.float64, count),
-        size_m=_rows([d.size_m for d in descriptors], count, (3,)),
-        existence=np.fromiter((d.existence_probability for d in descriptors), np.float64, count),
-        label=np.fromiter((_LABEL_INDEX[d.label] for d in descriptors), np.int64, count),
-        label_probability=np.fromiter((d.label_probability for d in descriptors), np.float64, count),
-        rf=np.fromiter((d.rf for d in descriptors), np.int64, count),
-        has_shape=np.fromiter((d.shape_codec != "none" and len(d.shape) > 0 for d in descriptors), bool, count),
+        height_m=columns.center_m[:, 2],
+        yaw_rad=columns.yaw_rad,
+        size_m=columns.size_m,
+        existence=columns.existence_probability,
+        label=columns.label,
+        label_probability=columns.label_probability,
+        rf=columns.rf,
+        has_shape=columns.has_shape,
     )
 
 
-_LABEL_INDEX = {label: i for i, label in enumerate(LABELS)}
+
+ALL_FIELDS = ("center_m", "yaw_rad", "size_m", "label", "existence_probability", "velocity_mps", "kalman_state",
+              "kalman_covariance", "state", "last_seen_ns", "viewers", "shape_points", "shape_quality", "shape_stamp_ns")
+"""A map object's attributes besides its id, in `MapObject`'s order."""
 
 
-def _rows(arrays: list, count: int, shape: tuple[int, ...]) -> np.ndarray:
-    """(count, *shape) float64 from `count` arrays of `shape` (np.concatenate is fast for many small arrays)."""
-    if count == 0:
-        return np.zeros((0, *shape))
-    return np.concatenate([np.asarray(a, np.float64).reshape(-1) for a in arrays]).reshape(count, *shape)
+@dataclass
+class _Current:
+    """Every map row's attributes as published: arrays (M, ...) or lists (M,); `shape_points` the
+    downlink cloud or None, `shape_quality` 0 where there is none."""
+
+    object_id: list
+    center_m: np.ndarray
+    yaw_rad: list
+    size_m: np.ndarray
+    label: np.ndarray
+    existence: list
+    velocity_mps: np.ndarray
+    kalman_state: np.ndarray
+    kalman_covariance: np.ndarray
+    state: np.ndarray
+    last_seen_ns: list
+    viewers: list
+    shape_points: list
+    shape_quality: np.ndarray
+    shape_stamp_ns: list
+
+    def object(self, row: int, names) -> MapObject:
+        """The `MapObject` of `row` with the attributes `names` set (shape tags only with a shape)."""
+        quality = int(self.shape_quality[row])
+        values = {
+            "center_m": self.center_m[row], "yaw_rad": self.yaw_rad[row], "size_m": self.size_m[row],
+            "label": LABELS[int(self.label[row])], "existence_probability": self.existence[row],
+            "velocity_mps": self.velocity_mps[row], "kalman_state": self.kalman_state[row],
+            "kalman_covariance": self.kalman_covariance[row], "state": STATE_NAMES[int(self.state[row])],
+            "last_seen_ns": self.last_seen_ns[row], "viewers": list(self.viewers[row]),
+            "shape_points": self.shape_points[row], "shape_quality": quality or None,
+            "shape_stamp_ns": self.shape_stamp_ns[row] if quality else None,
+        }
+        return MapObject(object_id=self.object_id[row], **{name: values[name] for name in names})
+
+
+def _changed_fields(current: _Current, published: list, *, now_ns: int, config: MappingConfig) -> list[tuple]:
+    """Per row, the attributes a delta carries (`updates.object_delta`'s rules); all for a new object."""
+    count = len(current.object_id)
+    known = np.array([obj is not None for obj in published], bool)
+    if not known.any():
+        return [ALL_FIELDS] * count
+
+    def gather(name, width, default=np.nan):
+        values = [getattr(obj, name) if obj is not None else None for obj in published]
+        present = np.array([value is not None for value in values], bool)
+        out = np.full((count, width) if width else count, default, np.float64)
+        if present.any():
+            out[present] = np.array([value for value in values if value is not None], np.float64).reshape(out[present].shape)
+        return out, present
+
+    pub_center, has_center = gather("center_m", 3)
+    pub_state, has_kstate = gather("kalman_state", 4)
+    has_seen = np.array([obj is not None and obj.last_seen_ns is not None for obj in published], bool)
+    pub_seen = np.array([obj.last_seen_ns if seen else now_ns for obj, seen in zip(published, has_seen)], np.int64)
+    _, has_velocity = gather("velocity_mps", 3)
+    kinematics = ~(has_center & has_kstate & has_seen & has_velocity)
+    cur_state = current.kalman_state.astype(np.float64)
+    cur_seen = np.asarray(current.last_seen_ns, np.int64)
+    with np.errstate(invalid="ignore"):
+        drift_pub = pub_state[:, :2] + ((now_ns - pub_seen) / 1e9)[:, None] * pub_state[:, 2:]
+        drift_cur = cur_state[:, :2] + ((now_ns - cur_seen) / 1e9)[:, None] * cur_state[:, 2:]
+        position = np.maximum(np.abs(drift_pub - drift_cur).max(axis=1),
+                              np.abs(pub_center[:, 2] - current.center_m[:, 2].astype(np.float64)))
+        velocity = np.abs(cur_state[:, 2:] - pub_state[:, 2:]).max(axis=1)
+        kinematics |= (position > config.delta_position_m) | (velocity > config.delta_velocity_mps)
+
+        changed = {}
+        pub_cov, has_cov = gather("kalman_covariance", 16)
+        cur_cov = current.kalman_covariance.reshape(count, 16)
+        gap = np.linalg.norm((cur_cov - pub_cov.astype(np.float32)).astype(np.float64), axis=1)
+        changed["kalman_covariance"] = ~has_cov | (gap / np.maximum(np.linalg.norm(pub_cov, axis=1), 1e-9) > config.delta_covariance_rel)
+        pub_yaw, has_yaw = gather("yaw_rad", 0)
+        turn = np.abs(np.remainder(np.asarray(current.yaw_rad) - pub_yaw + np.pi, 2 * np.pi) - np.pi)
+        changed["yaw_rad"] = ~has_yaw | (turn > config.delta_yaw_rad)
+        pub_size, has_size = gather("size_m", 3)
+        changed["size_m"] = ~has_size | (np.abs(current.size_m.astype(np.float64) - pub_size).max(axis=1) > config.delta_size_m)
+        pub_existence, has_existence = gather("existence_probability", 0)
+        changed["existence_probability"] = ~has_existence | (np.abs(np.asarray(current.existence) - pub_existence) > config.delta_probability)
+    changed["label"] = np.array([obj is None or obj.label != LABELS[int(label)] for obj, label in zip(published, current.label)], bool)
+    changed["state"] = np.array([obj is None or obj.state != STATE_NAMES[int(state)] for obj, state in zip(published, current.state)], bool)
+    changed["viewers"] = np.array([obj is None or obj.viewers is None or list(obj.viewers) != list(viewers)
+                                   for obj, viewers in zip(published, current.viewers)], bool)
+    changed["shape_points"] = np.array([shape is not None and _shape_changed(shape, obj) for obj, shape in zip(published, current.shape_points)], bool)
+    out = []
+    for row in range(count):
+        obj = published[row]
+        if obj is None:
+            out.append(ALL_FIELDS)
+            continue
+        names = [name for name in ALL_FIELDS[:12] if name in changed and changed[name][row]]
+        if kinematics[row]:
+            names += ["center_m", "velocity_mps", "kalman_state", "last_seen_ns"]
+        if current.shape_quality[row] and ("shape_points" in names or obj.shape_stamp_ns is None
+                                           or current.shape_stamp_ns[row] - obj.shape_stamp_ns >= config.delta_shape_stamp_s * 1e9):
+            names += ["shape_quality", "shape_stamp_ns"]
+        out.append(tuple(name for name in ALL_FIELDS if name in names))
+    return out
+
+
+def _shape_changed(shape: np.ndarray, published: MapObject | None) -> bool:
+    old = None if published is None else published.shape_points
+    if old is shape:
+        return False
+    return old is None or old.shape != shape.shape or not np.array_equal(old, shape)

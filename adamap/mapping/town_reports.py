@@ -17,7 +17,7 @@ import numpy as np
 
 from adamap.mapping.synthetic import box_frame_of, box_surface_cloud, frame_stamp_ns
 from adamap.representation.codec import encode_latent
-from adamap.schema import DeliveredReport, ObjectDescriptor, VehicleReport
+from adamap.schema import DeliveredReport, DescriptorColumns, ObjectDescriptor, VehicleReport
 from adamap.world.source import VEHICLE_TYPES, GroundTruthBoxes
 
 SECTORS = 8
@@ -131,10 +131,10 @@ class SurfaceDecoder:
     def __init__(self, pool: LatentPool):
         self.pool = pool
 
-    def decode(self, descriptors: list[ObjectDescriptor], *, points: int | None = None, offset: int = 0) -> list:
+    def decode(self, columns: DescriptorColumns, indices, *, points: int | None = None, offset: int = 0) -> list:
         out = []
-        for d in descriptors:
-            cloud = self.pool.cloud_of(d.shape)
+        for row in np.asarray(indices).tolist():
+            cloud = self.pool.cloud_of(columns.shapes[row])
             if cloud is not None and points is not None:
                 stride = max(1, -(-len(cloud) // points))
                 cloud = cloud[offset % stride :: stride]

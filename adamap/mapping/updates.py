@@ -76,10 +76,11 @@ def vehicle_changed(current: VehicleState, published: VehicleState | None) -> bo
     """Whether a CAV's state differs from the one last published."""
     if published is None:
         return True
-    return any(
-        not np.array_equal(getattr(current, name), getattr(published, name))
-        for name in ("vehicle_id", "pose", "frame", "transmission_ms", "edge_ms", "size_bytes", "rate_bps")
-    )
+    if (current.vehicle_id, current.frame, current.transmission_ms, current.edge_ms, current.size_bytes,
+            current.rate_bps) != (published.vehicle_id, published.frame, published.transmission_ms, published.edge_ms,
+                                  published.size_bytes, published.rate_bps):
+        return True
+    return not np.array_equal(current.pose, published.pose)
 
 
 @dataclass
