@@ -44,5 +44,6 @@ def test_fused_measurements_equal_sequential_updates():
 
 def test_inv4_matches_numpy():
     rng = np.random.default_rng(2)
-    A = rng.normal(0, 1, (50, 4, 4)) + 4 * np.eye(4)
-    np.testing.assert_allclose(kalman.inv4(A), np.linalg.inv(A), rtol=1e-8, atol=1e-10)
+    for count in (50, 2000):  # the LAPACK branch and the cofactor branch
+        A = rng.normal(0, 1, (count, 4, 4)) + 4 * np.eye(4)
+        np.testing.assert_allclose(kalman.inv4(A), np.linalg.inv(A), rtol=1e-8, atol=1e-10)

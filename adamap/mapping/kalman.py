@@ -70,9 +70,16 @@ def fuse_measurements(
     return np.einsum("gij,gj->gi", R_fused, vec_sum), R_fused
 
 
+_LAPACK_BELOW = 512
+"""Below this many matrices numpy's batched LAPACK inverse is faster than the cofactors (~0.25 ms fixed)."""
+
+
 def inv4(m: np.ndarray) -> np.ndarray:
-    """Inverses of (M, 4, 4) matrices by cofactors, vectorised (much faster than LAPACK per matrix)."""
-    a = np.moveaxis(np.asarray(m, np.float64).reshape(-1, 16), 1, 0)
+    """Inverses of (M, 4, 4) matrices: batched LAPACK for few, vectorised cofactors for many."""
+    m = np.asarray(m, np.float64)
+    if m.size < _LAPACK_BELOW * 16:
+        return np.linalg.inv(m)
+    a = np.moveaxis(m.reshape(-1, 16), 1, 0)
     inv = np.empty_like(a)
     inv[0] = a[5]*a[10]*a[15] - a[5]*a[11]*a[14] - a[9]*a[6]*a[15] + a[9]*a[7]*a[14] + a[13]*a[6]*a[11] - a[13]*a[7]*a[10]
     inv[4] = -a[4]*a[10]*a[15] + a[4]*a[11]*a[14] + a[8]*a[6]*a[15] - a[8]*a[7]*a[14] - a[12]*a[6]*a[11] + a[12]*a[7]*a[10]
