@@ -26,6 +26,10 @@ from adamap.world.source import SensorFrame, background_of
 
 
 
+SCORE_POINTS = 1024
+"""Raw points an object's reconstruction is scored against at most (`VehicleRuntime.score_last`)."""
+
+
 def _ms(start: float) -> float:
     return (time.thread_time() - start) * 1e3
 
@@ -61,6 +65,7 @@ class VehicleRuntime:
         self._rng = np.random.default_rng(config.control.seed * 100_003 + vehicle_id)
         self._seen_feedback = -1
         self._to_score = None
+        self._score_rng = np.random.default_rng([vehicle_id, 1])
 
     @property
     def num_frames(self) -> int:
@@ -172,7 +177,11 @@ class VehicleRuntime:
         return descriptors
 
     def _score(self, descriptors: list[ObjectDescriptor], localized: LocalizationResult, frame: SensorFrame) -> dict:
-        """Reconstruction CD (metres, true scale) of what was sent; not part of the timed work."""
+        """Reconstruction CD (metres, true scale) of what was sent; not part of the timed work.
+
+        Against at most `SCORE_POINTS` of the object's raw points (a seeded random subset of
+        larger clouds: the cost of the nearest-neighbour queries grows with the raw points, and a
+        subset makes the reconstruction-to-input direction, if anything, larger)."""
         from adamap.representation.codec import decode_latent
         from adamap.representation.frames import to_box_frame, to_metric_box_frame
         from adamap.representation.losses import cd_l1
@@ -186,7 +195,10 @@ class VehicleRuntime:
         cds = []
         for d, cloud in zip(vae, clouds):
             obj = by_track[d.track_id]
-            original = to_box_frame(obj.points_in_world(frame), center=obj.center_m, size=obj.size_m, yaw=obj.yaw_rad)
+            points = obj.points_in_world(frame)
+            if len(points) > SCORE_POINTS:
+                points = points[self._score_rng.choice(len(points), SCORE_POINTS, replace=False)]
+            original = to_box_frame(points, center=obj.center_m, size=obj.size_m, yaw=obj.yaw_rad)
             cds.append(cd_l1(to_metric_box_frame(original, size=obj.size_m),
                                      to_metric_box_frame(cloud, size=obj.size_m)))
         return {"cd_m_mean": float(np.mean(cds)), "cd_m": [float(c) for c in cds], "rfs": [d.rf for d in vae]}
@@ -210,19 +222,18 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
     yaws = np.array([o.yaw_rad for o in objects], dtype=np.float64)
     ids = local_map.match(centers, gate_m=gate_m, now_ns=stamp_ns) if len(centers) else np.zeros(0, np.int64)
     map_ids, map_centers = local_map.predicted_centers(now_ns=stamp_ns)
-    index = {int(object_id): row for row, object_id in enumerate(map_ids)}
-    map_objects = {int(object_id): local_map.object(int(object_id)) for object_id in map_ids}
-    for k, object_id in enumerate(ids):
-        mapped = map_objects.get(int(object_id))
-        if object_id >= 0 and mapped is not None and mapped.size_m is not None and mapped.yaw_rad is not None:
-            centers[k], sizes[k], yaws[k] = map_centers[index[int(object_id)]], mapped.size_m, mapped.yaw_rad
-    usable = [i for i, object_id in enumerate(map_ids)
-              if map_objects[int(object_id)].size_m is not None and map_objects[int(object_id)].yaw_rad is not None]
+    columns = local_map.columns()
+    row_of = {int(object_id): row for row, object_id in enumerate(map_ids)}
+    for k, object_id in enumerate(ids.tolist()):
+        row = row_of.get(object_id, -1) if object_id >= 0 else -1
+        if row >= 0 and columns.has_box[row]:
+            centers[k], sizes[k], yaws[k] = map_centers[row], columns.size_m[row], columns.yaw_rad[row]
+    usable = columns.has_box
     unmatched = ids < 0
     occluders = ObjectBoxes(
         np.vstack([map_centers[usable].reshape(-1, 3), centers[unmatched]]),
-        np.vstack([np.array([map_objects[int(map_ids[i])].size_m for i in usable]).reshape(-1, 3), sizes[unmatched]]),
-        np.concatenate([np.array([map_objects[int(map_ids[i])].yaw_rad for i in usable]), yaws[unmatched]]),
+        np.vstack([columns.size_m[usable], sizes[unmatched]]),
+        np.concatenate([columns.yaw_rad[usable], yaws[unmatched]]),
     )
     return ObjectBoxes(centers, sizes, yaws), occluders, ids
 

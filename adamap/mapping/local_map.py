@@ -28,9 +28,11 @@ class LocalMap:
         self.frame = -1
         self.stamp_ns = 0
         self.has_snapshot = False
+        self._columns: _Columns | None = None
 
     def apply(self, update: MapUpdate) -> None:
         """Apply a delta or a snapshot."""
+        self._columns = None
         if update.kind == "snapshot":
             self._objects = {obj.object_id: _copy(obj) for obj in update.objects}
             self._vehicles = {state.vehicle_id: state for state in update.vehicles}
@@ -69,10 +71,18 @@ class LocalMap:
     def predicted_centers(self, *, now_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Object ids (M,) and their centres (M, 3) dead-reckoned to `now_ns` (default: the last update)."""
         now_ns = self.stamp_ns if now_ns is None else now_ns
-        usable = [obj for obj in self.objects() if obj.center_m is not None]
-        ids = np.array([obj.object_id for obj in usable], np.int64)
-        centers = np.array([predicted_center(obj, now_ns=now_ns) for obj in usable]).reshape(-1, 3)
-        return ids, centers
+        columns = self.columns()
+        centers = columns.center_m.copy()
+        moving = columns.moves
+        dt_s = (now_ns - columns.last_seen_ns[moving]) / 1e9
+        centers[moving, :2] = columns.kalman_state[moving, :2] + dt_s[:, None] * columns.kalman_state[moving, 2:]
+        return columns.object_id.copy(), centers
+
+    def columns(self) -> _Columns:
+        """The objects with a centre as arrays, by increasing id (rebuilt after each update, then shared)."""
+        if self._columns is None:
+            self._columns = _Columns([obj for obj in self.objects() if obj.center_m is not None])
+        return self._columns
 
     def match(self, centers_m: np.ndarray, *, gate_m: float, now_ns: int | None = None) -> np.ndarray:
         """(K,) object id of the predicted map object nearest each centre (K, 3), -1 beyond the gate.
@@ -108,6 +118,31 @@ class LocalMap:
     def state_equal(self, other: LocalMap) -> bool:
         """Whether `other` holds exactly the same objects and vehicles."""
         return self.state() == other.state()
+
+
+class _Columns:
+    """Objects with a centre as arrays: `object_id` (M,), `center_m` (M, 3), `kalman_state` (M, 4)
+    and `last_seen_ns` (M,) where `moves` (M,) (both known), `size_m` (M, 3) and `yaw_rad` (M,)
+    where `has_box` (M,)."""
+
+    def __init__(self, objects: list[MapObject]):
+        count = len(objects)
+        self.object_id = np.array([obj.object_id for obj in objects], np.int64)
+        self.center_m = np.array([obj.center_m for obj in objects], np.float64).reshape(count, 3)
+        self.moves = np.array([obj.kalman_state is not None and obj.last_seen_ns is not None for obj in objects], bool)
+        self.kalman_state = np.zeros((count, 4))
+        self.last_seen_ns = np.zeros(count, np.int64)
+        if self.moves.any():
+            moving = [obj for obj, moves in zip(objects, self.moves) if moves]
+            self.kalman_state[self.moves] = np.array([obj.kalman_state for obj in moving], np.float64)
+            self.last_seen_ns[self.moves] = [obj.last_seen_ns for obj in moving]
+        self.has_box = np.array([obj.size_m is not None and obj.yaw_rad is not None for obj in objects], bool)
+        self.size_m = np.zeros((count, 3))
+        self.yaw_rad = np.zeros(count)
+        if self.has_box.any():
+            boxed = [obj for obj, has in zip(objects, self.has_box) if has]
+            self.size_m[self.has_box] = np.array([obj.size_m for obj in boxed], np.float64)
+            self.yaw_rad[self.has_box] = [obj.yaw_rad for obj in boxed]
 
 
 def predicted_center(obj: MapObject, *, now_ns: int) -> np.ndarray:
