@@ -13,11 +13,12 @@ logged: vehicle, frame, bytes, SINR, rate, delay parts, lost or not.
 
 from __future__ import annotations
 
+import collections
 import logging
+import math
+import sys
 import time
 from dataclasses import dataclass
-
-import numpy as np
 
 from adamap import keys
 from adamap.channel.model import ChannelModel, Delivery
@@ -28,6 +29,10 @@ from adamap.schema import DeliveredReport, Tick, VehicleReport
 
 log = logging.getLogger(__name__)
 
+REALTIME_SWITCH_INTERVAL_S = 2e-4
+"""The GIL switch interval of a real-time emulator process (Python's default is 5 ms): Zenoh's
+callback thread, which stamps each arrival, gets the interpreter within this while the loop works."""
+
 PORTS = {
     "subscribes": {keys.all_vehicle_descriptors(): "VehicleReport", keys.clock(): "Tick"},
     "puts": {keys.delivered_uplink("{cell}", "{vid}"): "DeliveredReport"},
@@ -35,8 +40,33 @@ PORTS = {
 
 
 @dataclass
+class Routed:
+    """One admitted report between the channel model and its delivered key."""
+
+    deliver_at_s: float
+    """When it reaches the edge, on the clock of `sent_s`."""
+    key: str
+    """The delivered key it goes out on."""
+    report: VehicleReport
+    """Its header (objects not decoded)."""
+    payload: bytes
+    """The report's bytes, forwarded untouched."""
+    delivery: Delivery
+    """What the channel model did to it."""
+    sent_s: float
+    """When it entered the radio."""
+    wire: bytes | None = None
+    """The encoded DeliveredReport, once `Emulator.finish` made it."""
+
+
+@dataclass
 class Emulator:
-    """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out."""
+    """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
+
+    `admit` does what a report's delivery time depends on (header decode and the channel model);
+    `finish` encodes the DeliveredReport and logs the message, which the real-time loop does while
+    the report is held. `route` is the two at once.
+    """
 
     model: ChannelModel
     refusals: Refusals
@@ -50,6 +80,11 @@ class Emulator:
         `sent_s` None (lock-step): the report enters the radio when its vehicle's compute is
         done, at its sensing stamp plus its measured compute time.
         """
+        routed = self.admit(key, payload, sent_s=sent_s)
+        return None if routed is None else (routed.deliver_at_s, routed.key, self.finish(routed))
+
+    def admit(self, key: str, payload: bytes, *, sent_s: float | None = None) -> Routed | None:
+        """Decode the header and run the channel model; None (refused and counted) if bad."""
         report = self.refusals.decode(VehicleReport, key, payload, header_only=True)  # the edge reads the rest
         if report is None:
             return None
@@ -58,21 +93,28 @@ class Emulator:
         if keys.vehicle_descriptors(report.vehicle_id) != key:
             self.refusals.refuse(key, f"report of vehicle {report.vehicle_id} on another vehicle's key", size_bytes=len(payload))
             return None
-        speed = float(np.linalg.norm(report.ego_velocity_mps[:2]))
+        velocity = report.ego_velocity_mps
         delivery = self.model.deliver(
-            ue_id=report.vehicle_id, size_bytes=len(payload), position_m=tuple(report.ego_pose[:2]),
-            speed_mps=speed, now_s=sent_s,
-        )
-        self._log(report, len(payload), delivery, sent_s)
-        message = DeliveredReport(
-            vehicle_id=report.vehicle_id, frame=report.frame, size_bytes=len(payload),
-            delay_ms=delivery.delay_ms, delay_parts_ms=_parts(delivery), sinr_db=float(delivery.sinr_db),
-            rate_bps=float(min(delivery.rate_bps, 1e12)), lost=delivery.lost,
-            report=b"" if delivery.lost else payload, cell_id=delivery.cell_id,
+            ue_id=report.vehicle_id, size_bytes=len(payload), position_m=(float(report.ego_pose[0]), float(report.ego_pose[1])),
+            speed_mps=math.hypot(float(velocity[0]), float(velocity[1])), now_s=sent_s,
         )
         self.lost += delivery.lost
         self.delivered += not delivery.lost
-        return delivery.deliver_at_s, keys.delivered_uplink(delivery.cell_id, report.vehicle_id), message.encode()
+        return Routed(delivery.deliver_at_s, keys.delivered_uplink(delivery.cell_id, report.vehicle_id), report, payload,
+                      delivery, sent_s)
+
+    def finish(self, routed: Routed) -> bytes:
+        """The DeliveredReport bytes of `routed` (made and logged once)."""
+        if routed.wire is None:
+            delivery, report = routed.delivery, routed.report
+            routed.wire = DeliveredReport(
+                vehicle_id=report.vehicle_id, frame=report.frame, size_bytes=len(routed.payload),
+                delay_ms=delivery.delay_ms, delay_parts_ms=_parts(delivery), sinr_db=float(delivery.sinr_db),
+                rate_bps=float(min(delivery.rate_bps, 1e12)), lost=delivery.lost,
+                report=b"" if delivery.lost else routed.payload, cell_id=delivery.cell_id,
+            ).encode()
+            self._log(report, len(routed.payload), delivery, routed.sent_s)
+        return routed.wire
 
     def _log(self, report: VehicleReport, size_bytes: int, delivery: Delivery, sent_s: float) -> None:
         if self.messages is None:
@@ -102,27 +144,80 @@ def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> None:
     """Serve until a stop tick arrives."""
     raw = bus.subscribe(keys.all_vehicle_descriptors())
     ticks = bus.subscribe(keys.clock())
-    line = DelayLine()
-    while True:
-        if _stopped(ticks, emulator.refusals):
-            break
-        due = line.next_due_s()
-        timeout = poll_s if due is None else min(poll_s, max(0.0, due - time.time()))
-        sample = raw.get(timeout_s=timeout)
-        samples = ([sample] if sample else []) + raw.drain()
-        for item in samples:
-            if clock == "lockstep":
-                routed = emulator.route(item.key, item.payload)
-                if routed:
-                    bus.put(routed[1], routed[2])
-            else:
-                routed = emulator.route(item.key, item.payload, sent_s=time.time())
-                if routed:
-                    line.push(ue_id=keys.vehicle_id_of(routed[1]), deliver_at_s=routed[0], payload=routed[1:])
-        if clock != "lockstep":
-            for key, payload in line.pop_due(time.time()):
-                bus.put(key, payload)
+    if clock == "lockstep":
+        _serve_lockstep(bus, emulator, raw, ticks, poll_s=poll_s)
+    else:
+        RealTime(bus, emulator).serve(raw, ticks, poll_s=poll_s)
     log.info("emulator stops: %d delivered, %d lost, %d refused", emulator.delivered, emulator.lost, emulator.refusals.total)
+
+
+def _serve_lockstep(bus, emulator: Emulator, raw, ticks, *, poll_s: float) -> None:
+    """Forward each report at once, the emulated delay attached."""
+    while not _stopped(ticks, emulator.refusals):
+        sample = raw.get(timeout_s=poll_s)
+        for item in ([sample] if sample else []) + raw.drain():
+            routed = emulator.route(item.key, item.payload)
+            if routed:
+                bus.put(routed[1], routed[2])
+
+
+class RealTime:
+    """The real-time loop: one thread holds the reports in a heap and puts each out when due.
+
+    A report enters the radio when its sample arrived (the transport's monotonic stamp, taken on
+    Zenoh's thread), so the time spent decoding and modelling it is inside its emulated delay,
+    not added to it. Reports that arrive together are admitted first (header and model, which
+    fix their delivery times), putting out any report that falls due in between; encoding and
+    logging wait until nothing is due within `lead_s`, and a report due before it was encoded is
+    encoded as it goes out. Between events the loop sleeps on the inbox until the next arrival or
+    the next delivery time.
+    """
+
+    def __init__(self, bus, emulator: Emulator, *, lead_s: float = 0.5e-3, clock_s=time.monotonic):
+        self.bus, self.emulator, self.lead_s, self.clock_s = bus, emulator, lead_s, clock_s
+        self.line = DelayLine()
+        self.unfinished: collections.deque[Routed] = collections.deque()
+        self.late_s: collections.deque[float] = collections.deque(maxlen=100_000)
+        """How late the latest reports went out against their delivery times (this process's clock)."""
+
+    def serve(self, raw, ticks, *, poll_s: float) -> None:
+        """Serve until a stop tick arrives; reports still held then are logged, not delivered."""
+        while not _stopped(ticks, self.emulator.refusals):
+            self.put_due()
+            arrivals = raw.drain()
+            if arrivals:
+                for item in arrivals:
+                    self.admit(item)
+                    self.put_due()
+                continue
+            due = self.line.next_due_s()
+            if self.unfinished and (due is None or due - self.clock_s() > self.lead_s):
+                self.emulator.finish(self.unfinished.popleft())
+                continue
+            timeout = poll_s if due is None else min(poll_s, max(0.0, due - self.clock_s()))
+            item = raw.get(timeout_s=timeout)
+            if item is not None:
+                self.admit(item)
+        for routed in self.unfinished:
+            self.emulator.finish(routed)
+        if self.late_s:
+            late_ms = sorted(x * 1e3 for x in self.late_s)
+            log.info("real time: %d reports put out, late by p50 %.3f ms, p99 %.3f ms", len(late_ms),
+                     late_ms[len(late_ms) // 2], late_ms[min(len(late_ms) - 1, int(0.99 * len(late_ms)))])
+
+    def admit(self, item) -> None:
+        """Route one raw sample and hold it until its delivery time."""
+        routed = self.emulator.admit(item.key, item.payload, sent_s=item.received_ns * 1e-9)
+        if routed is not None:
+            routed.deliver_at_s = self.line.push(ue_id=routed.report.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
+            self.unfinished.append(routed)
+
+    def put_due(self) -> None:
+        """Put out every held report whose delivery time has come."""
+        now_s = self.clock_s()
+        for routed in self.line.pop_due(now_s):
+            self.bus.put(routed.key, self.emulator.finish(routed))
+            self.late_s.append(self.clock_s() - routed.deliver_at_s)
 
 
 def _stopped(ticks, refusals: Refusals) -> bool:
@@ -140,6 +235,8 @@ def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
     refusals = Refusals("emulator", run_dir)
     messages = JsonLines(f"{run_dir}/emulator-messages.jsonl") if run_dir else None
     emulator = Emulator(ChannelModel(config.channel), refusals, messages)
+    if clock != "lockstep":
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     with Bus(transport) as bus:
         bus.declare_token(keys.records("emulator"))
         run(bus, emulator, clock=clock)

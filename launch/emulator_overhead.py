@@ -4,6 +4,8 @@ A real emulator process (router, real-time clock) forwards a fleet's worth of re
 process publishes them at a fixed rate and receives what the emulator delivers. For each message
 the intended delivery is its send time plus the emulated delay the emulator attached; the
 overhead is what arrives later than that (the emulator's holding and two local Zenoh hops).
+The CPU time each process spent per message is reported beside it, since on a shared machine
+the overhead mostly says whether the emulator got the CPU it needs.
 """
 
 from __future__ import annotations
@@ -32,13 +34,20 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
                                  "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
-            return _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects)
+            return _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid)
         finally:
             proc.terminate()
             proc.wait(timeout=30)
 
 
-def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int) -> dict:
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process `pid` so far (Linux /proc)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as handle:
+        fields = handle.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator_pid: int) -> dict:
     rng = np.random.default_rng(0)
     frames = int(seconds * rate_hz)
     payloads = {(vid, frame): sample_report(rng, objects=objects, vehicle_id=vid, frame=frame).encode()
@@ -47,12 +56,15 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     with Bus(TransportConfig(mode="client", connect=(endpoint,))) as bus:
         delivered = bus.subscribe(keys.all_delivered_uplink())
         time.sleep(1.0)
+        driver_cpu_s, emulator_cpu_s = time.process_time(), _process_cpu_s(emulator_pid)
         start = time.monotonic()
         for frame in range(frames):
             time.sleep(max(0.0, start + frame / rate_hz - time.monotonic()))
             for vid in range(ues):
                 sent_ns[(vid, frame)] = time.monotonic_ns()
                 bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
+        driver_cpu_s = time.process_time() - driver_cpu_s  # sending (and receiving, on Zenoh's thread)
+        load_average = os.getloadavg()[0]
         overheads: list[float] = []
         seen = 0
         end = time.monotonic() + 5.0
@@ -64,10 +76,14 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
                 if not message.lost:
                     sent = sent_ns[(message.vehicle_id, message.frame)]
                     overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
+        emulator_cpu_s = _process_cpu_s(emulator_pid) - emulator_cpu_s
     values = np.array(overheads)
     return {
         "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": int(len(values)),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
         "overhead_ms": {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
                         "max": float(values.max())} if len(values) else None,
+        "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
+        "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
+        "load_average_1min": load_average,
     }

@@ -9,23 +9,14 @@ rounding and against callers that mix delays). Pure: the clock is the caller's `
 from __future__ import annotations
 
 import heapq
-from dataclasses import dataclass, field
 from typing import Any
-
-
-@dataclass(order=True)
-class _Held:
-    deliver_at_s: float
-    seq: int
-    ue_id: int = field(compare=False)
-    payload: Any = field(compare=False)
 
 
 class DelayLine:
     """Messages held until their delivery time; `pop_due(now_s)` releases them in order."""
 
     def __init__(self) -> None:
-        self._heap: list[_Held] = []
+        self._heap: list[tuple[float, int, Any]] = []  # (release time, push number, payload)
         self._seq = 0
         self._last_at_s: dict[int, float] = {}
 
@@ -33,20 +24,20 @@ class DelayLine:
         """Hold `payload`; returns the time it will be released (not before the UE's previous)."""
         at_s = max(deliver_at_s, self._last_at_s.get(ue_id, float("-inf")))
         self._last_at_s[ue_id] = at_s
-        heapq.heappush(self._heap, _Held(at_s, self._seq, ue_id, payload))
+        heapq.heappush(self._heap, (at_s, self._seq, payload))
         self._seq += 1
         return at_s
 
     def pop_due(self, now_s: float) -> list[Any]:
         """The payloads due at `now_s`, by delivery time, ties in push order."""
         due = []
-        while self._heap and self._heap[0].deliver_at_s <= now_s:
-            due.append(heapq.heappop(self._heap).payload)
+        while self._heap and self._heap[0][0] <= now_s:
+            due.append(heapq.heappop(self._heap)[2])
         return due
 
     def next_due_s(self) -> float | None:
         """When the next message is due (for the emulator's sleep); None when empty."""
-        return self._heap[0].deliver_at_s if self._heap else None
+        return self._heap[0][0] if self._heap else None
 
     def __len__(self) -> int:
         return len(self._heap)

@@ -4,6 +4,7 @@ Per UE and base station the state holds three standard-normal processes in dista
 LOS-state latent (a UE is in LOS of a base station when Phi(z) < P_LOS(d2D), so its LOS state
 changes smoothly as it moves and P(LOS) holds over the population) and the LOS and NLOS
 shadowing. The UE attaches to the strongest cell (largest mean received power). Powers in dBm.
+The per-message functions here work on floats (a handful of base stations), not numpy arrays.
 """
 
 from __future__ import annotations
@@ -12,30 +13,30 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
 
 from adamap.channel import pathloss
 from adamap.config import ChannelConfig
 
 THERMAL_NOISE_DBM_PER_HZ = -174.0
+_INV_SQRT2 = 1.0 / math.sqrt(2.0)
 
 
 def noise_dbm(*, bandwidth_hz: float, noise_figure_db: float) -> float:
     """Thermal noise -174 dBm/Hz + NF + 10 log10(B)."""
-    return THERMAL_NOISE_DBM_PER_HZ + noise_figure_db + 10.0 * np.log10(bandwidth_hz)
+    return THERMAL_NOISE_DBM_PER_HZ + noise_figure_db + 10.0 * math.log10(bandwidth_hz)
 
 
 @dataclass
 class LinkState:
-    """One UE's large-scale state; arrays have shape (num_bs,)."""
+    """One UE's large-scale state; the latents are tuples of floats, one per base station."""
 
-    position_m: np.ndarray
-    """Last position (x, y), metres, shape (2,)."""
-    los_z: np.ndarray
+    position_m: tuple[float, float]
+    """Last position (x, y), metres."""
+    los_z: tuple[float, ...]
     """Latent of the LOS state per base station."""
-    sf_los_z: np.ndarray
+    sf_los_z: tuple[float, ...]
     """Standard-normal LOS shadowing per base station."""
-    sf_nlos_z: np.ndarray
+    sf_nlos_z: tuple[float, ...]
     """Standard-normal NLOS shadowing per base station."""
 
 
@@ -57,55 +58,77 @@ class LinkBudget:
     """Mean received power at the serving base station."""
 
 
+def _xy(position_m) -> tuple[float, float]:
+    return float(position_m[0]), float(position_m[1])
+
+
 def new_link_state(*, position_m, num_bs: int, rng: np.random.Generator) -> LinkState:
     """A UE's state at first sight: the latents drawn from their stationary N(0, 1)."""
-    draws = rng.standard_normal((3, num_bs))
-    return LinkState(np.asarray(position_m, dtype=float), draws[0], draws[1], draws[2])
+    draws = rng.standard_normal(3 * num_bs).tolist()
+    return LinkState(_xy(position_m), tuple(draws[:num_bs]), tuple(draws[num_bs : 2 * num_bs]), tuple(draws[2 * num_bs :]))
 
 
 def median_link_state(*, position_m, num_bs: int) -> LinkState:
     """The state of a UE never seen: every latent at its median 0."""
-    zeros = np.zeros(num_bs)
-    return LinkState(np.asarray(position_m, dtype=float), zeros, zeros.copy(), zeros.copy())
+    zeros = (0.0,) * num_bs
+    return LinkState(_xy(position_m), zeros, zeros, zeros)
+
+
+def _moved_m(state: LinkState, position_m: tuple[float, float]) -> float:
+    return math.hypot(position_m[0] - state.position_m[0], position_m[1] - state.position_m[1])
 
 
 def moved_state(state: LinkState, *, position_m, config: ChannelConfig, rng: np.random.Generator) -> LinkState:
-    """The state after the UE moved to `position_m` (Gudmundson steps over the distance)."""
-    position_m = np.asarray(position_m, dtype=float)
-    dx, dy = position_m - state.position_m
-    moved = math.hypot(dx, dy)
-    r = np.exp(-moved / np.array([[config.los_corr_m], [config.sf_corr_los_m], [config.sf_corr_nlos_m]]))
-    z = np.stack([state.los_z, state.sf_los_z, state.sf_nlos_z])
-    z = r * z + np.sqrt(1.0 - r * r) * rng.standard_normal(z.shape)
-    return LinkState(position_m, z[0], z[1], z[2])
+    """The state after the UE moved to `position_m` (Gudmundson steps over the distance).
+
+    Each latent steps z' = R z + sqrt(1 - R^2) n with R = exp(-moved / its correlation distance);
+    the 3 * num_bs normals n come in one draw (LOS latents, then LOS, then NLOS shadowing).
+    """
+    position_m = _xy(position_m)
+    moved = _moved_m(state, position_m)
+    num_bs = len(state.los_z)
+    draws = rng.standard_normal(3 * num_bs).tolist()
+    latents = []
+    for row, (z, corr_m) in enumerate(((state.los_z, config.los_corr_m), (state.sf_los_z, config.sf_corr_los_m),
+                                        (state.sf_nlos_z, config.sf_corr_nlos_m))):
+        r = math.exp(-moved / corr_m)
+        q = math.sqrt(1.0 - r * r)
+        latents.append(tuple(r * zi + q * n for zi, n in zip(z, draws[row * num_bs : (row + 1) * num_bs])))
+    return LinkState(position_m, *latents)
 
 
 def predicted_state(state: LinkState, *, position_m, config: ChannelConfig) -> LinkState:
     """The conditional mean of the state at `position_m` (no randomness, no change to `state`)."""
-    position_m = np.asarray(position_m, dtype=float)
-    moved = float(np.hypot(*(position_m - state.position_m)))
-    decay = lambda corr: np.exp(-moved / corr)  # noqa: E731
-    return LinkState(
-        position_m,
-        state.los_z * decay(config.los_corr_m),
-        state.sf_los_z * decay(config.sf_corr_los_m),
-        state.sf_nlos_z * decay(config.sf_corr_nlos_m),
-    )
+    position_m = _xy(position_m)
+    moved = _moved_m(state, position_m)
+
+    def decayed(z: tuple[float, ...], corr_m: float) -> tuple[float, ...]:
+        r = math.exp(-moved / corr_m)
+        return tuple(r * zi for zi in z)
+
+    return LinkState(position_m, decayed(state.los_z, config.los_corr_m), decayed(state.sf_los_z, config.sf_corr_los_m),
+                     decayed(state.sf_nlos_z, config.sf_corr_nlos_m))
 
 
 def link_budget(state: LinkState, *, config: ChannelConfig) -> LinkBudget:
-    """Path loss, LOS state and shadowing towards every BS; the strongest one serves."""
-    bs = np.asarray(config.bs_positions, dtype=float).reshape(-1, 2)
-    diff = bs - state.position_m
-    d2d = np.sqrt(diff[:, 0] ** 2 + diff[:, 1] ** 2)
-    los = ndtr(state.los_z) < pathloss.los_probability(d2d)
-    pl = pathloss.path_loss_db(
-        d2d, los, carrier_hz=config.carrier_hz, bs_height_m=config.bs_height_m, ue_height_m=config.ue_height_m
-    )
-    sf = np.where(los, pathloss.SIGMA_SF_LOS_DB * state.sf_los_z, pathloss.SIGMA_SF_NLOS_DB * state.sf_nlos_z)
-    rx = (config.ue_power_dbm + config.bs_gain_dbi) - pl - sf
-    cell = int(np.argmax(rx)) if rx.size > 1 else 0
-    return LinkBudget(cell, bool(los[cell]), float(d2d[cell]), float(pl[cell]), float(sf[cell]), float(rx[cell]))
+    """Path loss, LOS state and shadowing towards every BS; the strongest one serves.
+
+    Per base station: in LOS when Phi(los_z) < P_LOS(d2D); the shadowing is sigma z of that state.
+    """
+    umi = pathloss.umi_link(carrier_hz=config.carrier_hz, bs_height_m=config.bs_height_m, ue_height_m=config.ue_height_m)
+    x, y = state.position_m
+    eirp_dbm = config.ue_power_dbm + config.bs_gain_dbi
+    best = None
+    for i, (bs_x, bs_y) in enumerate(config.bs_positions):
+        dx, dy = bs_x - x, bs_y - y
+        d2d = math.sqrt(dx * dx + dy * dy)
+        los = 0.5 * math.erfc(-state.los_z[i] * _INV_SQRT2) < pathloss.los_probability_at(d2d)
+        pl = umi.path_loss_db(d2d, los)
+        sf = pathloss.SIGMA_SF_LOS_DB * state.sf_los_z[i] if los else pathloss.SIGMA_SF_NLOS_DB * state.sf_nlos_z[i]
+        rx = eirp_dbm - pl - sf
+        if best is None or rx > best[5]:
+            best = (i, los, d2d, pl, sf, rx)
+    return LinkBudget(*best)
 
 
 def mean_sinr_db(budget: LinkBudget, *, bandwidth_hz: float, config: ChannelConfig) -> float:

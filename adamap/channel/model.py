@@ -101,20 +101,22 @@ class _UeState:
 
 
 class _SharedGrants:
-    """A message's view of its cell's schedule from `start_slot`."""
+    """A message's view of its cell's schedule from `start_slot` (the grant interface of `grants`)."""
 
     def __init__(self, cell: SharedCell, *, ue_id: int, start_slot: int, rng):
         self._cell, self._ue_id, self._start, self._rng = cell, ue_id, start_slot, rng
-        self._taken = 0
+        self._slots = np.empty(0, np.int64)
 
-    def more(self, count: int):
-        slots, bits = self._cell.take(self._ue_id, start_slot=self._start, count=self._taken + count, rng=self._rng)
-        out = slots[self._taken :], bits[self._taken :]
-        self._taken += count
-        return out
+    def more(self, count: int) -> np.ndarray:
+        taken = len(self._slots)
+        self._slots, bits = self._cell.take(self._ue_id, start_slot=self._start, count=taken + count, rng=self._rng)
+        return bits[taken:]
 
-    def commit(self, last_slot: int) -> None:
-        self._cell.consume(self._ue_id, through_slot=last_slot)
+    def slot_of(self, index):
+        return self._slots[index]
+
+    def commit(self, last: int) -> None:
+        self._cell.consume(self._ue_id, through_slot=int(self._slots[last]))
 
 
 class ChannelModel:
@@ -124,6 +126,7 @@ class ChannelModel:
         validate(config)
         self.config = config
         self._slot_s = config.slot_ms * 1e-3
+        self._k_los = 10.0 ** (config.rician_k_db / 10.0)
         self._ues: dict[int, _UeState] = {}
         self._ue_rngs: dict[int, np.random.Generator] = {}
         self._cells: dict[int, SharedCell] = {}
@@ -141,19 +144,19 @@ class ChannelModel:
         ready_slot = math.ceil((now_s + self.config.access_delay_ms * 1e-3) / self._slot_s - 1e-9)
         start_slot = max(ready_slot, ue.busy_until_slot)
         grants = self._grants(ue_id, ue, budget.cell_id, radio, start_slot, rng, gen)
-        result = self._transmit(grants, size_bytes * 8, radio, gen)
-        ue.busy_until_slot = result["last_slot"] + 1
-        lost = result["lost"] or (self.config.loss_rate > 0 and gen.random() < self.config.loss_rate)
+        last_slot, clean_end_s, done_s, lost, slots = self._transmit(grants, size_bytes * 8, radio, gen)
+        ue.busy_until_slot = last_slot + 1
+        lost = lost or (self.config.loss_rate > 0 and gen.random() < self.config.loss_rate)
         backhaul_s = self.config.backhaul_delay_ms * 1e-3
-        deliver_at_s = result["done_s"] + backhaul_s
-        tx_s = result["clean_end_s"] - start_slot * self._slot_s
+        deliver_at_s = done_s + backhaul_s
+        tx_s = clean_end_s - start_slot * self._slot_s
         return Delivery(
             ue_id=ue_id, deliver_at_s=deliver_at_s, lost=bool(lost), delay_ms=(deliver_at_s - now_s) * 1e3,
             access_ms=(ready_slot * self._slot_s - now_s) * 1e3, queue_ms=(start_slot - ready_slot) * self.config.slot_ms,
-            transmission_ms=tx_s * 1e3, harq_ms=(result["done_s"] - result["clean_end_s"]) * 1e3,
+            transmission_ms=tx_s * 1e3, harq_ms=(done_s - clean_end_s) * 1e3,
             backhaul_ms=self.config.backhaul_delay_ms, sinr_db=float(radio.sinr_db),
             rate_bps=size_bytes * 8 / tx_s if tx_s > 0 else math.inf,
-            cell_id=budget.cell_id, los=budget.los, slots=result["slots"],
+            cell_id=budget.cell_id, los=budget.los, slots=slots,
         )
 
     def attach(self, *, ue_id: int, position_m, speed_mps: float = 0.0, rng: np.random.Generator | None = None) -> int:
@@ -221,7 +224,7 @@ class ChannelModel:
         speed = max(speed_mps, self.config.environment_speed_mps)
         radio = RadioState(
             sinr_db=mean_sinr_db(budget, bandwidth_hz=self.config.bandwidth_hz, config=self.config),
-            k_linear=10.0 ** (self.config.rician_k_db / 10.0) if budget.los else 0.0,
+            k_linear=self._k_los if budget.los else 0.0,
             doppler_hz=doppler_hz(speed_mps=speed, carrier_hz=self.config.carrier_hz),
         )
         return ue, budget, radio
@@ -258,36 +261,39 @@ class ChannelModel:
             self._cell_rngs[cell_id] = np.random.default_rng([self.config.seed, 2, cell_id])
         return self._cell_rngs[cell_id]
 
-    def _transmit(self, grants, bits: int, radio: RadioState, gen) -> dict:
-        """Take slots until `bits` are through; block errors cost their slot and a HARQ round trip."""
-        cfg = self.config
+    def _transmit(self, grants, bits: int, radio: RadioState, gen) -> tuple[int, float, float, bool, int]:
+        """Take slots until `bits` are through; block errors cost their slot and a HARQ round trip.
+
+        Returns (last slot, end of the error-free transmission s, done s, lost, slots used).
+        """
+        cfg, slot_s = self.config, self._slot_s
         per_slot = float(slot_bits(radio.sinr_db, config=cfg)) * (1.0 - cfg.target_bler)
         count = int(min(4096, max(8, 1.3 * bits / per_slot + 4))) if per_slot > 0 else 256
-        slots, caps, fails = [], [], []
-        taken, max_slots = 0, int(MAX_TRANSMISSION_S / self._slot_s)
+        cap_chunks, fail_chunks = [], []
+        taken, max_slots = 0, int(MAX_TRANSMISSION_S / slot_s)
         while True:
-            s, c = grants.more(count)
-            slots.append(s), caps.append(c), fails.append(gen.random(count) < cfg.target_bler)
+            cap_chunks.append(grants.more(count))
+            fail_chunks.append(gen.random(count) < cfg.target_bler)
             taken += count
-            net = np.cumsum(np.where(np.concatenate(fails), 0.0, np.concatenate(caps)))
-            if bits == 0 or net[-1] >= bits or taken >= max_slots:
+            caps = cap_chunks[0] if len(cap_chunks) == 1 else np.concatenate(cap_chunks)
+            fails = fail_chunks[0] if len(fail_chunks) == 1 else np.concatenate(fail_chunks)
+            net = np.where(fails, 0.0, caps).cumsum()
+            through = bits == 0 or net[-1] >= bits
+            if through or taken >= max_slots:
                 break
             count = min(2 * count, 65536)
-        slots, caps, fails = np.concatenate(slots), np.concatenate(caps), np.concatenate(fails)
-        through = bool(bits == 0 or net[-1] >= bits)
-        last = int(np.searchsorted(net, bits)) if through else len(slots) - 1
-        clean = min(int(np.searchsorted(np.cumsum(caps), bits)), last)
-        grants.commit(int(slots[last]))
-        end_s = (slots + 1) * self._slot_s
-        failed = np.flatnonzero(fails[: last + 1])
-        retx = gen.geometric(1.0 - cfg.target_bler, failed.size)
-        done_s = float(end_s[last])
-        if failed.size:
-            done_s = max(done_s, float(np.max(end_s[failed] + retx * cfg.harq_rtt_ms * 1e-3)))
-        return {
-            "last_slot": int(slots[last]), "clean_end_s": float(end_s[clean]), "done_s": done_s,
-            "lost": (not through) or bool(np.any(retx > cfg.max_harq)), "slots": last + 1,
-        }
+        last = int(net.searchsorted(bits)) if through else len(net) - 1
+        clean = min(int(caps.cumsum().searchsorted(bits)), last)
+        last_slot = int(grants.slot_of(last))
+        grants.commit(last)
+        done_s = (last_slot + 1) * slot_s
+        lost = not through
+        failed = fails[: last + 1].nonzero()[0]
+        if failed.size:  # (a draw of none takes nothing from the stream)
+            retx = gen.geometric(1.0 - cfg.target_bler, failed.size)
+            done_s = max(done_s, float(((grants.slot_of(failed) + 1) * slot_s + retx * cfg.harq_rtt_ms * 1e-3).max()))
+            lost = lost or int(retx.max()) > cfg.max_harq
+        return last_slot, (int(grants.slot_of(clean)) + 1) * slot_s, done_s, bool(lost), last + 1
 
 
 def validate(config: ChannelConfig) -> None:
