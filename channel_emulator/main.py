@@ -7,7 +7,7 @@ Ports:
 
 Each report's delivery comes from the seeded channel model. In lock-step the emulator forwards at
 once with the emulated delay attached; in real time it holds each message until its delivery
-time (per-UE order kept). It can be the Zenoh router itself (`--listen`). Every message is
+time (per-UE order kept), counted from the report's arrival on the monotonic clock (see `RealTime`). It can be the Zenoh router itself (`--listen`). Every message is
 logged: vehicle, frame, bytes, SINR, rate, delay parts, lost or not.
 """
 

@@ -51,15 +51,18 @@ def bench_channel(
         typer.echo(json.dumps(result))
         return
     typer.echo(f"channel model, {result['ues']} UEs, {result['bandwidth_hz'] / 1e3:g} kHz {result['mode']}, {result['deliveries']} deliveries")
-    typer.echo("  cost per message: p50 {p50:.0f} us, p99 {p99:.0f} us".format(**result["cost_us"]))
-    typer.echo("  per-UE rate: p10 {p10:.3g}, p50 {p50:.3g}, p90 {p90:.3g} bit/s".format(**result["rate_bps"]))
+    typer.echo("  cost per message: mean {mean:.0f} us, p50 {p50:.0f} us, p99 {p99:.0f} us".format(**result["cost_us"]))
+    typer.echo("  per-UE rate: mean {mean:.3g} +- {std:.3g}, min {min:.3g}, p10 {p10:.3g}, p50 {p50:.3g}, p90 {p90:.3g}, max {max:.3g} bit/s"
+               .format(**result["rate_bps"]))
     for size, stats in result["delay_ms"].items():
         lost = result["lost_share"][size]
-        typer.echo(f"  {size:>4} delay: p50 {stats['p50']:.1f}, p90 {stats['p90']:.1f}, p99 {stats['p99']:.1f} ms (lost {lost:.2%})")
+        typer.echo(f"  {size:>4} delay: mean {stats['mean']:.1f} +- {stats['std']:.1f}, p10 {stats['p10']:.1f}, p50 {stats['p50']:.1f}, "
+                   f"p90 {stats['p90']:.1f}, p99 {stats['p99']:.1f}, max {stats['max']:.1f} ms (lost {lost:.2%})")
     emulator = result.get("emulator")
     if emulator and emulator["overhead_ms"]:
         typer.echo("  real-time emulator overhead ({messages_delivered} of {messages_sent} messages, {bytes_per_message} B): ".format(**emulator)
-                   + "p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"]))
+                   + "p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
+                   + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator))
 
 
 def register(app: typer.Typer, bench: typer.Typer, channel: typer.Typer) -> None:

@@ -3,7 +3,8 @@
 A real emulator process (router, real-time clock) forwards a fleet's worth of reports; this
 process publishes them at a fixed rate and receives what the emulator delivers. For each message
 the intended delivery is its send time plus the emulated delay the emulator attached; the
-overhead is what arrives later than that (the emulator's holding and two local Zenoh hops).
+overhead is what arrives later than that (two local Zenoh hops, the wait for Zenoh's callback
+thread, and how late the emulator puts the report out).
 The CPU time each process spent per message is reported beside it, since on a shared machine
 the overhead mostly says whether the emulator got the CPU it needs.
 """

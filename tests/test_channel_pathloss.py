@@ -75,3 +75,12 @@ def test_los_state_is_spatially_consistent():
     changes = np.count_nonzero(np.diff(states))
     assert changes < 0.1 * 20000
     assert np.mean(states) == pytest.approx(float(pathloss.los_probability(60.0)), abs=0.1)
+
+
+def test_the_per_message_path_loss_equals_the_array_formulas():
+    umi = pathloss.umi_link(carrier_hz=FC, bs_height_m=10.0, ue_height_m=1.5)
+    d = np.concatenate([[1.0, 10.0, 18.0, 209.9, 210.2], np.random.default_rng(9).uniform(1.0, 3000.0, 200)])
+    for los in (True, False):
+        expected = pathloss.path_loss_db(d, los, carrier_hz=FC, bs_height_m=10.0, ue_height_m=1.5)
+        np.testing.assert_allclose([umi.path_loss_db(float(x), los) for x in d], expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([pathloss.los_probability_at(float(x)) for x in d], pathloss.los_probability(d), rtol=0, atol=1e-12)

@@ -4,7 +4,8 @@ UEs are spread uniformly over a square town centred on (0, 0) and drive straight
 bouncing off the town's edges. Every UE sends `messages` messages of each size, `spacing_s`
 apart (long enough that a message rarely queues behind the previous one); each size runs on a
 fresh model with the same seed. Per-UE rates are `link_estimate` at the UEs' starting positions
-after they are attached (so they include shadowing and the LOS state).
+after they are attached (so they include shadowing and the LOS state). Rates and delays come as
+distributions (mean, std, min, p10, p50, p90, p99, max), the delays over every UE's messages.
 """
 
 from __future__ import annotations
@@ -37,6 +38,15 @@ def _percentiles(values, qs) -> dict[str, float]:
     return {f"p{q}": float(np.percentile(values, q)) if values.size else float("nan") for q in qs}
 
 
+def _distribution(values) -> dict[str, float]:
+    """Mean, standard deviation, min, p10, p50, p90, p99 and max of `values`."""
+    values = np.asarray(values, dtype=float)
+    if not values.size:
+        return {key: float("nan") for key in ("mean", "std", "min", "p10", "p50", "p90", "p99", "max")}
+    return {"mean": float(values.mean()), "std": float(values.std()), "min": float(values.min()),
+            **_percentiles(values, (10, 50, 90, 99)), "max": float(values.max())}
+
+
 def run_bench(config: ChannelConfig, *, ues: int = 150, messages: int = 10, town_size_m: float = 400.0,
               speed_mps: float = 10.0, spacing_s: float = 2.0) -> dict:
     """Measure the model; returns plain figures (rates in bit/s, delays in ms, cost in us)."""
@@ -56,17 +66,17 @@ def run_bench(config: ChannelConfig, *, ues: int = 150, messages: int = 10, town
                 d = model.deliver(ue_id=ue, size_bytes=size, position_m=positions[step, ue], speed_mps=speed_mps, now_s=float(now_s))
                 costs_ns.append(time.perf_counter_ns() - start)
                 got.append(d)
-        delays[f"{size // 1000}kB"] = _percentiles([d.delay_ms for d in got if not d.lost], (50, 90, 99))
+        delays[f"{size // 1000}kB"] = _distribution([d.delay_ms for d in got if not d.lost])
         lost[f"{size // 1000}kB"] = float(np.mean([d.lost for d in got]))
     return {
         "bandwidth_hz": config.bandwidth_hz,
         "mode": config.mode,
         "ues": ues,
         "messages_per_ue_per_size": messages,
-        "rate_bps": _percentiles(rates, (10, 50, 90)),
+        "rate_bps": _distribution(rates),
         "delay_ms": delays,
         "lost_share": lost,
-        "cost_us": {key: value / 1e3 for key, value in _percentiles(costs_ns, (50, 99)).items()},
+        "cost_us": {"mean": float(np.mean(costs_ns)) / 1e3, **{key: value / 1e3 for key, value in _percentiles(costs_ns, (50, 99)).items()}},
         "deliveries": len(costs_ns),
     }
 
