@@ -370,6 +370,11 @@ class FleetConfig:
     """Lock-step: longest wait for a frame's reports and map update before the next tick."""
     realtime_deadline_ms: float = 300.0
     """Real time: how long after its tick the edge waits for a frame's reports before closing it."""
+    replay: str = "auto"
+    """Sensor replay: "on" makes each vehicle agent compute its vehicles' frames (scans and ground
+    truth) before the run and serve them from memory, as a recorded drive is replayed, so that the
+    run measures the system and not the LiDAR simulator; "off" computes each frame when its tick
+    comes; "auto" is on in real time and off in lock-step (where sensing is not timed)."""
     out_dir: str = "runs"
     """Folder under which each run writes its run folder."""
     router_port: int = 0

@@ -121,6 +121,13 @@ def _fleet_config(config, cavs, frames, vehicles_per_process, clock, bandwidth_k
     return resolved
 
 
+def _check_replay(mode: str) -> None:
+    from vehicle_agent.main import REPLAY_MODES
+
+    if mode not in REPLAY_MODES:
+        raise typer.BadParameter(f"{mode!r}: choose one of {', '.join(REPLAY_MODES)}", param_hint="--replay")
+
+
 def _check_policy(name: str) -> None:
     from adamap.policies import POLICIES
 
@@ -152,6 +159,7 @@ def fleet_up(
     policy: str = FleetOpts["policy"],
     source: str = FleetOpts["source"],
     out: str = FleetOpts["out"],
+    replay: str = typer.Option(None, "--replay", help="Sensor replay: auto (on in real time), on or off (see fleet.replay)."),
     view: bool = typer.Option(False, "--view", help="Also start the live map viewer (records an .rrd in the run folder)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
@@ -160,6 +168,9 @@ def fleet_up(
     from launch.summary import print_summary
 
     resolved = _fleet_config(config, cavs, frames, vehicles_per_process, clock, bandwidth_khz, seed, policy, source, out)
+    if replay is not None:
+        resolved = configs.replace(resolved, fleet__replay=replay)
+    _check_replay(resolved.fleet.replay)
     run_dir = run_fleet(resolved, label=f"fleet-{resolved.fleet.policy}", view=view)
     print_summary(run_dir, json_out=json_out)
 

@@ -43,3 +43,14 @@ def test_bad_config_exits_nonzero_naming_the_key(tmp_path):
     result = runner.invoke(app, ["config", "show", "--config", str(path)])
     assert result.exit_code != 0
     assert "cavz" in result.output
+
+
+@pytest.mark.parametrize("args, named", [
+    (["fleet", "up", "--replay", "sometimes"], "--replay"),
+    (["fleet", "up", "--clock", "wallclock"], "--clock"),
+    (["fleet", "up", "--policy", "best"], "--policy"),
+])
+def test_bad_fleet_arguments_exit_nonzero_naming_the_option(args, named):
+    result = runner.invoke(app, [*args, "--cavs", "1", "--frames", "1"])
+    assert result.exit_code != 0
+    assert named in result.output

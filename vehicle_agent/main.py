@@ -156,6 +156,11 @@ def main(config, transport, *, vehicle_ids: list[int], agent: str, clock: str, r
     unknown = sorted(set(vehicle_ids) - set(source.cav_ids))
     if unknown:
         raise SystemExit(f"vehicles {unknown} are not CAVs of source {config.fleet.source!r} (CAVs: {source.cav_ids[:5]}...)")
+    if replays(config.fleet.replay, clock=clock):
+        started = time.monotonic()
+        source = ReplaySource(source, vehicle_ids, frames=config.fleet.frames)
+        log.info("%s: %d frames of %d vehicles ready for replay in %.1f s", agent, config.fleet.frames,
+                 len(vehicle_ids), time.monotonic() - started)
     representation = Representation.load(config.representation.weights or None)
     runtimes = {vid: VehicleRuntime(vid, source=source, config=config, representation=representation, score=score)
                 for vid in vehicle_ids}
@@ -166,3 +171,33 @@ def main(config, transport, *, vehicle_ids: list[int], agent: str, clock: str, r
     if diagnostics is not None:
         diagnostics.close()
     refusals.close()
+
+
+REPLAY_MODES = ("auto", "on", "off")
+
+
+def replays(mode: str, *, clock: str) -> bool:
+    """Whether a vehicle agent replays pre-computed frames (`FleetConfig.replay`)."""
+    if mode not in REPLAY_MODES:
+        raise ValueError(f"fleet.replay must be one of {', '.join(REPLAY_MODES)}, got {mode!r}")
+    return mode == "on" or (mode == "auto" and clock == "realtime")
+
+
+class ReplaySource:
+    """A sensor source whose frames of `vehicle_ids` were all computed up front (a recorded drive).
+
+    `frame(vehicle_id, index)` serves them from memory; everything else is the wrapped source's.
+    The frames are the wrapped source's own, so a replayed run sees exactly what a live one does.
+    """
+
+    def __init__(self, source, vehicle_ids: list[int], *, frames: int):
+        self.source = source
+        count = min(frames, source.num_frames)
+        self._frames = {(vid, k): source.frame(vid, k) for k in range(count) for vid in vehicle_ids}
+
+    def frame(self, vehicle_id: int, index: int):
+        cached = self._frames.get((vehicle_id, index))
+        return cached if cached is not None else self.source.frame(vehicle_id, index)
+
+    def __getattr__(self, name):
+        return getattr(self.source, name)
