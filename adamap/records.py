@@ -120,6 +120,27 @@ def read_records(run_dir: str | Path) -> list[LatencyRecord]:
     return [LatencyRecord(**row) for row in read_jsonl(Path(run_dir) / RECORDS)]
 
 
+def vehicle_diagnostics(run_dir: str | Path) -> list[dict]:
+    """Every row the vehicle agents wrote about their own reports (size, stage times, reconstruction CD)."""
+    rows = []
+    for path in sorted(Path(run_dir).glob("vehicle-diagnostics-*.jsonl")):
+        rows.extend(read_jsonl(path))
+    return rows
+
+
+def join_diagnostics(records: list[LatencyRecord], diagnostics: list[dict]) -> list[LatencyRecord]:
+    """Give each record what its vehicle measured of that frame and kept on board: the
+    reconstruction CD (`cd_m_mean`) and the time of every stage (`vehicle_parts_ms`; the report
+    itself carries only the total). Returns `records`."""
+    by_key = {(row["vehicle_id"], row["frame"]): row for row in diagnostics}
+    for record in records:
+        row = by_key.get((record.vehicle_id, record.frame), {})
+        record.cd_m_mean = row.get("cd_m_mean")
+        if row.get("parts_ms"):
+            record.vehicle_parts_ms = dict(row["parts_ms"])
+    return records
+
+
 def percentile(values, q: float) -> float | None:
     values = np.asarray(list(values), dtype=float)
     return float(np.percentile(values, q)) if values.size else None

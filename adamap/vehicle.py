@@ -26,6 +26,11 @@ from adamap.world.source import SensorFrame, background_of
 
 
 
+REPORTED_TIMINGS = ("compute_ms", "objects_detected", "used_tracking")
+"""What a report's `timings_ms` carries over the radio: the total compute (the edge's latency
+records), the detected count (the selected share) and the localization used; every stage's time
+stays on board, in the agent's diagnostics (joined into the records afterwards)."""
+
 SCORE_POINTS = 1024
 """Raw points an object's reconstruction is scored against at most (`VehicleRuntime.score_last`)."""
 
@@ -106,11 +111,13 @@ class VehicleRuntime:
         }
         report = VehicleReport(
             vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=ego_pose(frame),
-            ego_velocity_mps=np.asarray(frame.ego_velocity, dtype=np.float64), timings_ms=timings,
+            ego_velocity_mps=np.asarray(frame.ego_velocity, dtype=np.float64),
+            timings_ms={name: timings[name] for name in REPORTED_TIMINGS},
             compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors,
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
-                      "objects_sent": len(descriptors), "predicted_p": decision.predicted_p}
+                      "objects_sent": len(descriptors), "predicted_p": decision.predicted_p,
+                      "parts_ms": {name: value for name, value in timings.items() if name.endswith("_ms")}}
         self._to_score = (descriptors, localized, frame) if self.score else None
         return report, diagnostic
 

@@ -23,7 +23,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from adamap import keys
 from adamap.clock import FleetClock
 from adamap.config import AdaMapConfig, save_config
-from adamap.records import CONFIG, QUALITY, SUMMARY, new_run_dir, read_jsonl, read_records, summarize
+from adamap.records import (CONFIG, QUALITY, SUMMARY, join_diagnostics, new_run_dir, read_jsonl, read_records, summarize,
+                            vehicle_diagnostics)
 from adamap.testing.ports import free_port
 from adamap.transport import Bus, transport_config
 
@@ -268,21 +269,9 @@ def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses,
     clock.stop()
 
 
-def vehicle_diagnostics(run_dir: Path) -> list[dict]:
-    """Every row the vehicle agents wrote about their own reports (size, reconstruction CD)."""
-    rows = []
-    for path in sorted(Path(run_dir).glob("vehicle-diagnostics-*.jsonl")):
-        rows.extend(read_jsonl(path))
-    return rows
-
-
 def records_with_fidelity(run_dir: Path) -> list:
-    """The run's latency records, each with the reconstruction CD its vehicle measured."""
-    cd = {(row["vehicle_id"], row["frame"]): row.get("cd_m_mean") for row in vehicle_diagnostics(run_dir)}
-    records = read_records(run_dir)
-    for record in records:
-        record.cd_m_mean = cd.get((record.vehicle_id, record.frame))
-    return records
+    """The run's latency records, each with what its vehicle measured on board (CD, stage times)."""
+    return join_diagnostics(read_records(run_dir), vehicle_diagnostics(run_dir))
 
 
 def _vehicle_diagnostics(run_dir: Path) -> dict:

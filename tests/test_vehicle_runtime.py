@@ -38,8 +38,10 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
             assert scored["cd_m_mean"] > 0 and len(scored["cd_m"]) == len(latents)
         decoded = VehicleReport.decode(report.encode())
         assert decoded.vehicle_id == 1 and decoded.frame == frame and decoded.policy == policy
-        t = decoded.timings_ms
-        assert t["compute_ms"] == pytest.approx(t["localize_ms"] + t["control_ms"] + t["encode_ms"], rel=1e-3)
+        t, parts = decoded.timings_ms, diagnostic["parts_ms"]
+        assert set(t) == {"compute_ms", "objects_detected", "used_tracking"}  # stage times stay on board
+        assert t["compute_ms"] == pytest.approx(parts["localize_ms"] + parts["control_ms"] + parts["encode_ms"], rel=1e-3)
+        assert parts["compute_ms"] == t["compute_ms"]
         assert diagnostic["objects_sent"] == len(decoded.objects) <= t["objects_detected"]
         codecs = {o.shape_codec for o in decoded.objects}
         assert codecs <= ({"vae-float16", "vae-int8"} if policy == "adamap-lite" else {"zstd-float32", "none"})

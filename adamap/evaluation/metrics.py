@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from adamap import config as configs
-from adamap.records import CONFIG, QUALITY, RECORDS, LatencyRecord, read_jsonl, summarize
+from adamap.records import CONFIG, QUALITY, RECORDS, LatencyRecord, join_diagnostics, read_jsonl, summarize, vehicle_diagnostics
 
 METRIC_KEYS = ("latency_ms", "within_h", "loss", "bytes_per_cav_frame_mean", "selected_share", "rf_histogram",
                "map_completeness")
@@ -50,13 +50,8 @@ def record_of(row: dict) -> LatencyRecord:
 def load_run(run_dir: str | Path) -> RunData:
     """Read a run folder; each record gets its vehicle's measured mean CD of that frame."""
     run_dir = Path(run_dir)
-    diagnostics = []
-    for path in sorted(run_dir.glob("vehicle-diagnostics-*.jsonl")):
-        diagnostics.extend(read_jsonl(path))
-    cd = {(row["vehicle_id"], row["frame"]): row.get("cd_m_mean") for row in diagnostics}
-    records = [record_of(row) for row in read_jsonl(run_dir / RECORDS)]
-    for record in records:
-        record.cd_m_mean = cd.get((record.vehicle_id, record.frame))
+    diagnostics = vehicle_diagnostics(run_dir)
+    records = join_diagnostics([record_of(row) for row in read_jsonl(run_dir / RECORDS)], diagnostics)
     return RunData(run_dir=run_dir, config=configs.load_config(run_dir / CONFIG), records=records,
                    quality=read_jsonl(run_dir / QUALITY), diagnostics=diagnostics,
                    messages=read_jsonl(run_dir / "emulator-messages.jsonl"))

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from harness import DEADLINE_MS, drive, edge_frames, running_fleet, with_changes
-from launch.fleet import vehicle_diagnostics
+from adamap.records import vehicle_diagnostics
 from adamap.records import read_jsonl
 
 pytestmark = pytest.mark.slow

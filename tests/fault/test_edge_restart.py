@@ -45,7 +45,7 @@ def restarted(tmp_path_factory, weights):
 
 def test_vehicles_keep_running_while_the_edge_is_down(restarted):
     fleet, _, during, back_at = restarted
-    from launch.fleet import vehicle_diagnostics
+    from adamap.records import vehicle_diagnostics
 
     frames = {(row["vehicle_id"], row["frame"]) for row in vehicle_diagnostics(fleet.run_dir)}
     assert {(v, f) for v in fleet.cav_ids for f in during} <= frames
