@@ -124,10 +124,19 @@ class VehicleRuntime:
     def score_last(self) -> dict:
         """The reconstruction CD of the last frame's report (evaluation only; call it after the
         report is out, since it decodes the latents again)."""
-        if self._to_score is None:
+        return self.score_pending(self.take_scoring())
+
+    def take_scoring(self):
+        """What `score_pending` needs of the last frame's report (None without scoring); hand it to
+        `score_pending` later, e.g. after a real-time run, where scoring would take the vehicle's CPU."""
+        pending, self._to_score = self._to_score, None
+        return pending
+
+    def score_pending(self, pending) -> dict:
+        """The reconstruction CD of a report `take_scoring` kept ({} for None)."""
+        if pending is None:
             return {}
-        descriptors, localized, frame = self._to_score
-        self._to_score = None
+        descriptors, localized, frame = pending
         return self._score(descriptors, localized, frame)
 
     def _learn(self, local_map: LocalMap) -> None:

@@ -72,6 +72,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
         bus.declare_token(keys.vehicle_presence(vehicle_id))
     catch_up(bus, local_map, refusals)
     newest_update, frames = -1, 0
+    deferred: list = []  # real time: reconstruction scoring waits for the end (it is not the vehicle's work)
     while True:
         item = ticks.get(timeout_s=1.0)
         if edge.poll():
@@ -98,10 +99,19 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             report, diagnostic = runtime.step(tick.frame, stamp_ns=tick.stamp_ns, local_map=local_map)
             payload = report.encode()
             bus.put(keys.vehicle_descriptors(vehicle_id), payload)
-            if diagnostics is not None:
-                diagnostics.write({**diagnostic, **runtime.score_last(), "size_bytes": len(payload)})
+            if diagnostics is None:
+                continue
+            row = {**diagnostic, "size_bytes": len(payload)}
+            if clock == "realtime":
+                deferred.append((runtime, runtime.take_scoring(), row))
+            else:
+                diagnostics.write({**row, **runtime.score_last()})
         bus.put(keys.frame_done(agent), FrameDone(agent=agent, frame=tick.frame, vehicle_ids=list(runtimes)).encode())
         frames += 1
+    if deferred:
+        log.info("%s scores the reconstructions of %d reports", agent, len(deferred))
+    for runtime, scoring, row in deferred:
+        diagnostics.write({**row, **runtime.score_pending(scoring)})
     log.info("%s stops after %d frames; %d messages refused", agent, frames, refusals.total)
     return frames
 
