@@ -71,6 +71,11 @@ class LidarConfig:
     """Standard deviation of the Gaussian range noise, metres."""
     dropout: float = 0.0
     """Share of returns dropped at random."""
+    retain_freed_memory: bool = True
+    """Keep freed heap memory mapped in a process that casts scans (glibc only, process-wide):
+    a scan's large temporary arrays then reuse it instead of page-faulting fresh memory every
+    scan, about a third of a scan's time on these machines. Raises the process's RSS by at most
+    128 MiB of freed memory."""
 
 
 @dataclass

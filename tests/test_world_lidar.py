@@ -140,6 +140,9 @@ def test_t_l2g_maps_points_onto_the_world(sloped_town):
 
 
 def test_fast_cast_equals_casting_every_ray(town):
+    """The level LiDAR's two scenes (static once, vehicles per frame) and its obstacle map give
+    the hits of every ray cast against one scene of everything. Tyres and body sides share a
+    plane, so on the rare ray that meets both at once either may give the intensity."""
     for vehicle_id in town.cav_ids[:4]:
         fast = town.cast(vehicle_id, 10, rng=np.random.default_rng(1))
         town.fast_cast = False
@@ -150,7 +153,57 @@ def test_fast_cast_equals_casting_every_ray(town):
         assert fast.rays_cast < full.rays_cast == len(town.pattern.directions)
         assert np.array_equal(fast.ray_index, full.ray_index)
         assert np.array_equal(fast.hit_vehicle, full.hit_vehicle)
-        assert np.allclose(fast.points_in_lidar, full.points_in_lidar, atol=2e-3)
+        assert np.allclose(fast.points_in_lidar[:, :3], full.points_in_lidar[:, :3], atol=2e-3)
+        other = ~np.isclose(fast.points_in_lidar[:, 3], full.points_in_lidar[:, 3], atol=2e-3)
+        assert other.sum() <= 1e-3 * len(other) and (fast.hit_vehicle[other] >= 0).all()
+
+
+def test_level_plan_casts_every_ray_that_meets_an_object(town):
+    """Every ray that meets a vehicle or a static object (not the ground) in the single scene of
+    everything is cast by the level LiDAR's plan against the scene that holds that object, or
+    (a tall building) solved by the plan; and the plan casts few of the rays."""
+    from adamap.world.lidar import plan_level
+
+    index = 7
+    full_scene = town.scene(index)
+    split = town.split_scene(index)
+    owners = full_scene.owner_of_triangle
+    for vehicle_id in town.cav_ids[:5]:
+        transform = town.world_from_lidar(vehicle_id, index)
+        rotation, origin = transform[:3, :3], transform[:3, 3]
+        plan = plan_level(origin, float(np.arctan2(rotation[1, 0], rotation[0, 0])), town.pattern,
+                          town.obstacles(index), own_vehicle_id=vehicle_id, ground=town.layout.ground,
+                          own_rays=town.own_rays(vehicle_id), range_m=town.lidar.range_m)
+        town.fast_cast = False
+        try:
+            full = town.cast(vehicle_id, index, rng=np.random.default_rng(0))
+        finally:
+            town.fast_cast = True
+        rays = full.ray_index
+        triangle, distance = _triangles_hit(full_scene, town, vehicle_id, index, rays)
+        on_vehicle = owners[triangle] >= 0
+        on_object = ~on_vehicle & (triangle >= split.static.first_triangle)
+        assert on_vehicle.sum() > 100 and on_object.sum() > 100
+        assert plan.vehicle_rays[rays[on_vehicle]].all()
+        # an object's ray is cast, or meets a tall building the plan solved exactly
+        solved = (plan.triangle[rays] >= split.static.first_triangle) & np.isclose(plan.t_hit[rays], distance, atol=1e-3)
+        assert (plan.static_rays[rays] | solved)[on_object].all()
+        assert (plan.static_rays[rays] & on_object).sum() > 100 and (solved & on_object).sum() > 100
+        assert plan.vehicle_rays.sum() + plan.static_rays.sum() < len(plan.vehicle_rays) / 2
+
+
+def _triangles_hit(full_scene, town, vehicle_id, index, rays):
+    """The triangle of the single scene that each of the pattern's `rays` hits first, and its distance."""
+    import open3d as o3d
+
+    from adamap.world.lidar import _world_rays
+
+    transform = town.world_from_lidar(vehicle_id, index)
+    world = _world_rays(town.pattern.directions[rays], transform[:3, :3], transform[:3, 3])
+    result = full_scene.scene.cast_rays(o3d.core.Tensor(world), nthreads=1)
+    primitive = result["primitive_ids"].numpy().astype(np.int64)
+    on_vehicle = result["geometry_ids"].numpy() == full_scene.vehicle_geometry
+    return primitive + on_vehicle * full_scene.num_static_triangles, result["t_hit"].numpy()
 
 
 def test_fast_cast_on_sloped_ground_matches_the_ground_mesh(sloped_town):
@@ -190,6 +243,28 @@ def test_truth_and_interface(town):
         town.frame(45, 0)  # a parked vehicle is never a CAV
     with pytest.raises(IndexError):
         town.frame(0, 30)
+
+
+def test_scenery_is_the_same_under_any_string_hash_seed():
+    """Python salts string hashes per process: nothing of the town may depend on a set's order."""
+    script = (
+        "import hashlib\n"
+        "from adamap.config import TownConfig\n"
+        "from adamap.world.layout import build_layout\n"
+        "from adamap.world.scenery import build_scenery\n"
+        f"config = TownConfig(**{SMALL_TOWN!r})\n"
+        "layout = build_layout(config)\n"
+        "assert layout.parks, 'the town should have parks for this test to mean anything'\n"
+        "boxes = build_scenery(layout, seed=config.seed)\n"
+        "print(hashlib.sha256(boxes.lows.tobytes() + boxes.highs.tobytes() + boxes.kinds.tobytes()).hexdigest())\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    digests = {
+        subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=root,
+                       env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin", "PYTHONHASHSEED": seed}).stdout
+        for seed in ("1", "2", "3", "4")
+    }
+    assert len(digests) == 1
 
 
 def _digest(frame) -> str:

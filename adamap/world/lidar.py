@@ -1,16 +1,22 @@
 """A spinning multi-channel LiDAR, ray cast with Open3D against a frame's whole scene.
 
-The scene of a frame is one `RaycastingScene` with two geometries: the static scenery (ground,
-buildings, walls, poles, trees) and every vehicle of that frame. Each CAV's scan casts its rays from
-the sensor origin; returns on the CAV's own body are dropped (as a real sensor masks them).
+Each CAV's scan casts its rays from the sensor origin against the static scenery (ground,
+buildings, walls, poles, trees) and every vehicle of that frame; returns on the CAV's own body
+are dropped (as a real sensor masks them).
 
-Only rays that can meet something other than the ground are cast: a polar map of the nearest
-obstacle footprint per azimuth tells which rays reach the ground (solved exactly) or leave the
-range before anything stands in their way. The result equals casting every ray (tested).
+Only rays that can meet something other than the ground are cast. A level LiDAR over flat ground
+(`cast_level_scan`) keeps, per channel and azimuth, the nearest distance at which a vehicle and
+a static object could stand in the ray's way (their footprints and heights), solves the ground
+and the tall buildings exactly, and casts against two scenes: the posed vehicles of the frame
+and the static objects (built once, without the ground), keeping the nearer hit. Other poses
+(`cast_scan`) cast against one scene of everything with a polar map per azimuth. Both equal
+casting every ray against one scene of everything (tested).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +32,32 @@ AZIMUTH_MARGIN_BINS = 2
 """Safety margin of the polar obstacle map, azimuth steps on each side."""
 COMPACT_BELOW = 0.9
 """Cast only the rays that need it when they are fewer than this share (else cast all: cheaper)."""
+HEIGHT_MARGIN_M = 0.1
+"""Safety margin of the obstacle heights in the level LiDAR's map, metres."""
+
+
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+"""glibc `mallopt` parameters."""
+MMAP_THRESHOLD_BYTES = 32 << 20
+"""Allocations under this size come from the heap (glibc's largest allowed value)."""
+TRIM_THRESHOLD_BYTES = 128 << 20
+"""Free memory at the heap's top beyond this is given back to the system."""
+
+
+def retain_freed_memory() -> bool:
+    """Let this process keep freed memory mapped, so that a scan's arrays of a few MB reuse it.
+
+    Every scan allocates tens of MB of short-lived arrays; by default glibc maps each array
+    over its dynamic threshold afresh and gives it back when freed, so every scan page-faults
+    (about a third of a scan's CPU time here). Process-wide; True when glibc took the setting.
+    """
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError, TypeError):
+        return False
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
 
 
 @dataclass
@@ -39,6 +71,10 @@ class RayPattern:
     sin_elevations: np.ndarray
     cos_elevations: np.ndarray
     azimuths: np.ndarray
+    tan_elevations: np.ndarray | None = None
+    """(C,) float64 tangent of each channel's elevation, channel order (descending)."""
+    direction_columns: np.ndarray | None = None
+    """(3, R) float32 the x, y and z components of `directions`, each contiguous."""
 
 
 def ray_pattern(config: LidarConfig) -> RayPattern:
@@ -50,7 +86,8 @@ def ray_pattern(config: LidarConfig) -> RayPattern:
     bins = np.broadcast_to(np.arange(config.azimuth_steps), el.shape).reshape(-1).astype(np.int64)
     directions = directions.reshape(-1, 3).astype(np.float32)
     return RayPattern(directions, bins, config.azimuth_steps, directions[:: config.azimuth_steps, 2].copy(),
-                      np.cos(elevations).astype(np.float32), azimuths)
+                      np.cos(elevations).astype(np.float32), azimuths, np.tan(elevations),
+                      np.ascontiguousarray(directions.T))
 
 
 @dataclass
@@ -102,6 +139,10 @@ class Obstacles:
 
     footprints: np.ndarray
     owners: np.ndarray
+    bottoms: np.ndarray | None = None
+    """(M,) lowest world z of each obstacle (None: unknown, the level LiDAR is not used)."""
+    tops: np.ndarray | None = None
+    """(M,) highest world z of each obstacle."""
     building_rows: np.ndarray | None = None
     building_lows: np.ndarray | None = None
     building_highs: np.ndarray | None = None
@@ -350,7 +391,8 @@ def cast_scan(
     triangle[rows] = primitive + on_vehicle * frame_scene.num_static_triangles
     mine = on_vehicle & (frame_scene.vehicle_of_triangle[np.where(on_vehicle, primitive, 0)] == own_vehicle_id)
     t_hit[rows[mine]] = np.inf  # a sensor masks returns from its own body
-    return _returns(frame_scene, directions, t_hit, triangle, config=config, rng=rng, rays_cast=len(rays))
+    return _returns(frame_scene, directions, t_hit, triangle, config=config, rng=rng, rays_cast=len(rays),
+                    direction_columns=pattern.direction_columns)
 
 
 def _world_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -368,22 +410,287 @@ def _world_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray
     return rays
 
 
-def _returns(frame_scene, directions, t_hit, triangle, *, config, rng, rays_cast) -> Scan:
+def _returns(frame_scene, directions, t_hit, triangle, *, config, rng, rays_cast, direction_columns=None) -> Scan:
     """Points of the rays that returned within range, after dropout and noise.
 
     Intensity is the surface's reflectivity, fading linearly to half at the maximum range.
     """
     if config.dropout > 0:
         t_hit[rng.random(len(t_hit)) < config.dropout] = np.inf
-    keep = np.flatnonzero(t_hit <= config.range_m)
-    tri = triangle[keep]
-    distance = t_hit[keep]
+    keep = np.flatnonzero(t_hit <= np.float32(config.range_m))
+    tri = np.take(triangle, keep)  # np.take: several times faster than fancy indexing
+    distance = np.take(t_hit, keep)
     if config.range_noise_m > 0:
         distance = distance + rng.normal(0.0, config.range_noise_m, len(distance)).astype(np.float32)
     points = np.empty((len(keep), 4), np.float32)
-    unit = np.take(directions, keep, axis=0)  # np.take: several times faster than fancy row indexing
+    columns = directions.T if direction_columns is None else direction_columns
     for axis in range(3):
-        np.multiply(unit[:, axis], distance, out=points[:, axis])
+        np.multiply(np.take(columns[axis], keep), distance, out=points[:, axis])
     fade = np.float32(1.0) - np.float32(0.5 / config.range_m) * distance
     np.multiply(np.take(frame_scene.reflectivity, tri), fade, out=points[:, 3])
     return Scan(points, np.take(frame_scene.owner_of_triangle, tri), rays_cast, keep)
+
+
+# --- a level LiDAR over flat ground: two scenes, a per-channel obstacle map ------------------------
+@dataclass
+class StaticScene:
+    """The static objects as one ray-casting scene, built once per town: the static mesh's
+    triangles from `first_triangle` on (the ground before them is solved without casting), so
+    that primitive p of `scene` is triangle `first_triangle + p` of the static mesh."""
+
+    scene: o3d.t.geometry.RaycastingScene
+    first_triangle: int
+
+
+def build_static_scene(static: Mesh, *, first_triangle: int) -> StaticScene:
+    """The scene of `static`'s triangles from `first_triangle` on, its acceleration structure built."""
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(static[0], np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(static[1][first_triangle:], np.uint32)))
+    _commit(scene)
+    return StaticScene(scene, int(first_triangle))
+
+
+@dataclass
+class SplitScene:
+    """A frame's ray-casting scenes: the shared static objects and the frame's posed vehicles.
+
+    Triangles are numbered as in `FrameScene`: the whole static mesh (ground included) first,
+    then the vehicle triangles. `vehicle_of_triangle` (T,) int64 vehicle id of each vehicle
+    triangle; `reflectivity` (static + T,) float32; `owner_of_triangle` (static + T,) int64
+    vehicle id, -1 for static triangles.
+    """
+
+    static: StaticScene
+    vehicles: o3d.t.geometry.RaycastingScene
+    vehicle_of_triangle: np.ndarray
+    num_static_triangles: int
+    reflectivity: np.ndarray
+    owner_of_triangle: np.ndarray
+
+
+def build_split_scene(static_scene: StaticScene, static_reflectivity: np.ndarray, vehicles: Mesh,
+                      vehicle_of_triangle: np.ndarray) -> SplitScene:
+    """The frame's scenes from the shared static scene and the (already posed) vehicle mesh;
+    the vehicle scene's acceleration structure is built here."""
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vehicles[0], np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(vehicles[1], np.uint32)))
+    _commit(scene)
+    count = len(static_reflectivity)
+    owners = np.concatenate([np.full(count, -1, np.int64), np.asarray(vehicle_of_triangle, np.int64)])
+    reflectivity = np.concatenate([static_reflectivity, vehicles[2]]).astype(np.float32)
+    return SplitScene(static_scene, scene, np.asarray(vehicle_of_triangle, np.int64), count, reflectivity, owners)
+
+
+def _commit(scene: o3d.t.geometry.RaycastingScene) -> None:
+    """Build a scene's acceleration structure now (Open3D builds it on the first cast)."""
+    scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)), nthreads=1)
+
+
+def is_level(world_from_lidar: np.ndarray, ground: Ground) -> bool:
+    """Whether the LiDAR stands upright over flat ground (the case `cast_level_scan` serves)."""
+    rotation = world_from_lidar[:3, :3]
+    return abs(rotation[2, 0]) < 1e-9 and abs(rotation[2, 1]) < 1e-9 and max(ground.amplitudes_m) == 0.0
+
+
+def obstacle_depth(footprints_in_lidar: np.ndarray, bottoms_m: np.ndarray, tops_m: np.ndarray, *,
+                   tan_elevations: np.ndarray, steps: int, range_m: float) -> np.ndarray:
+    """(C, steps) float32 smallest horizontal distance (less the margin) at which a ray of channel
+    c and azimuth step a may meet one of the obstacles; inf where none can.
+
+    `footprints_in_lidar` (M, 4, 2) LiDAR-frame xy corners; `bottoms_m` / `tops_m` (M,) the
+    obstacles' lowest and highest z relative to the sensor. A level ray rises `tan(elevation)`
+    per horizontal metre, so over the footprint (between its nearest and farthest horizontal
+    distance) it can only meet the obstacle when its height there spans the obstacle's.
+    """
+    channels = len(tan_elevations)
+    depth = np.full((channels, steps), np.inf, np.float32)
+    if len(footprints_in_lidar) == 0:
+        return depth
+    corners = footprints_in_lidar
+    nearest = _footprint_distance(corners)
+    near = np.flatnonzero(nearest < range_m + DEPTH_MARGIN_M)
+    if len(near) == 0:
+        return depth
+    corners = corners[near]
+    near_m = np.maximum(nearest[near] - DEPTH_MARGIN_M, 1e-3)
+    far_m = np.linalg.norm(corners, axis=2).max(1) + DEPTH_MARGIN_M
+    top = tops_m[near] + HEIGHT_MARGIN_M
+    bottom = bottoms_m[near] - HEIGHT_MARGIN_M
+    highest = np.maximum(top / near_m, top / far_m)  # the ray passes over when its tangent is larger
+    lowest = np.minimum(bottom / near_m, bottom / far_m)  # and under when smaller
+    descending = -np.asarray(tan_elevations, np.float64)  # ascending order for searchsorted
+    first = np.searchsorted(descending, -highest, side="left")
+    last = np.searchsorted(descending, -lowest, side="right")
+    angles = np.arctan2(corners[:, :, 1], corners[:, :, 0])
+    reference = angles[:, :1]
+    relative = (angles - reference + np.pi) % (2 * np.pi) - np.pi
+    lo_bins = np.floor((reference[:, 0] + relative.min(1)) * steps / (2 * np.pi)).astype(np.int64) - AZIMUTH_MARGIN_BINS
+    hi_bins = np.ceil((reference[:, 0] + relative.max(1)) * steps / (2 * np.pi)).astype(np.int64) + AZIMUTH_MARGIN_BINS
+    wide = ((relative.max(1) - relative.min(1)) > np.pi * 0.9) | (hi_bins - lo_bins >= steps)
+    for d, c0, c1, a, b, full in zip(near_m.astype(np.float32), first, last, lo_bins, hi_bins, wide):
+        if c0 >= c1:
+            continue
+        rows = depth[c0:c1]
+        if full:
+            np.minimum(rows, d, out=rows)
+            continue
+        a %= steps
+        b %= steps
+        if a <= b:
+            np.minimum(rows[:, a:b + 1], d, out=rows[:, a:b + 1])
+        else:
+            np.minimum(rows[:, a:], d, out=rows[:, a:])
+            np.minimum(rows[:, :b + 1], d, out=rows[:, :b + 1])
+    return depth
+
+
+@dataclass
+class LevelPlan:
+    """What a level LiDAR over flat ground casts, and the answer without casting.
+
+    All (R,) in ray order: `t_hit` float32 distance to the ground or a tall building (inf for no
+    return within range); `triangle` int32 the static triangle of that answer; `vehicle_rays` /
+    `static_rays` bool, the rays to cast against the vehicle / static scene;
+    `static_depth` float32 the nearest horizontal distance a static object may stand at.
+    """
+
+    t_hit: np.ndarray
+    triangle: np.ndarray
+    vehicle_rays: np.ndarray
+    static_rays: np.ndarray
+    static_depth: np.ndarray
+
+
+def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: Obstacles, *, own_vehicle_id: int,
+               ground: Ground, own_rays: np.ndarray | None, range_m: float) -> LevelPlan:
+    """The `LevelPlan` of a LiDAR at `origin` (world) turned by `yaw` about the vertical."""
+    steps, channels = pattern.azimuth_steps, len(pattern.cos_elevations)
+    z0 = float(origin[2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    to_lidar = np.array([[c, -s], [s, c]])  # xy_lidar = xy_world_rel @ to_lidar
+    static = obstacles.owners < 0
+    vehicle = ~static & (obstacles.owners != own_vehicle_id)
+    distance = which = tall = None
+    if obstacles.building_rows is not None and len(obstacles.building_rows):
+        dz = pattern.sin_elevations.astype(np.float64)
+        tall = obstacles.building_highs[:, 2] > z0 + range_m * max(float(np.max(dz)), 0.0) + 0.5
+        static[obstacles.building_rows[tall]] = False  # solved exactly below
+        distance, which = building_distance(origin, yaw, pattern.azimuths, obstacles.building_lows[tall],
+                                            obstacles.building_highs[tall], range_m=range_m)
+
+    def depth_of(rows):
+        corners = (obstacles.footprints[rows] - origin[:2]) @ to_lidar
+        return obstacle_depth(corners, obstacles.bottoms[rows] - z0, obstacles.tops[rows] - z0,
+                              tan_elevations=pattern.tan_elevations, steps=steps, range_m=range_m)
+
+    vehicle_depth, static_depth = depth_of(vehicle), depth_of(static)
+    dz, cos_el = pattern.sin_elevations.astype(np.float64), pattern.cos_elevations.astype(np.float64)
+    height = z0 - float(ground.height(origin[None, :2])[0])
+    with np.errstate(divide="ignore"):
+        t_ground = np.where(dz < 0, height / -dz, np.inf)
+    reach = (np.minimum(t_ground, range_m) * cos_el).astype(np.float32)  # horizontal, before the ground or the range
+    ground_t = np.where(t_ground <= range_m, t_ground, np.inf).astype(np.float32)
+    shape = (channels, steps)
+    if distance is None:
+        first_surface = np.broadcast_to(reach[:, None], shape)
+        t_hit = np.broadcast_to(ground_t[:, None], shape).copy()
+        triangle = np.zeros(shape, np.int32)
+        band = None
+    else:
+        distance32 = distance.astype(np.float32)
+        margin = np.float32(BUILDING_MARGIN_M)
+        first_surface = np.minimum(reach[:, None], distance32[None, :])
+        on_building = distance32[None, :] < (reach - margin)[:, None]
+        # neither surely the building nor surely the ground (within the margin): the cast tells
+        band = (reach + margin)[:, None] >= distance32[None, :]
+        band &= ~on_building
+        t_building = distance32[None, :] * (np.float32(1.0) / pattern.cos_elevations)[:, None]
+        t_hit = np.where(on_building, t_building, ground_t[:, None])
+        triangles = obstacles.building_triangles[tall][np.maximum(which, 0)].astype(np.int32)
+        triangle = np.where(on_building, triangles[None, :], np.int32(0))
+    vehicle_rays = vehicle_depth < first_surface
+    static_rays = static_depth < first_surface
+    if band is not None:
+        static_rays |= band
+    vehicle_rays = vehicle_rays.reshape(-1)
+    if own_rays is not None:
+        vehicle_rays |= own_rays
+    return LevelPlan(t_hit.reshape(-1), triangle.reshape(-1), vehicle_rays, static_rays.reshape(-1),
+                     static_depth.reshape(-1))
+
+
+def _level_rays(pattern: RayPattern, rows: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """(N, 6) float32 world rays of the pattern's rays `rows` for a level LiDAR (a turn about z)."""
+    rays = np.empty((len(rows), 6), np.float32)
+    rays[:, :3] = origin
+    columns = pattern.direction_columns
+    x, y = np.take(columns[0], rows), np.take(columns[1], rows)
+    c, s = np.float32(rotation[0, 0]), np.float32(rotation[1, 0])
+    scratch = np.empty(len(rows), np.float32)
+    np.multiply(x, c, out=rays[:, 3])
+    rays[:, 3] -= np.multiply(y, s, out=scratch)
+    np.multiply(x, s, out=rays[:, 4])
+    rays[:, 4] += np.multiply(y, c, out=scratch)
+    rays[:, 5] = np.take(columns[2], rows)
+    return rays
+
+
+def _cast(scene: o3d.t.geometry.RaycastingScene, pattern: RayPattern, rows: np.ndarray, rotation: np.ndarray,
+          origin: np.ndarray, *, range_m: float, nthreads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cast the rays `rows` of a level LiDAR; the rows that hit within range, their distances and primitives."""
+    rays = _level_rays(pattern, rows, rotation, origin)
+    result = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)  # shares the array
+    t = result["t_hit"].numpy()
+    hit = np.flatnonzero(t <= range_m)
+    return rows[hit], t[hit], result["primitive_ids"].numpy()[hit].astype(np.int32)
+
+
+def cast_level_scan(
+    split: SplitScene,
+    *,
+    world_from_lidar: np.ndarray,
+    pattern: RayPattern,
+    config: LidarConfig,
+    own_vehicle_id: int,
+    rng: np.random.Generator,
+    ground: Ground,
+    obstacles: Obstacles,
+    own_rays: np.ndarray | None = None,
+    nthreads: int = 1,
+) -> Scan:
+    """`cast_scan` for a level LiDAR over flat ground (see `is_level`): the rays that may meet a
+    vehicle are cast against the vehicle scene, then those that may meet a static object before
+    any vehicle hit against the static scene; the nearest of the casts and the exact ground and
+    building answer wins, and a ray whose nearest surface is the own body returns nothing."""
+    rotation = world_from_lidar[:3, :3]
+    origin = world_from_lidar[:3, 3]
+    yaw = float(np.arctan2(rotation[1, 0], rotation[0, 0]))
+    plan = plan_level(origin, yaw, pattern, obstacles, own_vehicle_id=own_vehicle_id, ground=ground,
+                      own_rays=own_rays, range_m=config.range_m)
+    t_hit, triangle, static_rays = plan.t_hit, plan.triangle, plan.static_rays
+    steps = pattern.azimuth_steps
+    vehicle_rows = np.flatnonzero(plan.vehicle_rays)
+    rows, t, primitive = _cast(split.vehicles, pattern, vehicle_rows, rotation, origin, range_m=config.range_m,
+                               nthreads=nthreads)
+    cos_el = pattern.cos_elevations
+    # a static object cannot stand nearer than its map says: rays that hit a vehicle before it skip the static cast
+    static_rays[rows[t * np.take(cos_el, rows // steps) < np.take(plan.static_depth, rows)]] = False
+    nearer = t < np.take(t_hit, rows)
+    rows, primitive = rows[nearer], primitive[nearer]
+    t_hit[rows] = t[nearer]
+    triangle[rows] = primitive + np.int32(split.num_static_triangles)
+    mine = rows[np.take(split.vehicle_of_triangle, primitive) == own_vehicle_id]
+    static_rows = np.flatnonzero(static_rays)
+    rows_s, t_s, primitive_s = _cast(split.static.scene, pattern, static_rows, rotation, origin,
+                                     range_m=config.range_m, nthreads=nthreads)
+    nearer = t_s < np.take(t_hit, rows_s)
+    rows_s = rows_s[nearer]
+    t_hit[rows_s] = t_s[nearer]
+    triangle[rows_s] = primitive_s[nearer] + np.int32(split.static.first_triangle)
+    if len(mine):  # a sensor masks returns from its own body, unless something nearer stood in the way
+        mine = mine[np.take(split.owner_of_triangle, np.take(triangle, mine)) == own_vehicle_id]
+        t_hit[mine] = np.inf
+    return _returns(split, pattern.directions, t_hit, triangle, config=config, rng=rng,
+                    rays_cast=len(vehicle_rows) + len(static_rows), direction_columns=pattern.direction_columns)

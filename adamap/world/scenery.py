@@ -146,7 +146,7 @@ def _along(rng, collector: _Collector, *, axis: int, kerb: float, side: int, a0:
 def _removed_segments_as_parks(rng, collector: _Collector, layout: Layout) -> None:
     """Where a road segment was dropped, its strip holds trees."""
     xs, ys = layout.xs, layout.ys
-    for axis, fixed, index in layout.parks:
+    for axis, fixed, index in sorted(layout.parks):  # a set of tuples with strings: its order changes per process
         if axis == "ns":
             x, lo, hi = xs[fixed], ys[index], ys[index + 1]
             for t in np.arange(lo + 20, hi - 20, 12.0):

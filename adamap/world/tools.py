@@ -179,7 +179,8 @@ def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
     which says how busy the machine was.
 
     For the synthetic town, `ms_per_scan_*` is the time of `frame()` with the frame's ray-casting
-    scene already built (its build, shared by every CAV of the frame, is `ms_scene_build_median`).
+    scene already built (its build, shared by every CAV of the frame, is `ms_scene_build_median`:
+    over flat ground the posed vehicles only, the static scenery's scene being built once).
     """
     try:
         import torch
@@ -192,10 +193,10 @@ def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
     timings, cpu_times, build, points, per_object, in_range, rays_cast = [], [], [], [], [], [], []
     with _single_threaded():
         for vehicle_id, index in pairs:
-            if hasattr(source, "scene") and index not in getattr(source, "_scenes", {}):
+            if hasattr(source, "prepare_frame"):
                 start = time.perf_counter()
-                _commit(source.scene(index))
-                build.append(time.perf_counter() - start)
+                if source.prepare_frame(index):
+                    build.append(time.perf_counter() - start)
             start, cpu = time.perf_counter(), time.thread_time()
             scan = source.frame(vehicle_id, index)
             timings.append(time.perf_counter() - start)
@@ -223,6 +224,7 @@ def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
         "rays_cast_median": float(np.median(rays_cast)) if rays_cast else None,
         "ms_per_scan_median": float(np.median(ms)),
         "ms_per_scan_p90": float(np.percentile(ms, 90)),
+        "ms_per_scan_p99": float(np.percentile(ms, 99)),
         "ms_per_scan_min": float(ms.min()),
         "cpu_ms_per_scan_median": float(np.median(cpu_times) * 1e3),
         "reference_ms_115k_rays_150_boxes": reference_cast_ms() if reference else None,
@@ -276,10 +278,3 @@ def reference_cast_ms(*, repeats: int = 7) -> float:
         scene.cast_rays(tensor, nthreads=1)
         timings.append(time.perf_counter() - start)
     return float(np.median(timings) * 1e3)
-
-
-def _commit(frame_scene) -> None:
-    """Build the scene's acceleration structure now (Open3D builds it on the first cast)."""
-    import open3d as o3d
-
-    frame_scene.scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)), nthreads=1)

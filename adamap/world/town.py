@@ -1,7 +1,9 @@
 """The built-in synthetic town as a `SensorSource`: layout, traffic, meshes and LiDAR together.
 
 Traffic is simulated from frame 0 on first use and cached for all vehicles (cheap); each scan is
-cast on demand. Everything follows from the seed, so any process serves identical frames.
+cast on demand. Over flat ground the static objects form one ray-casting scene built once, and
+each frame adds a scene of its posed vehicles (shared by every CAV of the frame). Everything
+follows from the seed, so any process serves identical frames.
 """
 
 from __future__ import annotations
@@ -10,14 +12,36 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
+import open3d as o3d
 
 from adamap.config import LidarConfig, TownConfig
 from adamap.geometry import world_from_lidar
 from adamap.world.lanes import LaneGraph, build_lane_graph
 from adamap.world.layout import Layout, build_layout
-from adamap.world.lidar import FrameScene, Obstacles, build_scene, cast_scan, own_body_rays, ray_pattern
+from adamap.world.lidar import (
+    FrameScene,
+    Obstacles,
+    SplitScene,
+    build_scene,
+    build_split_scene,
+    build_static_scene,
+    cast_level_scan,
+    cast_scan,
+    is_level,
+    own_body_rays,
+    ray_pattern,
+    retain_freed_memory,
+)
 from adamap.world.meshes import vehicle_mesh
-from adamap.world.scenery import KINDS, StaticBoxes, TownBackground, build_scenery, first_triangles, scenery_mesh
+from adamap.world.scenery import (
+    KINDS,
+    StaticBoxes,
+    TownBackground,
+    build_scenery,
+    first_triangles,
+    ground_mesh,
+    scenery_mesh,
+)
 from adamap.world.source import GroundTruthBoxes, SensorFrame
 from adamap.world.traffic import TrafficHistory, TrafficSim
 
@@ -56,6 +80,8 @@ class TownSource:
                  cavs: int | list[int] | None = None, frames: int | None = None, scene_cache: int = 2):
         self.town = town or TownConfig()
         self.lidar = lidar or LidarConfig()
+        if self.lidar.retain_freed_memory:
+            retain_freed_memory()
         self._num_frames = int(self.town.num_frames if frames is None else frames)
         if self._num_frames < 1:
             raise ValueError(f"frames must be at least 1, got {self._num_frames}")
@@ -67,6 +93,8 @@ class TownSource:
             num_parked=self.town.num_parked, seed=self.town.seed, dt_s=1.0 / self.town.rate_hz,
         ))
         self.specs = self.history.specs
+        self._vehicle_ids = [spec.vehicle_id for spec in self.specs]
+        self._row_of = {vehicle_id: k for k, vehicle_id in enumerate(self._vehicle_ids)}
         self._cav_ids = self._choose_cavs(cavs)
         self._static_mesh = scenery_mesh(self.layout, self.scenery)
         self._templates = [vehicle_mesh(spec) for spec in self.specs]
@@ -81,7 +109,12 @@ class TownSource:
         self._building_triangles = first_triangles(self.layout, self.scenery)[self._buildings]
         self.fast_cast = True
         self._scenes: OrderedDict[int, FrameScene] = OrderedDict()
+        self._split_scenes: OrderedDict[int, SplitScene] = OrderedDict()
         self._scene_cache = scene_cache
+        self._flat = max(self.layout.ground.amplitudes_m) == 0.0
+        self._static_scene = build_static_scene(
+            self._static_mesh, first_triangle=len(ground_mesh(self.layout)[1])) if self._flat else None
+        self._obstacles: OrderedDict[int, Obstacles] = OrderedDict()
         self._background = TownBackground(self.layout, self.scenery)
         self._poses: dict[int, VehiclePoses] = {}
         self._sizes = np.array([spec.size for spec in self.specs])
@@ -115,7 +148,7 @@ class TownSource:
     @property
     def vehicle_ids(self) -> list[int]:
         """Every vehicle of the town (driving, then parked)."""
-        return [spec.vehicle_id for spec in self.specs]
+        return list(self._vehicle_ids)
 
     def _check_index(self, index: int) -> None:
         if not 0 <= index < self._num_frames:
@@ -159,7 +192,7 @@ class TownSource:
     def world_from_lidar(self, vehicle_id: int, index: int) -> np.ndarray:
         """The paper's T_l2g of the LiDAR on vehicle `vehicle_id` at frame `index`."""
         poses = self.poses(index)
-        k = self.vehicle_ids.index(vehicle_id)
+        k = self._row_of[vehicle_id]
         spec = self.specs[k]
         origin = poses.bases[k] + poses.rotations[k, :, 2] * (spec.height_m + self.lidar.mount_above_roof_m)
         return world_from_lidar(*origin, roll=poses.rolls[k], pitch=poses.pitches[k], yaw=poses.yaws[k])
@@ -190,32 +223,54 @@ class TownSource:
         return self._background
 
     def cast(self, vehicle_id: int, index: int, *, rng: np.random.Generator, nthreads: int = 1):
-        """The LiDAR scan (a `lidar.Scan`) of `vehicle_id` at frame `index`."""
+        """The LiDAR scan (a `lidar.Scan`) of `vehicle_id` at frame `index`.
+
+        With `fast_cast` off every ray is cast against one scene of everything (the reference
+        the fast paths are tested against)."""
         transform = self.world_from_lidar(vehicle_id, index)
-        fast = dict(ground=self.layout.ground, obstacles=self.obstacles(index),
-                    own_rays=self.own_rays(vehicle_id)) if self.fast_cast else {}
-        return cast_scan(self.scene(index), world_from_lidar=transform, pattern=self.pattern,
-                         config=self.lidar, own_vehicle_id=vehicle_id, rng=rng, nthreads=nthreads, **fast)
+        common = dict(world_from_lidar=transform, pattern=self.pattern, config=self.lidar, own_vehicle_id=vehicle_id,
+                      rng=rng, nthreads=nthreads)
+        if not self.fast_cast:
+            return cast_scan(self.scene(index), **common)
+        fast = dict(ground=self.layout.ground, obstacles=self.obstacles(index), own_rays=self.own_rays(vehicle_id))
+        if self._flat and is_level(transform, self.layout.ground):
+            return cast_level_scan(self.split_scene(index), **common, **fast)
+        return cast_scan(self.scene(index), **common, **fast)
 
     def own_rays(self, vehicle_id: int) -> np.ndarray:
         """(R,) rays of this vehicle's LiDAR that pass through its own body (cached)."""
         if vehicle_id not in self._own_rays:
-            spec = self.specs[self.vehicle_ids.index(vehicle_id)]
+            spec = self.specs[self._row_of[vehicle_id]]
             self._own_rays[vehicle_id] = own_body_rays(
                 self.pattern, length_m=spec.length_m, width_m=spec.width_m, mount_m=self.lidar.mount_above_roof_m)
         return self._own_rays[vehicle_id]
 
     def obstacles(self, index: int) -> Obstacles:
-        """Footprints of every vehicle (at frame `index`) and every static object."""
+        """Footprints and heights of every vehicle (at frame `index`) and every static object (the last few cached)."""
+        if index in self._obstacles:
+            return self._obstacles[index]
+        built = self._obstacles[index] = self._compute_obstacles(index)
+        while len(self._obstacles) > 4:
+            self._obstacles.popitem(last=False)
+        return built
+
+    def _compute_obstacles(self, index: int) -> Obstacles:
         poses = self.poses(index)
         sizes = self._sizes
         half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], float)
         local = half[None] * sizes[:, None, :2] / 2
         rot = poses.rotations[:, :2, :2]
         vehicles = np.einsum("nij,nkj->nki", rot, local) + poses.bases[:, None, :2]
+        # the z of the box corners: the footprint corners at the bottom and at the roof
+        corner_z = np.einsum("nj,nkj->nk", poses.rotations[:, 2, :2], local)
+        lift = poses.rotations[:, 2, 2] * sizes[:, 2]
+        bottoms = poses.bases[:, 2] + np.minimum(corner_z.min(1), (corner_z + lift[:, None]).min(1))
+        tops = poses.bases[:, 2] + np.maximum(corner_z.max(1), (corner_z + lift[:, None]).max(1))
         return Obstacles(
             footprints=np.concatenate([vehicles, self._static_footprints]),
             owners=np.concatenate([np.array(self.vehicle_ids, np.int64), np.full(len(self._static_footprints), -1)]),
+            bottoms=np.concatenate([bottoms, self.scenery.lows[:, 2]]),
+            tops=np.concatenate([tops, self.scenery.highs[:, 2]]),
             building_rows=len(vehicles) + self._buildings,
             building_lows=self.scenery.lows[self._buildings],
             building_highs=self.scenery.highs[self._buildings],
@@ -244,8 +299,34 @@ class TownSource:
             self._stacked = tuple(np.concatenate(a) for a in (vertices, triangles, reflect, vertex_owner, triangle_owner))
         return self._stacked
 
+    def prepare_frame(self, index: int) -> bool:
+        """Build (now, not on the first cast) the scene the fast scans of frame `index` cast
+        against; False when it was built already."""
+        cache = self._split_scenes if self._flat else self._scenes
+        if index in cache:
+            return False
+        if self._flat:
+            self.split_scene(index)
+        else:
+            self.scene(index).scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)), nthreads=1)
+        return True
+
+    def split_scene(self, index: int) -> SplitScene:
+        """The static scene and frame `index`'s vehicle scene, over flat ground (the last few are cached)."""
+        if not self._flat:
+            raise ValueError("the split scene serves flat ground only")
+        if index in self._split_scenes:
+            self._split_scenes.move_to_end(index)
+            return self._split_scenes[index]
+        mesh, owners = self.vehicle_mesh_at(index)
+        built = build_split_scene(self._static_scene, self._static_mesh[2], mesh, owners)
+        self._split_scenes[index] = built
+        while len(self._split_scenes) > self._scene_cache:
+            self._split_scenes.popitem(last=False)
+        return built
+
     def scene(self, index: int) -> FrameScene:
-        """The ray-casting scene of frame `index` (the last few are cached)."""
+        """The ray-casting scene of frame `index`, everything in one (the last few are cached)."""
         if index in self._scenes:
             self._scenes.move_to_end(index)
             return self._scenes[index]
