@@ -553,7 +553,9 @@ class LevelPlan:
     All (R,) in ray order: `t_hit` float32 distance to the ground or a tall building (inf for no
     return within range); `triangle` int32 the static triangle of that answer; `vehicle_rays` /
     `static_rays` bool, the rays to cast against the vehicle / static scene;
-    `static_depth` float32 the nearest horizontal distance a static object may stand at.
+    `static_depth` float32 the nearest horizontal distance a static object may stand at;
+    `building_depth` (S,) float32 per azimuth step, that of the tall buildings (inf for none),
+    so that nothing of the static scene stands nearer than the smaller of the two.
     """
 
     t_hit: np.ndarray
@@ -561,6 +563,7 @@ class LevelPlan:
     vehicle_rays: np.ndarray
     static_rays: np.ndarray
     static_depth: np.ndarray
+    building_depth: np.ndarray
 
 
 def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: Obstacles, *, own_vehicle_id: int,
@@ -594,6 +597,7 @@ def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: O
     ground_t = np.where(t_ground <= range_m, t_ground, np.inf).astype(np.float32)
     shape = (channels, steps)
     if distance is None:
+        building_depth = np.full(steps, np.inf, np.float32)
         first_surface = np.broadcast_to(reach[:, None], shape)
         t_hit = np.broadcast_to(ground_t[:, None], shape).copy()
         triangle = np.zeros(shape, np.int32)
@@ -601,6 +605,7 @@ def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: O
     else:
         distance32 = distance.astype(np.float32)
         margin = np.float32(BUILDING_MARGIN_M)
+        building_depth = distance32 - margin
         first_surface = np.minimum(reach[:, None], distance32[None, :])
         on_building = distance32[None, :] < (reach - margin)[:, None]
         # neither surely the building nor surely the ground (within the margin): the cast tells
@@ -618,7 +623,7 @@ def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: O
     if own_rays is not None:
         vehicle_rays |= own_rays
     return LevelPlan(t_hit.reshape(-1), triangle.reshape(-1), vehicle_rays, static_rays.reshape(-1),
-                     static_depth.reshape(-1))
+                     static_depth.reshape(-1), building_depth)
 
 
 def _level_rays(pattern: RayPattern, rows: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -675,8 +680,9 @@ def cast_level_scan(
     rows, t, primitive = _cast(split.vehicles, pattern, vehicle_rows, rotation, origin, range_m=config.range_m,
                                nthreads=nthreads)
     cos_el = pattern.cos_elevations
-    # a static object cannot stand nearer than its map says: rays that hit a vehicle before it skip the static cast
-    static_rays[rows[t * np.take(cos_el, rows // steps) < np.take(plan.static_depth, rows)]] = False
+    # nothing of the static scene stands nearer than the plan says: rays that hit a vehicle before that skip it
+    static_near = np.minimum(np.take(plan.static_depth, rows), np.take(plan.building_depth, rows % steps))
+    static_rays[rows[t * np.take(cos_el, rows // steps) < static_near]] = False
     nearer = t < np.take(t_hit, rows)
     rows, primitive = rows[nearer], primitive[nearer]
     t_hit[rows] = t[nearer]
