@@ -192,6 +192,25 @@ def test_level_plan_casts_every_ray_that_meets_an_object(town):
         assert plan.vehicle_rays.sum() + plan.static_rays.sum() < len(plan.vehicle_rays) / 2
 
 
+def test_own_body_hits_are_those_of_the_posed_scene(town):
+    """The own body's hits, cast once per CAV in its body frame, are the rays that meet the own
+    body in the scene of every frame, at the same distance."""
+    hits = 0
+    for index in (3, 20):
+        full_scene = town.scene(index)
+        for vehicle_id in town.cav_ids[:8]:
+            own = town.own_hits(vehicle_id)
+            rays = np.flatnonzero(town.own_rays(vehicle_id))
+            triangle, distance = _triangles_hit(full_scene, town, vehicle_id, index, rays)
+            found = np.isfinite(distance)
+            on_body = np.zeros(len(rays), bool)
+            on_body[found] = full_scene.owner_of_triangle[triangle[found]] == vehicle_id
+            assert np.array_equal(own.rows, rays[on_body])
+            assert np.allclose(own.t_m, distance[on_body], atol=1e-4)
+            hits += len(own.rows)
+    assert hits > 1000
+
+
 def _triangles_hit(full_scene, town, vehicle_id, index, rays):
     """The triangle of the single scene that each of the pattern's `rays` hits first, and its distance."""
     import open3d as o3d

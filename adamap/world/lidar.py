@@ -214,9 +214,37 @@ def own_body_rays(pattern: RayPattern, *, length_m: float, width_m: float, mount
     dz = pattern.sin_elevations.astype(np.float64)
     with np.errstate(divide="ignore"):
         reach = np.where(dz < 0, mount_m * pattern.cos_elevations / -dz, 1e9)  # horizontal, at the roof plane
-    x = reach[:, None] * np.cos(pattern.azimuths)[None, :]
-    y = reach[:, None] * np.sin(pattern.azimuths)[None, :]
-    return ((np.abs(x) <= length_m / 2) & (np.abs(y) <= width_m / 2)).reshape(-1)
+    inside = np.zeros((len(reach), pattern.azimuth_steps), bool)
+    # only channels reaching the roof within its half diagonal can cross it inside the footprint
+    near = np.flatnonzero(reach <= np.hypot(length_m / 2, width_m / 2) * (1 + 1e-9))
+    x = reach[near, None] * np.cos(pattern.azimuths)[None, :]
+    y = reach[near, None] * np.sin(pattern.azimuths)[None, :]
+    inside[near] = (np.abs(x) <= length_m / 2) & (np.abs(y) <= width_m / 2)
+    return inside.reshape(-1)
+
+
+@dataclass
+class OwnHits:
+    """The rays of a CAV's LiDAR that meet its own body, the same in every frame (the sensor is
+    fixed to the body): `rows` (K,) int64 ascending ray indices, `t_m` (K,) float32 distances."""
+
+    rows: np.ndarray
+    t_m: np.ndarray
+
+
+def own_body_hits(pattern: RayPattern, body: Mesh, *, sensor_height_m: float, own_rays: np.ndarray) -> OwnHits:
+    """Cast the rays `own_rays` (see `own_body_rays`) against the CAV's `body` mesh (body frame),
+    the sensor `sensor_height_m` above the body frame's origin."""
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(body[0], np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(body[1], np.uint32)))
+    rows = np.flatnonzero(own_rays)
+    rays = np.empty((len(rows), 6), np.float32)
+    rays[:, :3] = (0.0, 0.0, sensor_height_m)
+    rays[:, 3:] = np.take(pattern.directions, rows, axis=0)
+    t = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=1)["t_hit"].numpy()
+    hit = np.isfinite(t)
+    return OwnHits(rows[hit], t[hit].copy())
 
 
 def _ground_hits(origin: np.ndarray, directions_world: np.ndarray, ground: Ground) -> np.ndarray:
@@ -555,7 +583,8 @@ class LevelPlan:
     `static_rays` bool, the rays to cast against the vehicle / static scene;
     `static_depth` float32 the nearest horizontal distance a static object may stand at;
     `building_depth` (S,) float32 per azimuth step, that of the tall buildings (inf for none),
-    so that nothing of the static scene stands nearer than the smaller of the two.
+    so that nothing of the static scene stands nearer than the smaller of the two;
+    `vehicle_depth` float32 the same for the other vehicles.
     """
 
     t_hit: np.ndarray
@@ -564,6 +593,7 @@ class LevelPlan:
     static_rays: np.ndarray
     static_depth: np.ndarray
     building_depth: np.ndarray
+    vehicle_depth: np.ndarray
 
 
 def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: Obstacles, *, own_vehicle_id: int,
@@ -623,7 +653,7 @@ def plan_level(origin: np.ndarray, yaw: float, pattern: RayPattern, obstacles: O
     if own_rays is not None:
         vehicle_rays |= own_rays
     return LevelPlan(t_hit.reshape(-1), triangle.reshape(-1), vehicle_rays, static_rays.reshape(-1),
-                     static_depth.reshape(-1), building_depth)
+                     static_depth.reshape(-1), building_depth, vehicle_depth.reshape(-1))
 
 
 def _level_rays(pattern: RayPattern, rows: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -663,23 +693,32 @@ def cast_level_scan(
     ground: Ground,
     obstacles: Obstacles,
     own_rays: np.ndarray | None = None,
+    own_hits: OwnHits | None = None,
     nthreads: int = 1,
 ) -> Scan:
     """`cast_scan` for a level LiDAR over flat ground (see `is_level`): the rays that may meet a
     vehicle are cast against the vehicle scene, then those that may meet a static object before
     any vehicle hit against the static scene; the nearest of the casts and the exact ground and
-    building answer wins, and a ray whose nearest surface is the own body returns nothing."""
+    building answer wins, and a ray whose nearest surface is the own body returns nothing.
+
+    The own body's hits come from `own_hits` when given (the rays through the own box that miss
+    the body are then like any other), else the rays `own_rays` are cast.
+    """
     rotation = world_from_lidar[:3, :3]
     origin = world_from_lidar[:3, 3]
     yaw = float(np.arctan2(rotation[1, 0], rotation[0, 0]))
     plan = plan_level(origin, yaw, pattern, obstacles, own_vehicle_id=own_vehicle_id, ground=ground,
-                      own_rays=own_rays, range_m=config.range_m)
+                      own_rays=None if own_hits is not None else own_rays, range_m=config.range_m)
     t_hit, triangle, static_rays = plan.t_hit, plan.triangle, plan.static_rays
     steps = pattern.azimuth_steps
+    cos_el = pattern.cos_elevations
+    if own_hits is not None:  # cast an own-body ray only where another vehicle may stand nearer
+        own_rows, own_t = own_hits.rows, own_hits.t_m
+        own_reach = own_t * np.take(cos_el, own_rows // steps)
+        plan.vehicle_rays[own_rows] &= np.take(plan.vehicle_depth, own_rows) < own_reach
     vehicle_rows = np.flatnonzero(plan.vehicle_rays)
     rows, t, primitive = _cast(split.vehicles, pattern, vehicle_rows, rotation, origin, range_m=config.range_m,
                                nthreads=nthreads)
-    cos_el = pattern.cos_elevations
     # nothing of the static scene stands nearer than the plan says: rays that hit a vehicle before that skip it
     static_near = np.minimum(np.take(plan.static_depth, rows), np.take(plan.building_depth, rows % steps))
     static_rays[rows[t * np.take(cos_el, rows // steps) < static_near]] = False
@@ -688,6 +727,12 @@ def cast_level_scan(
     t_hit[rows] = t[nearer]
     triangle[rows] = primitive + np.int32(split.num_static_triangles)
     mine = rows[np.take(split.vehicle_of_triangle, primitive) == own_vehicle_id]
+    if own_hits is not None:
+        static_near = np.minimum(np.take(plan.static_depth, own_rows), np.take(plan.building_depth, own_rows % steps))
+        static_rays[own_rows[own_reach < static_near]] = False
+        body_first = own_t < np.take(t_hit, own_rows)
+        own_rows, own_t = own_rows[body_first], own_t[body_first]
+        t_hit[own_rows] = own_t
     static_rows = np.flatnonzero(static_rays)
     rows_s, t_s, primitive_s = _cast(split.static.scene, pattern, static_rows, rotation, origin,
                                      range_m=config.range_m, nthreads=nthreads)
@@ -698,5 +743,7 @@ def cast_level_scan(
     if len(mine):  # a sensor masks returns from its own body, unless something nearer stood in the way
         mine = mine[np.take(split.owner_of_triangle, np.take(triangle, mine)) == own_vehicle_id]
         t_hit[mine] = np.inf
+    if own_hits is not None:
+        t_hit[own_rows[np.take(t_hit, own_rows) == own_t]] = np.inf
     return _returns(split, pattern.directions, t_hit, triangle, config=config, rng=rng,
                     rays_cast=len(vehicle_rows) + len(static_rows), direction_columns=pattern.direction_columns)

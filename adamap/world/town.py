@@ -21,6 +21,7 @@ from adamap.world.layout import Layout, build_layout
 from adamap.world.lidar import (
     FrameScene,
     Obstacles,
+    OwnHits,
     SplitScene,
     build_scene,
     build_split_scene,
@@ -28,6 +29,7 @@ from adamap.world.lidar import (
     cast_level_scan,
     cast_scan,
     is_level,
+    own_body_hits,
     own_body_rays,
     ray_pattern,
     retain_freed_memory,
@@ -100,6 +102,7 @@ class TownSource:
         self._templates = [vehicle_mesh(spec) for spec in self.specs]
         self.pattern = ray_pattern(self.lidar)
         self._own_rays: dict[int, np.ndarray] = {}
+        self._own_hits: dict[int, OwnHits] = {}
         lows, highs = self.scenery.lows, self.scenery.highs
         self._static_footprints = np.stack([
             np.stack([lows[:, 0], lows[:, 1]], 1), np.stack([highs[:, 0], lows[:, 1]], 1),
@@ -234,7 +237,7 @@ class TownSource:
             return cast_scan(self.scene(index), **common)
         fast = dict(ground=self.layout.ground, obstacles=self.obstacles(index), own_rays=self.own_rays(vehicle_id))
         if self._flat and is_level(transform, self.layout.ground):
-            return cast_level_scan(self.split_scene(index), **common, **fast)
+            return cast_level_scan(self.split_scene(index), **common, **fast, own_hits=self.own_hits(vehicle_id))
         return cast_scan(self.scene(index), **common, **fast)
 
     def own_rays(self, vehicle_id: int) -> np.ndarray:
@@ -244,6 +247,15 @@ class TownSource:
             self._own_rays[vehicle_id] = own_body_rays(
                 self.pattern, length_m=spec.length_m, width_m=spec.width_m, mount_m=self.lidar.mount_above_roof_m)
         return self._own_rays[vehicle_id]
+
+    def own_hits(self, vehicle_id: int) -> OwnHits:
+        """The rays of this vehicle's LiDAR that meet its own body, and where (cached)."""
+        if vehicle_id not in self._own_hits:
+            k = self._row_of[vehicle_id]
+            self._own_hits[vehicle_id] = own_body_hits(
+                self.pattern, self._templates[k], own_rays=self.own_rays(vehicle_id),
+                sensor_height_m=self.specs[k].height_m + self.lidar.mount_above_roof_m)
+        return self._own_hits[vehicle_id]
 
     def obstacles(self, index: int) -> Obstacles:
         """Footprints and heights of every vehicle (at frame `index`) and every static object (the last few cached)."""
