@@ -446,7 +446,7 @@ def _returns(frame_scene, directions, t_hit, triangle, *, config, rng, rays_cast
     if config.dropout > 0:
         t_hit[rng.random(len(t_hit)) < config.dropout] = np.inf
     keep = np.flatnonzero(t_hit <= np.float32(config.range_m))
-    tri = np.take(triangle, keep)  # np.take: several times faster than fancy indexing
+    tri = np.take(triangle, keep).astype(np.intp, copy=False)  # np.take: several times faster than fancy indexing, with intp indices
     distance = np.take(t_hit, keep)
     if config.range_noise_m > 0:
         distance = distance + rng.normal(0.0, config.range_noise_m, len(distance)).astype(np.float32)
@@ -679,7 +679,7 @@ def _cast(scene: o3d.t.geometry.RaycastingScene, pattern: RayPattern, rows: np.n
     result = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)  # shares the array
     t = result["t_hit"].numpy()
     hit = np.flatnonzero(t <= range_m)
-    return rows[hit], t[hit], result["primitive_ids"].numpy()[hit].astype(np.int32)
+    return rows[hit], t[hit], result["primitive_ids"].numpy()[hit].astype(np.intp)
 
 
 def cast_level_scan(

@@ -180,7 +180,9 @@ def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
 
     For the synthetic town, `ms_per_scan_*` is the time of `frame()` with the frame's ray-casting
     scene already built (its build, shared by every CAV of the frame, is `ms_scene_build_median`:
-    over flat ground the posed vehicles only, the static scenery's scene being built once).
+    over flat ground the posed vehicles only, the static scenery's scene being built once) and
+    with the CAV's own once-per-CAV data computed (`ms_cav_setup_median`: the rays through its
+    own body and where they meet it).
     """
     try:
         import torch
@@ -190,13 +192,17 @@ def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
         pass
     pairs = _sample(source, scans)
     source.truth(max(index for _, index in pairs))  # the traffic up to the last frame, not timed
-    timings, cpu_times, build, points, per_object, in_range, rays_cast = [], [], [], [], [], [], []
+    timings, cpu_times, build, setup, points, per_object, in_range, rays_cast = [], [], [], [], [], [], [], []
     with _single_threaded():
         for vehicle_id, index in pairs:
             if hasattr(source, "prepare_frame"):
                 start = time.perf_counter()
                 if source.prepare_frame(index):
                     build.append(time.perf_counter() - start)
+            if hasattr(source, "prepare_cav"):
+                start = time.perf_counter()
+                if source.prepare_cav(vehicle_id):
+                    setup.append(time.perf_counter() - start)
             start, cpu = time.perf_counter(), time.thread_time()
             scan = source.frame(vehicle_id, index)
             timings.append(time.perf_counter() - start)
@@ -229,6 +235,7 @@ def bench_lidar(source, *, scans: int = 20, reference: bool = True) -> dict:
         "cpu_ms_per_scan_median": float(np.median(cpu_times) * 1e3),
         "reference_ms_115k_rays_150_boxes": reference_cast_ms() if reference else None,
         "ms_scene_build_median": float(np.median(build) * 1e3) if build else None,
+        "ms_cav_setup_median": float(np.median(setup) * 1e3) if setup else None,
         "points_per_scan_median": float(np.median(points)),
         "points_per_object_median": float(np.median(per_object)) if len(per_object) else 0.0,
         "points_per_object_mean": float(per_object.mean()) if len(per_object) else 0.0,

@@ -248,6 +248,14 @@ class TownSource:
                 self.pattern, length_m=spec.length_m, width_m=spec.width_m, mount_m=self.lidar.mount_above_roof_m)
         return self._own_rays[vehicle_id]
 
+    def prepare_cav(self, vehicle_id: int) -> bool:
+        """Compute now what every scan of CAV `vehicle_id` reuses (the rays through its own body
+        and where they meet it); False when done already."""
+        if vehicle_id in self._own_hits:
+            return False
+        self.own_hits(vehicle_id)
+        return True
+
     def own_hits(self, vehicle_id: int) -> OwnHits:
         """The rays of this vehicle's LiDAR that meet its own body, and where (cached)."""
         if vehicle_id not in self._own_hits:
