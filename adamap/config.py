@@ -126,8 +126,6 @@ class PerceptionConfig:
     """Weight of a new detection in the running box height and yaw of a track."""
     extract_margin_m: float = 0.3
     """Margin around a predicted box within which its points are taken from a new scan, metres."""
-    refit_min_points: int = 10
-    """Tracking mode: fewest extracted points to re-fit a box as the measurement."""
     heading_speed_mps: float = 1.5
     """A track faster than this (and past confirm_hits) gives the detector its heading, m/s."""
 

@@ -127,4 +127,4 @@ def test_track_priors_join_the_fragments_of_one_vehicle():
     assert len(joined) == 1
     assert len(joined[0].point_indices) == len(points)
     assert np.linalg.norm(joined[0].center_m[:2] - center) < 0.15
-    assert joined[0].yaw_rad == yaw and joined[0].label == "bus"
+    assert abs(joined[0].yaw_rad - yaw) < np.radians(1.0) and joined[0].label == "bus"

@@ -66,6 +66,11 @@ HIDDEN_BELOW_M = 0.6
 """A vehicle whose lowest seen point is higher above the ground than this is seen over
 something in front of it: what shows is its roof, the middle of its length."""
 
+FACE_DEPTH_M = 0.5
+"""Seen over something in front of it, a vehicle whose points spread less than this along a box
+axis shows a face across that axis (the top of its near end), not its roof: the box grows away
+from the sensor along that axis, as for a vehicle seen whole."""
+
 FIT_POINTS = 256
 """Points used for the heading search (a strided subset of larger clusters)."""
 
@@ -115,6 +120,27 @@ def classify(length_m: float, width_m: float, height_m: float) -> str:
         if length_m <= limit_l and width_m <= limit_w and height_m <= limit_h:
             return label
     return VEHICLE_TYPES[-1]
+
+
+_LIMITS = np.array([SIZE_LIMITS_M[label] for label in VEHICLE_TYPES])
+_PRIORS = np.array([SIZE_PRIORS_M[label] for label in VEHICLE_TYPES])
+_TRUCK = VEHICLE_TYPES.index("truck")
+
+
+def classify_many(extents: np.ndarray) -> np.ndarray:
+    """`classify` of many visible extents (K, 3) at once: (K,) indices into VEHICLE_TYPES."""
+    extents = np.asarray(extents, dtype=np.float64).reshape(-1, 3)
+    fits = np.all(extents[:, None, :] <= _LIMITS[None, :, :], axis=2)
+    return np.where(fits.any(axis=1), np.argmax(fits, axis=1), len(VEHICLE_TYPES) - 1)
+
+
+def typical_sizes(codes: np.ndarray, height_m: np.ndarray) -> np.ndarray:
+    """`typical_size` of many vehicles at once: (K, 3) for type indices (K,) and seen heights (K,)."""
+    codes = np.asarray(codes, dtype=np.int64)
+    sizes = _PRIORS[codes].copy()
+    truck = codes == _TRUCK
+    sizes[truck] = np.where((np.asarray(height_m)[truck] <= PICKUP_HEIGHT_M)[:, None], PICKUP_SIZE_M, TALL_TRUCK_SIZE_M)
+    return sizes
 
 
 def complete_extent(
@@ -192,7 +218,8 @@ def fit_box(
     share = 1.0 if learned else COMPLETE_SHARE
     hidden_below = float(points[:, 2].min()) - ground_z > HIDDEN_BELOW_M
     (l0, l1), (w0, w1) = (
-        complete_extent(lo[i], hi[i], prior[i], share=share, middle_seen=hidden_below) for i in range(2)
+        complete_extent(lo[i], hi[i], prior[i], share=share, middle_seen=hidden_below and hi[i] - lo[i] > FACE_DEPTH_M)
+        for i in range(2)
     )
     height = visible[2] if visible[2] >= share * prior[2] else prior[2]
     size = np.array([l1 - l0, w1 - w0, height])

@@ -12,8 +12,10 @@ one vehicle into several clusters. Clusters are fitted largest first; a smaller 
 centroid falls in an accepted box joins it (the box is re-fitted once with all its points).
 With `TrackPriors` (the tracker's predicted boxes moved into the scan's LiDAR frame) every
 cluster inside a predicted box joins that track's group first, and the group's box takes the
-track's heading (a moving track: the velocity's direction; otherwise the L-shape axis nearest
-the track's heading, so length and width never swap), its size and body type.
+L-shape axis nearest the track's heading (a moving track: its course, the velocity's
+direction, which also overrules an L-shape far off it; see `prior_heading`), so that length
+and width never swap while the box still turns with the vehicle, and the track's size and
+body type.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 
 from adamap.config import PerceptionConfig
 from adamap.geometry import invert, wrap_angle
-from adamap.perception.boxfit import FIT_POINTS, fit_box, lshape_yaw
+from adamap.perception.boxfit import FIT_POINTS, MAX_WIDTH_M, SIZE_LIMITS_M, fit_box, lshape_yaw
 from adamap.perception.clustering import cluster_bev, local_ground_z
 from adamap.world.source import SensorFrame, StaticBackground
 
@@ -55,8 +57,8 @@ class TrackPriors:
     """Predicted track boxes in the LiDAR frame of the scan being detected in.
 
     `centers` (K, 3), `sizes` (K, 3) length, width, height, `yaws` (K,) length-axis headings,
-    `labels` K body types, `headed` (K,) bool: the heading is the track's (moving) direction and
-    replaces the L-shape search.
+    `labels` K body types, `headed` (K,) bool: the yaw is the track's course (a moving track's
+    velocity direction), which overrules an L-shape axis far off it (see `prior_heading`).
     """
 
     centers: np.ndarray
@@ -114,29 +116,43 @@ class ClusterDetector:
         return self._fit_groups(points, rows, centroids, ground, groups, priors, floating_m)
 
     def _fit_groups(self, points, rows, centroids, ground, groups, priors, floating_m: float) -> list[Detection]:
-        """Boxes of the cluster groups, largest first, smaller ones joining accepted boxes."""
+        """Boxes of the cluster groups, largest first, smaller ones joining accepted boxes.
+
+        A track's group whose box is no vehicle (the track's prior no longer fits what it
+        covers: it drifted onto another vehicle, or learned a wrong heading) gives its clusters
+        back, each fitted on its own as if no track had claimed it.
+        """
         config = self.config
         sizes = np.array([sum(len(rows[c]) for c in g[1]) for g in groups])
-        accepted: list[tuple[Detection, int | None, list[int]]] = []
+        accepted: list[_Accepted] = []
         fragments: list[int] = []
-        for number in np.argsort(-sizes, kind="stable"):
-            owner, members = groups[number]
-            if owner is None and accepted:
-                host = _host(centroids[members[0]], [a[0] for a in accepted])
-                if host is not None:
-                    accepted[host][2].extend(members)
-                    continue
-            if sizes[number] < config.min_cluster_points:
-                fragments.extend(members)
-                continue
+
+        def fit(owner, members) -> bool:
             indices = np.concatenate([rows[c] for c in members])
             detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors, floating_m)
-            if detection is None:
+            if detection is not None:
+                accepted.append(_Accepted.of(detection, owner, list(members), points[indices, :2]))
+            return detection is not None
+
+        def fit_alone(cluster: int) -> None:
+            host = _host(centroids[cluster], points[rows[cluster], :2], accepted)
+            if host is not None:
+                accepted[host].join(cluster, points[rows[cluster], :2])
+            elif len(rows[cluster]) < config.min_cluster_points or not fit(None, [cluster]):
+                fragments.append(cluster)
+
+        for number in np.argsort(-sizes, kind="stable"):
+            owner, members = groups[number]
+            if owner is None:
+                fit_alone(members[0])
+            elif sizes[number] < config.min_cluster_points:
                 fragments.extend(members)
-            else:
-                accepted.append((detection, owner, list(members)))
+            elif not fit(owner, members):
+                for cluster in sorted(members, key=lambda c: -len(rows[c])):
+                    fit_alone(cluster)
         detections = []
-        for detection, owner, members in accepted:
+        for item in accepted:
+            detection, owner, members = item.detection, item.owner, item.members
             if len(members) > 1 and len(detection.point_indices) < sum(len(rows[c]) for c in members):
                 indices = np.concatenate([rows[c] for c in members])
                 detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors, floating_m) or detection
@@ -179,14 +195,43 @@ class ClusterDetector:
         if owner is None:
             box = fit_box(points, ground_z=ground_z)
         else:
-            yaw = float(priors.yaws[owner])
-            if not priors.headed[owner]:
-                yaw = nearest_axis(lshape_yaw(points[:: max(1, len(points) // FIT_POINTS), :2].astype(np.float64)), yaw)
+            yaw = prior_heading(points, float(priors.yaws[owner]), headed=bool(priors.headed[owner]))
             box = fit_box(points, ground_z=ground_z, label=priors.labels[owner], yaw_rad=yaw, size_m=priors.sizes[owner])
         if box.size_m[0] > config.max_length_m or box.size_m[1] > config.max_width_m:
             return None
         confidence = float(1.0 - np.exp(-len(points) / 40.0))
         return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices, box.seen_share * box.size_m)
+
+
+HEADING_TOLERANCE_RAD = np.radians(25.0)
+"""A moving track's box takes the L-shape axis nearest its course when within this of it; an
+L-shape further off (a few points, a face seen at a slant) gives way to the course."""
+
+
+def prior_heading(points: np.ndarray, yaw: float, *, headed: bool) -> float:
+    """The length-axis heading of a track's points (n, 3) given the track's `yaw` (its course
+    where `headed`, else its running heading): the L-shape axis nearest it, so that the box
+    follows a turning vehicle while length and width never swap; for a headed track, an
+    L-shape more than HEADING_TOLERANCE_RAD off the course is overruled by the course.
+
+    The points overrule the track where they are unambiguous: a visible side longer than any
+    vehicle's width (MAX_WIDTH_M) is the length, whatever the track says (a track born from a
+    few points of a vehicle seen end-on can hold its axes swapped)."""
+    xy = points[:, :2].astype(np.float64)
+    theta = nearest_axis(lshape_yaw(xy[:: max(1, len(xy) // FIT_POINTS)]), yaw)
+    axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
+    extents = np.ptp(xy @ axes.T, axis=0)
+    if extents[1] >= MAX_WIDTH_M and extents[1] > extents[0]:
+        return _turned(theta, yaw)
+    if headed and extents[0] < MAX_WIDTH_M and abs(float(wrap_angle(theta - yaw))) > HEADING_TOLERANCE_RAD:
+        return yaw
+    return theta
+
+
+def _turned(theta: float, yaw: float) -> float:
+    """theta + pi/2 or theta - pi/2, whichever is nearer `yaw` modulo 2 pi."""
+    candidates = np.array([theta + np.pi / 2, theta - np.pi / 2])
+    return float(candidates[int(np.argmin(np.abs(wrap_angle(candidates - yaw))))])
 
 
 def nearest_axis(theta: float, yaw: float) -> float:
@@ -220,13 +265,66 @@ def _inside_footprints(xy: np.ndarray, centers: np.ndarray, half: np.ndarray, ya
     return (np.abs(along) <= half[:, 0]) & (np.abs(across) <= half[:, 1])
 
 
-def _host(centroid: np.ndarray, detections: list[Detection], *, margin_m: float = 0.3) -> int | None:
-    """The accepted detection whose footprint (grown by margin_m) holds a centroid (2,), if any."""
+JOIN_GAP_M = 0.8
+"""A cluster this close to an accepted box's points (along its axes) joins it, when the two
+together still have a vehicle's width and length: the hood, windscreen and roof of one vehicle
+often come apart on the grid where the LiDAR's rings lie far apart, metres."""
+
+LARGEST_M = np.max(np.array(list(SIZE_LIMITS_M.values())), axis=0)
+"""(3,) the largest length, width and height of any body type, metres."""
+
+
+@dataclass
+class _Accepted:
+    """An accepted box while the detector works: its clusters and the rectangle its points
+    cover along its axes (`axes` (2, 2) rows length and width directions, `lo`, `hi` (2,))."""
+
+    detection: Detection
+    owner: int | None
+    members: list[int]
+    axes: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @classmethod
+    def of(cls, detection: Detection, owner: int | None, members: list[int], xy: np.ndarray) -> "_Accepted":
+        yaw = detection.yaw_rad
+        axes = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+        projected = xy.astype(np.float64) @ axes.T
+        return cls(detection, owner, members, axes, projected.min(axis=0), projected.max(axis=0))
+
+    def join(self, cluster: int, xy: np.ndarray) -> None:
+        projected = xy.astype(np.float64) @ self.axes.T
+        self.members.append(cluster)
+        self.lo, self.hi = np.minimum(self.lo, projected.min(axis=0)), np.maximum(self.hi, projected.max(axis=0))
+
+    def takes(self, xy: np.ndarray) -> bool:
+        """Whether points (n, 2) lie within JOIN_GAP_M of this box's points and the union is no
+        wider or longer than any vehicle."""
+        projected = xy.astype(np.float64) @ self.axes.T
+        lo, hi = projected.min(axis=0), projected.max(axis=0)
+        gap = np.maximum(np.maximum(lo - self.hi, self.lo - hi), 0.0)
+        union = np.maximum(hi, self.hi) - np.minimum(lo, self.lo)
+        return bool(np.all(gap <= JOIN_GAP_M) and union[0] <= LARGEST_M[0] and union[1] <= LARGEST_M[1])
+
+
+def _host(centroid: np.ndarray, xy: np.ndarray, accepted: list[_Accepted], *, margin_m: float = 0.3) -> int | None:
+    """The accepted box a cluster (centroid (2,), points (n, 2)) joins, if any: the first whose
+    footprint (grown by margin_m) holds the centroid, else the first that `takes` its points."""
+    if not accepted:
+        return None
+    detections = [a.detection for a in accepted]
     centers = np.array([d.center_m[:2] for d in detections])
     half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
     yaws = np.array([d.yaw_rad for d in detections])
     inside = _inside_footprints(centroid[None, :], centers, half, yaws)[0]
-    return int(np.flatnonzero(inside)[0]) if inside.any() else None
+    if inside.any():
+        return int(np.flatnonzero(inside)[0])
+    near = np.flatnonzero(np.linalg.norm(centers - centroid, axis=1) <= LARGEST_M[0] / 2 + JOIN_GAP_M)
+    for k in near:
+        if accepted[k].takes(xy):
+            return int(k)
+    return None
 
 
 def _attach_fragments(

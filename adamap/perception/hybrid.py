@@ -20,10 +20,12 @@ frame). It is reported once its track is confirmed (`confirm_hits` detections, s
 velocity is known), in the next detection frame or the frame after confirmation.
 
 Modes: "hybrid" (above), "detection" (the detector's output every frame: the No_Track
-ablation) and "tracking" (the tracker alone: seeded by the detector over the first
-`confirm_hits` frames, so that the tracks have a velocity, then
-each track measures itself by re-fitting a box to the points inside its predicted box; no
-detector runs afterwards, so vehicles that come into view later are never found).
+ablation) and "tracking" (the tracker's output every frame, the paper's tracking column: after
+the first `confirm_hits` frames, which seed the tracks from the detector so that they have a
+velocity, every frame reports the tracks' predicted boxes and the points inside them, and only
+the tracker's and the extraction's time counts; the detector still runs every frame off the
+latency path, since the tracker's input is the history of detected locations, as in a
+tracking frame of the hybrid).
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ import numpy as np
 
 from adamap.config import PerceptionConfig
 from adamap.geometry import lidar_from_world, transform_boxes, transform_points
-from adamap.perception.boxfit import fit_box
 from adamap.perception.detection import ClusterDetector, Detection, Detector, TrackPriors
 from adamap.perception.extraction import points_in_boxes
 from adamap.perception.timing import now_ms
@@ -42,10 +43,6 @@ from adamap.perception.tracker import Boxes, MultiObjectTracker, TrackSet
 from adamap.world.source import SensorFrame, StaticBackground
 
 MODES = ("hybrid", "detection", "tracking")
-
-UNSEEN = np.full(3, np.nan)
-"""Seen extents of a box that must not teach its track a size (see `MultiObjectTracker`)."""
-
 
 @dataclass
 class LocalizedObject:
@@ -78,8 +75,8 @@ class LocalizationResult:
     """One frame of one CAV's localization.
 
     Times are thread CPU milliseconds: `detect_ms` (nan where the detector did not run),
-    `track_ms` (predict + associate + update), `extract_ms` (points from the predicted boxes, and
-    in tracking mode the re-fit; 0 where not done). `latency_ms` is what counts on the data
+    `track_ms` (predict + associate + update), `extract_ms` (points from the predicted boxes;
+    0 where not done). `latency_ms` is what counts on the data
     plane: track_ms + extract_ms where `used_tracking`, else detect_ms + track_ms. `rle_m` (P,)
     holds the RLE of every matched track; `next_uses_tracking` is the switch for the next frame.
     """
@@ -113,13 +110,18 @@ class HybridLocalizer:
 
     def step(self, frame: SensorFrame, *, background: StaticBackground | None = None) -> LocalizationResult:
         """Localize the vehicles of `frame` (world frame)."""
-        tracking_alone = self.config.mode == "tracking" and self.frames_seen >= self.config.confirm_hits
-        result = self._track_alone(frame) if tracking_alone else self._detect_and_track(frame, background)
+        result = self._detect_and_track(frame, background)
         self.frames_seen += 1
         return result
 
+    def _uses_tracking(self) -> bool:
+        """Whether this frame's output is the tracker's (see the module docstring)."""
+        if self.config.mode == "tracking":
+            return self.frames_seen >= self.config.confirm_hits
+        return self.use_tracking and self.config.mode == "hybrid"
+
     def _detect_and_track(self, frame: SensorFrame, background) -> LocalizationResult:
-        used_tracking = self.use_tracking and self.config.mode == "hybrid"
+        used_tracking = self._uses_tracking()
         start = now_ms()
         predicted = self.tracker.predict(frame.stamp_ns)
         track_ms = now_ms() - start
@@ -154,9 +156,11 @@ class HybridLocalizer:
 
     def _priors(self, frame: SensorFrame, predicted: TrackSet) -> TrackPriors:
         """The predicted tracks as the detector's priors, in the scan's LiDAR frame."""
-        centers, yaws = transform_boxes(lidar_from_world(frame.world_from_lidar), predicted.centers, predicted.yaws)
         speed = np.hypot(predicted.velocities[:, 0], predicted.velocities[:, 1])
         headed = (speed > self.config.heading_speed_mps) & (predicted.hits > self.config.confirm_hits)
+        course = np.arctan2(predicted.velocities[:, 1], predicted.velocities[:, 0])
+        yaws_world = np.where(headed, course, predicted.yaws)
+        centers, yaws = transform_boxes(lidar_from_world(frame.world_from_lidar), predicted.centers, yaws_world)
         return TrackPriors(centers, predicted.sizes, yaws, list(predicted.labels), headed)
 
     def _switch(self, rle_m: np.ndarray, detected: int) -> bool:
@@ -186,58 +190,11 @@ class HybridLocalizer:
             frame.points_in_lidar[:, :3], centers, tracks.sizes[rows], yaws, margin_m=self.config.extract_margin_m
         )
 
-    def _track_alone(self, frame: SensorFrame) -> LocalizationResult:
-        """Tracking mode after the seed frame: predict, take the points, re-fit, correct."""
-        start = now_ms()
-        predicted = self.tracker.predict(frame.stamp_ns)
-        track_ms = now_ms() - start
-        start = now_ms()
-        rows = np.arange(len(predicted))
-        indices = self._extract(frame, predicted, rows)
-        refits, kept = self._refit(frame, predicted, indices)
-        extract_ms = now_ms() - start
-        start = now_ms()
-        update = self.tracker.update(refits)
-        track_ms += now_ms() - start
-        after = self.tracker.snapshot()
-        objects = []
-        for box_row, track_id in enumerate(update.detection_track_ids):
-            row = after.row_of(int(track_id))
-            objects.append(_tracked_object(after, row, indices[kept[box_row]], center=refits.centers[box_row]))
-        return LocalizationResult(
-            frame.vehicle_id, frame.frame, frame.stamp_ns, objects, True,
-            float("nan"), track_ms, extract_ms, track_ms + extract_ms, np.zeros(0), True,
-        )
 
-    def _refit(self, frame: SensorFrame, tracks: TrackSet, indices: list[np.ndarray]) -> tuple[Boxes, list[int]]:
-        """A box fitted to each track's extracted points (world frame) and the tracks it fits.
-
-        The box keeps the track's heading, size and body type: only its position is measured
-        (the extents of the points along the track's axes, grown from the seen faces). The points
-        were taken inside the track's own box, so their extents say nothing new about its size:
-        the re-fit teaches the track no size (UNSEEN)."""
-        points = frame.points_in_lidar[:, :3]
-        detections, kept = [], []
-        to_lidar = lidar_from_world(frame.world_from_lidar)
-        ground_world = tracks.centers - np.column_stack([np.zeros((len(tracks), 2)), tracks.sizes[:, 2] / 2])
-        ground_lidar = transform_points(to_lidar, ground_world)[:, 2]
-        _, yaws_lidar = transform_boxes(to_lidar, tracks.centers, tracks.yaws)
-        for row, idx in enumerate(indices):
-            if len(idx) < self.config.refit_min_points:
-                continue
-            box = fit_box(
-                points[idx], ground_z=float(ground_lidar[row]), label=tracks.labels[row],
-                yaw_rad=float(yaws_lidar[row]), size_m=tracks.sizes[row],
-            )
-            detections.append(Detection(box.center_m, tracks.sizes[row], box.yaw_rad, box.label, tracks.confidences[row], idx, UNSEEN))
-            kept.append(row)
-        return Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar), kept
-
-
-def _tracked_object(tracks: TrackSet, row: int, indices: np.ndarray, *, center=None) -> LocalizedObject:
+def _tracked_object(tracks: TrackSet, row: int, indices: np.ndarray) -> LocalizedObject:
     return LocalizedObject(
         int(tracks.track_ids[row]),
-        tracks.centers[row].copy() if center is None else np.array([*tracks.states[row, :2], center[2]]),
+        tracks.centers[row].copy(),
         tracks.sizes[row].copy(), float(tracks.yaws[row]), tracks.labels[row], float(tracks.confidences[row]),
         tracks.velocities[row].copy(), tracks.states[row].copy(), tracks.covariances[row].copy(),
         indices, "tracking",

@@ -60,8 +60,17 @@ def update(
     """One measurement update of every track with its measurement z (K, 2)."""
     innovation = z - x @ H.T
     S = H @ P @ H.T + R
-    gain = P @ H.T @ np.linalg.inv(S)
+    gain = P @ H.T @ _inverse_2x2(S)
     x = x + np.einsum("kij,kj->ki", gain, innovation)
     identity_minus_kh = np.eye(4) - gain @ H
     P = identity_minus_kh @ P @ identity_minus_kh.transpose(0, 2, 1) + gain @ R @ gain.transpose(0, 2, 1)
     return x, P
+
+
+def _inverse_2x2(S: np.ndarray) -> np.ndarray:
+    """Inverses of many 2x2 matrices (K, 2, 2) in closed form (np.linalg.inv costs more on small ones)."""
+    a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
+    inverse = np.empty_like(S)
+    determinant = a * d - b * c
+    inverse[:, 0, 0], inverse[:, 0, 1], inverse[:, 1, 0], inverse[:, 1, 1] = d, -b, -c, a
+    return inverse / determinant[:, None, None]

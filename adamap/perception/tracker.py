@@ -19,7 +19,10 @@ from adamap.config import PerceptionConfig
 from adamap.geometry import transform_boxes, wrap_angle
 from adamap.perception import kalman
 from adamap.perception.association import Association, associate
-from adamap.perception.boxfit import COMPLETE_SHARE, SIZE_LIMITS_M, classify, typical_size
+from adamap.perception.boxfit import (
+    COMPLETE_SHARE, MAX_WIDTH_M, SIZE_LIMITS_M, classify_many, typical_size, typical_sizes,
+)
+from adamap.world.source import VEHICLE_TYPES
 from adamap.perception.detection import Detection
 
 
@@ -180,12 +183,20 @@ class MultiObjectTracker:
         model = self._model(self.default_dt_s)
         t.x[rows], t.P[rows] = kalman.update(t.x[rows], t.P[rows], boxes.centers[cols, :2], model.H, model.R)
         t.z[rows] += alpha * (boxes.centers[cols, 2] - t.z[rows])
-        t.extents[rows] = np.fmax(t.extents[rows], boxes.visible_extents()[cols])
-        t.yaws[rows] = smooth_yaw(t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha)
+        seen = boxes.visible_extents()[cols]
+        yaws, swapped = smooth_yaw(
+            t.yaws[rows], boxes.yaws[cols], t.x[rows, 2:4], weight=alpha, moving_mps=self.config.heading_speed_mps,
+            settled=t.hits[rows] >= self.config.confirm_hits, certain=seen[:, 0] >= MAX_WIDTH_M,
+        )
+        t.yaws[rows] = yaws
+        t.extents[rows[swapped]] = t.extents[rows[swapped]][:, [1, 0, 2]]
+        plausible = plausible_extents(seen)
+        t.extents[rows[plausible]] = np.fmax(t.extents[rows[plausible]], seen[plausible])
         t.confidences[rows] = boxes.confidences[cols]
-        for row in rows:
-            t.labels[row] = classify(*t.extents[row])
-            t.sizes[row] = learned_size(t.extents[row], t.labels[row])
+        codes = classify_many(t.extents[rows])
+        t.sizes[rows] = learned_sizes(t.extents[rows], codes)
+        for row, code in zip(rows, codes):
+            t.labels[row] = VEHICLE_TYPES[code]
         t.hits[rows] += 1
         t.misses[rows] = 0
 
@@ -201,13 +212,25 @@ class MultiObjectTracker:
         t.z = np.concatenate([t.z, boxes.centers[cols, 2]])
         extents = np.where(np.isnan(boxes.visible_extents()[cols]), boxes.sizes[cols], boxes.visible_extents()[cols])
         t.extents = np.concatenate([t.extents, extents])
-        t.sizes = np.concatenate([t.sizes, [learned_size(e, boxes.labels[c]) for e, c in zip(extents, cols)]]).reshape(-1, 3)
+        codes = np.array([VEHICLE_TYPES.index(boxes.labels[c]) for c in cols], dtype=np.int64)
+        t.sizes = np.concatenate([t.sizes, learned_sizes(extents, codes)])
         t.yaws = np.concatenate([t.yaws, boxes.yaws[cols]])
         t.labels = t.labels + [boxes.labels[c] for c in cols]
         t.confidences = np.concatenate([t.confidences, boxes.confidences[cols]])
         t.hits = np.concatenate([t.hits, np.ones(len(cols), np.int64)])
         t.misses = np.concatenate([t.misses, np.zeros(len(cols), np.int64)])
         return new_ids
+
+
+def learned_sizes(extents: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """`learned_size` of many tracks at once: extents (K, 3), type indices (K,) into VEHICLE_TYPES."""
+    codes = np.asarray(codes, dtype=np.int64)
+    extents = np.minimum(np.asarray(extents, dtype=np.float64).reshape(-1, 3), _LIMITS[codes])
+    prior = typical_sizes(codes, extents[:, 2])
+    return np.where(extents >= COMPLETE_SHARE * prior, extents, np.maximum(extents, prior))
+
+
+_LIMITS = np.array([SIZE_LIMITS_M[label] for label in VEHICLE_TYPES])
 
 
 def learned_size(extents: np.ndarray, label: str) -> np.ndarray:
@@ -225,18 +248,45 @@ def learned_size(extents: np.ndarray, label: str) -> np.ndarray:
 
 
 def smooth_yaw(
-    track_yaw: np.ndarray, measured_yaw: np.ndarray, velocity: np.ndarray, *, weight: float, moving_mps: float = 1.5
-) -> np.ndarray:
+    track_yaw: np.ndarray,
+    measured_yaw: np.ndarray,
+    velocity: np.ndarray,
+    *,
+    weight: float,
+    moving_mps: float = 1.5,
+    settled: np.ndarray | bool = True,
+    certain: np.ndarray | bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
     """Running heading of tracks (K,) from box headings (K,) known modulo pi.
 
     A measurement more than 45 degrees off (a box whose length and width were swapped) is
-    ignored. The result points along the velocity where the track moves faster than
-    `moving_mps`.
+    ignored, unless it is `certain` (K,) (its points show a side longer than any vehicle's
+    width: that side is the length): then it replaces the track's heading, whose axes were
+    swapped. Where the track moves faster than `moving_mps` and is `settled` (K,) (its
+    velocity comes from a few detections), the result points along the velocity; a heading
+    more than 45 degrees off the velocity's direction modulo pi (the track was born from a box
+    with length and width swapped) is replaced by the velocity's direction, unless the
+    measurement was certain. Returns the headings (K,) and (K,) bool: which tracks had their
+    length and width axes swapped.
     """
+    certain = np.broadcast_to(np.asarray(certain, dtype=bool), np.shape(track_yaw))
     delta = wrap_angle(2 * (measured_yaw - track_yaw)) / 2
-    delta = np.where(np.abs(delta) < np.pi / 4, delta, 0.0)
-    yaw = wrap_angle(track_yaw + weight * delta)
+    turned = np.abs(delta) >= np.pi / 4
+    by_box = turned & certain
+    yaw = wrap_angle(track_yaw + np.where(by_box, delta, np.where(turned, 0.0, weight * delta)))
     heading = np.arctan2(velocity[:, 1], velocity[:, 0])
-    moving = np.hypot(velocity[:, 0], velocity[:, 1]) > moving_mps
+    moving = (np.hypot(velocity[:, 0], velocity[:, 1]) > moving_mps) & np.asarray(settled, dtype=bool)
+    by_course = moving & ~certain & (np.abs(wrap_angle(2 * (yaw - heading))) > np.pi / 2)
+    yaw = np.where(by_course, heading, yaw)
     flipped = np.abs(wrap_angle(yaw - heading)) > np.pi / 2
-    return np.where(moving & flipped, wrap_angle(yaw + np.pi), yaw)
+    return np.where(moving & flipped, wrap_angle(yaw + np.pi), yaw), by_box | by_course
+
+
+def plausible_extents(extents: np.ndarray) -> np.ndarray:
+    """(N,) bool: which seen extents (N, 3) some vehicle could show. A box whose points spread
+    wider or longer than any body type's limit is two objects fused, or one measured along the
+    wrong axes (a turning vehicle boxed at its old heading): it must teach its track no size,
+    or the track would take a bus's size for good."""
+    extents = np.asarray(extents, dtype=np.float64).reshape(-1, 3)
+    largest = np.max(np.array(list(SIZE_LIMITS_M.values())), axis=0)
+    return ~np.any(extents > largest, axis=1)
