@@ -56,6 +56,14 @@ SIZE_LIMITS_M: dict[str, tuple[float, float, float]] = {
 bigger. A track never learns a longer side than its type's limit (a longer cluster is two
 vehicles, or a vehicle and scenery, fused)."""
 
+BUS_MIN_HEIGHT_M = 2.5
+"""A vehicle seen lower than this is no bus (a bus is over 3 m tall; any other type wider than a
+truck is not): a side wider than any truck's, on a lower vehicle, is its length (the box's axes
+were swapped) or the width of a box at a wrong heading, metres."""
+
+NON_BUS_WIDTH_M = SIZE_LIMITS_M["truck"][1]
+"""The widest a vehicle other than a bus is, metres."""
+
 MAX_WIDTH_M = 2.8
 """No vehicle is wider than this: a longer visible side is the vehicle's length."""
 
@@ -114,7 +122,13 @@ def _closeness(xy: np.ndarray, angles: np.ndarray, floor_m: float) -> np.ndarray
 
 
 def classify(length_m: float, width_m: float, height_m: float) -> str:
-    """The smallest body type whose size limits hold the visible extents (each a lower bound)."""
+    """The smallest body type whose size limits hold the visible extents (each a lower bound).
+
+    A vehicle lower than BUS_MIN_HEIGHT_M and no longer than a truck is no bus, however wide it
+    seems: its width counts as at most NON_BUS_WIDTH_M.
+    """
+    if height_m < BUS_MIN_HEIGHT_M and length_m <= SIZE_LIMITS_M["truck"][0]:
+        width_m = min(width_m, NON_BUS_WIDTH_M)
     for label in VEHICLE_TYPES:
         limit_l, limit_w, limit_h = SIZE_LIMITS_M[label]
         if length_m <= limit_l and width_m <= limit_w and height_m <= limit_h:
@@ -130,6 +144,8 @@ _TRUCK = VEHICLE_TYPES.index("truck")
 def classify_many(extents: np.ndarray) -> np.ndarray:
     """`classify` of many visible extents (K, 3) at once: (K,) indices into VEHICLE_TYPES."""
     extents = np.asarray(extents, dtype=np.float64).reshape(-1, 3)
+    no_bus = (extents[:, 2] < BUS_MIN_HEIGHT_M) & (extents[:, 0] <= SIZE_LIMITS_M["truck"][0])
+    extents = np.column_stack([extents[:, 0], np.where(no_bus, np.minimum(extents[:, 1], NON_BUS_WIDTH_M), extents[:, 1]), extents[:, 2]])
     fits = np.all(extents[:, None, :] <= _LIMITS[None, :, :], axis=2)
     return np.where(fits.any(axis=1), np.argmax(fits, axis=1), len(VEHICLE_TYPES) - 1)
 
@@ -165,14 +181,19 @@ def complete_extent(
     return middle - prior / 2, middle + prior / 2
 
 
-def length_axis_first(extents: np.ndarray, axes: np.ndarray, centroid_xy: np.ndarray) -> bool:
+def length_axis_first(
+    extents: np.ndarray, axes: np.ndarray, centroid_xy: np.ndarray, *, height_m: float = np.inf
+) -> bool:
     """Whether the first of two box axes (rows of `axes` (2, 2)) is the vehicle's length axis.
 
-    A visible side longer than any vehicle's width is the length. Otherwise (a vehicle seen
+    A visible side longer than any vehicle's width is the length, and so is a side wider than
+    any truck on a vehicle seen lower (`height_m`) than a bus. Otherwise (a vehicle seen
     end-on) the vehicle extends away from the sensor: the axis nearer the viewing ray is the
     length, unless the view is diagonal, where the longer visible side is taken.
     """
     if extents.max() >= MAX_WIDTH_M:
+        return bool(extents[0] >= extents[1])
+    if height_m < BUS_MIN_HEIGHT_M and extents.max() > NON_BUS_WIDTH_M:
         return bool(extents[0] >= extents[1])
     ray = centroid_xy / max(float(np.linalg.norm(centroid_xy)), 1e-6)
     alignment = np.abs(axes @ ray)
@@ -203,7 +224,8 @@ def fit_box(
         axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
         projected = xy @ axes.T
         lo, hi = projected.min(axis=0), projected.max(axis=0)
-        if not length_axis_first(hi - lo, axes, xy.mean(axis=0)):
+        height = float(points[:, 2].max()) - ground_z
+        if not length_axis_first(hi - lo, axes, xy.mean(axis=0), height_m=height):
             axes, lo, hi = axes[::-1] * [[1.0], [-1.0]], lo[::-1] * [1, -1], hi[::-1] * [1, -1]
             lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
     else:
