@@ -102,6 +102,7 @@ def test_bench_runs_the_three_modes_on_box_world():
     assert summary["hybrid"]["recall_50pts"] >= 0.9
     assert summary["detection"]["tracking_share"] == 0.0
     assert summary["setup"]["scans"] == 12
+    assert summary["tracker_only"]["objects"] == 30 and summary["tracker_only"]["time_ms_mean"] > 0
 
 
 def test_cli_bench_localization_refuses_bad_values():
@@ -121,3 +122,25 @@ def test_cli_bench_localization_refuses_bad_values():
     good = runner.invoke(app, ["bench", "localization", "--source", "boxes", "--cavs", "1", "--frames", "3", "--json"])
     assert good.exit_code == 0, good.output
     assert '"hybrid"' in good.output
+
+
+class AppearingDetector:
+    """One car from the first frame, a second one that comes into view at frame 4."""
+
+    def detect(self, frame, *, background=None):
+        cars = [(5.0 + 1.0 * frame.frame, 0.0)] + ([(20.0 - 0.5 * frame.frame, 6.0)] if frame.frame >= 4 else [])
+        size = np.array([4.6, 1.8, 1.45])
+        return [Detection(np.array([*c, 0.7]), size, 0.0, "sedan", 0.9, np.array([0, 1, 2])) for c in cars]
+
+
+def test_tracking_mode_reports_predictions_and_finds_vehicles_that_come_into_view_later():
+    config = dataclasses.replace(PerceptionConfig(), mode="tracking")
+    localizer = HybridLocalizer(config, detector=AppearingDetector())
+    results = [localizer.step(frame_at(i)) for i in range(10)]
+    assert [r.used_tracking for r in results[:2]] == [False, False] and all(r.used_tracking for r in results[2:])
+    for r in results[2:]:
+        assert r.latency_ms == pytest.approx(r.track_ms + r.extract_ms)
+        assert all(o.source == "tracking" for o in r.objects)
+    assert len(results[3].objects) == 1 and len(results[9].objects) == 2
+    late = min(results[9].objects, key=lambda o: abs(o.center_m[1] - 6.0))
+    assert np.allclose(late.center_m[:2], [20.0 - 4.5, 6.0], atol=0.3)
