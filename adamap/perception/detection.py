@@ -9,7 +9,9 @@ is the roof of a vehicle that shows over another vehicle).
 
 Fragments: occlusion (a pole, a vehicle in front) and the wide spacing of far LiDAR rings split
 one vehicle into several clusters. Clusters are fitted largest first; a smaller cluster whose
-centroid falls in an accepted box joins it (the box is re-fitted once with all its points).
+centroid falls in an accepted box, or whose points lie within JOIN_GAP_M of the box's points
+with the two together no wider or longer than any vehicle, joins it (the box is re-fitted once
+with all its points).
 With `TrackPriors` (the tracker's predicted boxes moved into the scan's LiDAR frame) every
 cluster inside a predicted box joins that track's group first, and the group's box takes the
 L-shape axis nearest the track's heading (a moving track: its course, the velocity's
