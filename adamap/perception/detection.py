@@ -219,10 +219,10 @@ def prior_heading(points: np.ndarray, yaw: float, *, headed: bool) -> float:
     The points overrule the track where they are unambiguous: a visible side longer than any
     vehicle's width (MAX_WIDTH_M) is the length, whatever the track says (a track born from a
     few points of a vehicle seen end-on can hold its axes swapped)."""
-    xy = points[:, :2].astype(np.float64)
-    theta = nearest_axis(lshape_yaw(xy[:: max(1, len(xy) // FIT_POINTS)]), yaw)
+    xy = points[:: max(1, len(points) // FIT_POINTS), :2].astype(np.float64)
+    theta = nearest_axis(lshape_yaw(xy), yaw)
     axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
-    extents = np.ptp(xy @ axes.T, axis=0)
+    extents = np.ptp(xy @ axes.T, axis=0)  # of the strided subset: within centimetres
     if extents[1] >= MAX_WIDTH_M and extents[1] > extents[0]:
         return _turned(theta, yaw)
     if headed and extents[0] < MAX_WIDTH_M and abs(float(wrap_angle(theta - yaw))) > HEADING_TOLERANCE_RAD:
@@ -278,31 +278,42 @@ LARGEST_M = np.max(np.array(list(SIZE_LIMITS_M.values())), axis=0)
 
 @dataclass
 class _Accepted:
-    """An accepted box while the detector works: its clusters and the rectangle its points
-    cover along its axes (`axes` (2, 2) rows length and width directions, `lo`, `hi` (2,))."""
+    """An accepted box while the detector works: its clusters, and the rectangle its points
+    cover along its axes (`axes` (2, 2) rows length and width directions, `lo`, `hi` (2,)),
+    worked out from `xy` the first time a cluster is tested against it."""
 
     detection: Detection
     owner: int | None
     members: list[int]
     axes: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
+    xy: list[np.ndarray]
+    lo: np.ndarray | None = None
+    hi: np.ndarray | None = None
 
     @classmethod
     def of(cls, detection: Detection, owner: int | None, members: list[int], xy: np.ndarray) -> "_Accepted":
         yaw = detection.yaw_rad
         axes = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
-        projected = xy.astype(np.float64) @ axes.T
-        return cls(detection, owner, members, axes, projected.min(axis=0), projected.max(axis=0))
+        return cls(detection, owner, members, axes, [xy])
 
     def join(self, cluster: int, xy: np.ndarray) -> None:
-        projected = xy.astype(np.float64) @ self.axes.T
         self.members.append(cluster)
-        self.lo, self.hi = np.minimum(self.lo, projected.min(axis=0)), np.maximum(self.hi, projected.max(axis=0))
+        self.xy.append(xy)
+        if self.lo is not None:
+            self._extend(xy)
+
+    def _extend(self, xy: np.ndarray) -> None:
+        projected = xy.astype(np.float64) @ self.axes.T
+        lo, hi = projected.min(axis=0), projected.max(axis=0)
+        self.lo = lo if self.lo is None else np.minimum(self.lo, lo)
+        self.hi = hi if self.hi is None else np.maximum(self.hi, hi)
 
     def takes(self, xy: np.ndarray) -> bool:
         """Whether points (n, 2) lie within JOIN_GAP_M of this box's points and the union is no
         wider or longer than any vehicle."""
+        if self.lo is None:
+            for part in self.xy:
+                self._extend(part)
         projected = xy.astype(np.float64) @ self.axes.T
         lo, hi = projected.min(axis=0), projected.max(axis=0)
         gap = np.maximum(np.maximum(lo - self.hi, self.lo - hi), 0.0)
