@@ -58,5 +58,7 @@ def _table(result: dict) -> str:
     lines = ["mode       " + "  ".join(f"{c:>16}" for c in columns)]
     for mode in ("tracking", "detection", "hybrid"):
         lines.append(f"{mode:<10} " + "  ".join(f"{result[mode][c]:>16.3f}" for c in columns))
+    if "tracker_only" in result:
+        lines.append("tracker alone (predict, associate, update): " + json.dumps(result["tracker_only"]))
     lines.append("setup: " + json.dumps(result["setup"]))
     return "\n".join(lines)
