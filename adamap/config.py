@@ -363,8 +363,9 @@ class FleetConfig:
     """CAVs taking part (the first ones of the town)."""
     frames: int = 50
     """Frames to run."""
-    vehicles_per_process: int = 10
-    """CAVs hosted by one vehicle-agent process."""
+    vehicles_per_process: int = 0
+    """CAVs hosted by one vehicle-agent process; 0: as many processes as CPU cores, the CAVs
+    split evenly (in lock-step each process works one vehicle at a time)."""
     clock: str = "lockstep"
     """lockstep (tick per frame, emulated delays) or realtime (10 Hz wall clock)."""
     policy: str = "adamap"

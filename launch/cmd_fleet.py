@@ -138,7 +138,7 @@ def _check_policy(name: str) -> None:
 FleetOpts = dict(
     cavs=typer.Option(None, "--cavs", help="CAVs taking part."),
     frames=typer.Option(None, "--frames", help="Frames to run."),
-    vehicles_per_process=typer.Option(None, "--vehicles-per-process", help="CAVs per vehicle-agent process."),
+    vehicles_per_process=typer.Option(None, "--vehicles-per-process", min=0, help="CAVs per vehicle-agent process (0: one process per CPU core)."),
     clock=typer.Option(None, "--clock", help="lockstep or realtime."),
     bandwidth_khz=typer.Option(None, "--bandwidth-khz", help="Radio bandwidth per CAV, kHz (200 or 300 in the paper)."),
     seed=typer.Option(None, "--seed", help="Seed of the town, traffic and channel."),
@@ -178,7 +178,7 @@ def fleet_up(
 def demo(
     cavs: int = typer.Option(20, "--cavs", min=1, help="CAVs taking part."),
     frames: int = typer.Option(50, "--frames", min=1, help="Frames to run (10 Hz)."),
-    vehicles_per_process: int = typer.Option(10, "--vehicles-per-process", min=1, help="CAVs per vehicle-agent process."),
+    vehicles_per_process: int = typer.Option(0, "--vehicles-per-process", min=0, help="CAVs per vehicle-agent process (0: one process per CPU core)."),
     policy: str = typer.Option("adamap", "--policy", help="The system the vehicles run."),
     seed: int = typer.Option(0, "--seed", help="Seed of the town, traffic and channel."),
     out: str = typer.Option("runs", "--out", help="Folder under which the run folder is written."),

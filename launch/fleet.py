@@ -85,7 +85,9 @@ class FleetProcesses:
 
 
 def vehicle_groups(cav_ids: list[int], per_process: int) -> list[list[int]]:
-    """CAV ids split into consecutive groups of at most `per_process`."""
+    """CAV ids split into consecutive groups of at most `per_process`; 0: one group per CPU core."""
+    if per_process <= 0:
+        per_process = max(1, -(-len(cav_ids) // (os.cpu_count() or 1)))
     return [cav_ids[i : i + per_process] for i in range(0, len(cav_ids), per_process)]
 
 
