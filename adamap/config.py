@@ -298,7 +298,8 @@ class MappingConfig:
     fuse_points_per_view: int = 64
     """Points of each received cloud that are fused (evenly strided); bounds the fusion cost."""
     fuse_views_per_object: int = 3
-    """Views of one object fused per ingest (lowest RF first, CAVs in turns); bounds decode and fusion."""
+    """Views of one object fused per frame, over all its micro-batches (lowest RF first, CAVs in
+    turns); bounds decode and fusion."""
     shape_downlink_points: int = 128
     """Points of the fused cloud sent on the downlink (float16, box frame)."""
     shape_resend_growth: float = 0.15

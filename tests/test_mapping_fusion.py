@@ -65,3 +65,18 @@ def test_fused_cloud_is_the_mean_of_each_cell():
     assert grids.quality(slot) == 2
     np.testing.assert_allclose(sorted(cloud.tolist()), [[-0.9] * 3, [0.2] * 3], atol=1e-6)
     assert chamfer_l1(cloud, cloud) == 0.0
+
+
+def test_the_view_budget_is_per_frame_across_micro_batches():
+    rng = np.random.default_rng(2)
+    config = MappingConfig(fuse_views_per_object=2)
+    gmap = GlobalMap(config)
+    fused = []
+    for batch in range(3):  # three micro-batches of one frame, two views each, then the next frame
+        observations = [Observation(10 * batch + v, descriptor_at(0.0, 0.0), box_surface_cloud(rng, viewpoint_box=np.array([5.0, v, 3.0])),
+                                    np.zeros(3)) for v in range(2)]
+        fused.append(gmap.ingest(frame=0, stamp_ns=frame_stamp_ns(0), observations=observations).clouds_fused)
+    observations = [Observation(v, descriptor_at(0.0, 0.0, stamp_ns=frame_stamp_ns(1)), box_surface_cloud(rng, viewpoint_box=np.array([5.0, v, 3.0])),
+                                np.zeros(3)) for v in range(2)]
+    fused.append(gmap.ingest(frame=1, stamp_ns=frame_stamp_ns(1), observations=observations).clouds_fused)
+    assert fused == [2, 0, 0, 2]

@@ -132,15 +132,18 @@ def downsample(cloud: np.ndarray, *, points: int, seed: int) -> np.ndarray:
     return cloud[np.sort(rng.choice(len(cloud), size=points, replace=False))]
 
 
-def choose_views(rows: np.ndarray, rf: np.ndarray, vehicle_ids: np.ndarray, *, frame: int, per_object: int) -> np.ndarray:
+def choose_views(rows: np.ndarray, rf: np.ndarray, vehicle_ids: np.ndarray, *, frame: int, per_object: int,
+                 already: np.ndarray | None = None) -> np.ndarray:
     """Sorted indices of the views (rows (V,) map row, rf (V,), vehicle_ids (V,)) to fuse:
-    at most `per_object` per map row, lowest RF first, ties taken in an order of the CAVs that
-    changes every frame (so that successive frames fuse other viewpoints)."""
+    at most `per_object` per map row, less `already` (V,) the views of its row fused before in
+    this frame, lowest RF first, ties taken in an order of the CAVs that changes every frame (so
+    that successive frames fuse other viewpoints)."""
     if per_object <= 0 or len(rows) == 0:
         return np.zeros(0, np.int64)
+    quota = per_object if already is None else per_object - np.asarray(already)
     turn = (vehicle_ids.astype(np.uint64) * np.uint64(2654435761) + np.uint64(frame) * np.uint64(40503)) % np.uint64(2**32)
     order = np.lexsort((turn, rf, rows))
     sorted_rows = rows[order]
     starts = np.flatnonzero(np.r_[True, sorted_rows[1:] != sorted_rows[:-1]])
     position = np.arange(len(order)) - np.repeat(starts, np.diff(np.r_[starts, len(order)]))
-    return np.sort(order[position < per_object])
+    return np.sort(order[position < (quota if np.isscalar(quota) else quota[order])])

@@ -100,6 +100,9 @@ class GlobalMap:
         self._vehicles: dict[int, VehicleState] = {}
         self._downlink: dict[int, tuple[int, np.ndarray, int]] = {}
         self._fusions = 0
+        self._fused_frame = -1
+        self._fused_views: dict[int, int] = {}
+        """Views fused per object id in `_fused_frame` (the per-frame budget spans micro-batches)."""
 
     # -- ingest ---------------------------------------------------------------------------------
 
@@ -107,8 +110,8 @@ class GlobalMap:
                decode_shapes: ShapeSource | None = None) -> IngestStats:
         """Match, update, fuse and age the map with one frame's observations.
 
-        At most `fuse_views_per_object` views of an object are fused per call (lowest RF
-        first, the CAVs taken in turns across frames). With `decode_shapes(indices,
+        At most `fuse_views_per_object` views of an object are fused per frame, over all the
+        calls of that frame (lowest RF first, the CAVs taken in turns across frames). With `decode_shapes(indices,
         points_per_view, offset)` (box-frame clouds of `observations[indices]`, None where
         none), only those views are decoded; its time is `decode_ms`, apart from match and fuse.
         """
@@ -222,8 +225,14 @@ class GlobalMap:
         candidates = np.flatnonzero(has_cloud | (batch.has_shape if decode_shapes is not None else False))
         if len(candidates) == 0:
             return 0, 0.0
+        if frame != self._fused_frame:  # the budget of views is per object and frame, across micro-batches
+            self._fused_frame, self._fused_views = frame, {}
+        object_ids = self.table.object_id[rows[candidates]]
+        already = np.fromiter((self._fused_views.get(i, 0) for i in object_ids.tolist()), np.int64, len(candidates))
         chosen = candidates[choose_views(rows[candidates], batch.rf[candidates], batch.vehicle_ids[candidates],
-                                         frame=frame, per_object=self.config.fuse_views_per_object)]
+                                         frame=frame, per_object=self.config.fuse_views_per_object, already=already)]
+        for object_id in self.table.object_id[rows[chosen]].tolist():
+            self._fused_views[object_id] = self._fused_views.get(object_id, 0) + 1
         clouds: list = [None] * len(chosen) if given is None else [given[i] for i in chosen]
         decode_ms = 0.0
         pending = [k for k, cloud in enumerate(clouds) if cloud is None or not len(cloud)]
