@@ -77,9 +77,12 @@ class VehicleRuntime:
         return self.source.num_frames
 
     def warm_up(self) -> None:
-        """Build what the first frame would otherwise pay for (the scene, the model's kernels)
-        without touching the localizer's or the optimiser's state."""
-        self.source.frame(self.vehicle_id, 0)
+        """Pay what the first frame would otherwise pay for (the scene, first calls into the
+        detector, optimiser and model) without touching this runtime's state: a scratch runtime
+        of the same vehicle runs frame 0 and is dropped."""
+        scratch = VehicleRuntime(self.vehicle_id, source=self.source, config=self.config,
+                                 representation=self.representation, score=False)
+        scratch.step(0, stamp_ns=0, local_map=LocalMap())
         cloud = np.zeros((1, self.encoder.num_points, 3), np.float32)
         for rf in self.representation.rfs:
             self.representation.decode(self.representation.encode(cloud, [rf]), [rf])

@@ -71,7 +71,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     for vehicle_id in runtimes:
         bus.declare_token(keys.vehicle_presence(vehicle_id))
     catch_up(bus, local_map, refusals)
-    newest_update, frames = -1, 0
+    newest_update, frames, skipped = -1, 0, 0
     deferred: list = []  # real time: reconstruction scoring waits for the end (it is not the vehicle's work)
     while True:
         item = ticks.get(timeout_s=1.0)
@@ -86,8 +86,9 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             continue
         if tick.stop:
             break
-        if ticks.dropped:
-            log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, ticks.dropped, tick.frame)
+        if ticks.dropped > skipped:
+            skipped = ticks.dropped
+            log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, skipped, tick.frame)
         if clock == "lockstep" and newest_update >= tick.frame:
             log.warning("%s skips frame %d: its map update is already out (this agent was stalled)", agent, tick.frame)
             continue
