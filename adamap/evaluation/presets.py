@@ -46,8 +46,8 @@ class Preset:
     localization_cavs: int = 10
     """CAVs x frames of scans the localization bench (Table 1, localization-error CDF) runs."""
     localization_frames: int = 30
-    vehicles_per_process: int = 25
-    """CAVs hosted per vehicle-agent process."""
+    vehicles_per_process: int = 0
+    """CAVs hosted per vehicle-agent process (0: one process per CPU core)."""
     representation_emd: bool = False
     """Also solve the exact EMD in the held-out representation bench (slow)."""
     jobs: int = 1
