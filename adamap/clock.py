@@ -66,6 +66,11 @@ class FleetClock:
         self.live_vehicles: set[int] = set()
         self.done_vehicles: dict[int, set[int]] = {}
 
+    def start(self) -> None:
+        """Real time: frame 0 is due now (call it when the fleet is ready, so no frame starts late)."""
+        if self.mode == "realtime":
+            self.start_ns = time.time_ns()
+
     def tick(self, frame: int) -> None:
         stamp = frame_stamp_ns(frame, rate_hz=self.rate_hz, start_ns=self.start_ns)
         self.bus.put(keys.clock(), Tick(frame=frame, stamp_ns=stamp, run_id=self.run_id).encode())

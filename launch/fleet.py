@@ -247,6 +247,7 @@ def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses,
     clock = FleetClock(bus, run_id=run_dir.name, rate_hz=config.town.rate_hz, mode=config.fleet.clock)
     deadline_s = config.fleet.tick_deadline_ms / 1e3
     time.sleep(0.3)  # let every subscription settle
+    clock.start()
     with Progress(TextColumn("frame"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
                   TimeElapsedColumn(), console=console, disable=quiet) as progress:
         task = progress.add_task("frames", total=config.fleet.frames, status="")

@@ -68,9 +68,9 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
         runtime.warm_up()
+    catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
     for vehicle_id in runtimes:
         bus.declare_token(keys.vehicle_presence(vehicle_id))
-    catch_up(bus, local_map, refusals)
     newest_update, frames, skipped = -1, 0, 0
     deferred: list = []  # real time: reconstruction scoring waits for the end (it is not the vehicle's work)
     while True:
