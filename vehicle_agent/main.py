@@ -50,14 +50,17 @@ def apply_updates(inbox, local_map: LocalMap, refusals: Refusals) -> int:
     return newest
 
 
-def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) -> bool:
-    """Ask the edge for a snapshot (a late joiner); True when one was applied."""
+def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) -> int:
+    """Ask the edge for a snapshot (a late joiner); the frame of the one applied, -1 if none.
+
+    The snapshot stands for every update up to its frame, so the caller counts them as had
+    (an update lost while the network was down is then not waited for)."""
     for payload in bus.query(keys.map_snapshot(cell_id), timeout_s=2.0):
         update = refusals.decode(MapUpdate, keys.map_snapshot(cell_id), payload)
         if update is not None:
             local_map.apply(update)
-            return True
-    return False
+            return update.frame
+    return -1
 
 
 def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, refusals: Refusals,
@@ -68,16 +71,17 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
         runtime.warm_up()
-    catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
+    newest_update = catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
     for vehicle_id in runtimes:
         bus.declare_token(keys.vehicle_presence(vehicle_id))
-    newest_update, frames, skipped = -1, 0, 0
+    frames, skipped, edge_back = 0, 0, False
     deferred: list = []  # real time: reconstruction scoring waits for the end (it is not the vehicle's work)
     while True:
         item = ticks.get(timeout_s=1.0)
         if edge.poll():
             log.info("%s: an edge came up; asking it for a snapshot", agent)
-            catch_up(bus, local_map, refusals)
+            newest_update = max(newest_update, catch_up(bus, local_map, refusals))
+            edge_back = True
         newest_update = max(newest_update, apply_updates(updates, local_map, refusals))
         if item is None:
             continue
@@ -86,6 +90,8 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             continue
         if tick.stop:
             break
+        if edge_back:  # an edge that just came up has no update of the frames before this tick to wait for
+            newest_update, edge_back = max(newest_update, tick.frame - 1), False
         if ticks.dropped > skipped:
             skipped = ticks.dropped
             log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, skipped, tick.frame)
