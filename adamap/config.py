@@ -142,8 +142,10 @@ class RepresentationConfig:
     """Representation factors; latent size = num_points / RF."""
     beta: float = 1e-4
     """Weight of the EMD term in the training loss."""
-    kl_weight: float = 1e-4
-    """Weight of the KL term in the training loss."""
+    kl_weight: float = 1e-6
+    """Weight of the KL term in the training loss. Small, since the mean is what is sent: a heavier
+    KL only raises the sampling noise the decoder trains on (held-out CD-L1 after 300 base steps
+    here: 0.164 m at 1e-6, 0.167 m at 1e-4)."""
     precision: str = "float16"
     """Default latent precision on the wire: float16 or int8."""
     weights: str = ""

@@ -1,5 +1,7 @@
 """The VAE with early-exit tunnels: shapes, chaining, freezing, batched runtime, weights files."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -35,6 +37,28 @@ def test_rf8_chains_tail256_then_tail128_and_head128_then_head256():
     assert torch.allclose(model.encode(clouds, rf=8)[0], mu1)
     expected = model.decoder(model.heads[0](model.heads[1](mu1)))
     assert torch.allclose(model.decode(mu1, rf=8), expected)
+
+
+def test_decoder_points_stay_within_the_bounded_box():
+    model = TunnelVAE(TINY).eval()
+    with torch.no_grad():
+        points = model.decode(torch.randn(5, 16) * 100, rf=4)
+    assert points.shape == (5, 64, 3)
+    assert 0 < points.abs().max() <= TINY.bound
+    linear = TunnelVAE(ModelShape(num_points=64, conv=(8, 16), decoder=(32,), bound=0.0)).eval()
+    with torch.no_grad():
+        assert linear.decode(torch.randn(5, 16) * 100, rf=4).abs().max() > TINY.bound
+
+
+def test_weights_written_before_the_bound_load_with_a_linear_output(tmp_path):
+    path = save_weights(TunnelVAE(TINY), tmp_path / "vae.npz")
+    with np.load(path) as data:
+        arrays = dict(data)
+    raw = json.loads(str(arrays["__shape__"]))
+    del raw["bound"]
+    arrays["__shape__"] = np.array(json.dumps(raw))
+    np.savez(path, **arrays)
+    assert load_model(path).shape.bound == 0.0
 
 
 def test_unknown_rf_is_refused():

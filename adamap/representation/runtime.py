@@ -42,6 +42,7 @@ def load_model(path: str | Path | None = None) -> TunnelVAE:
     path = Path(path) if path else DEFAULT_WEIGHTS
     with np.load(path, allow_pickle=False) as data:
         raw = json.loads(str(data["__shape__"]))
+        raw.setdefault("bound", 0.0)  # written before the decoder's output was bounded: a linear output
         shape = ModelShape(**{key: tuple(value) if isinstance(value, list) else value for key, value in raw.items()})
         model = TunnelVAE(shape)
         state = {}

@@ -35,7 +35,8 @@ class TrainSettings:
     batch: int = 16
     """Objects per step."""
     lr: float = 2e-3
-    """Adam learning rate at the start of each stage (cosine decay to 5 % of it)."""
+    """Adam learning rate at the start of each stage (cosine decay to 5 % of it). On 300-step
+    trials here 1e-3, 2e-3 and 4e-3 (with a 30-step warm-up) ended within 0.006 m of each other."""
     emd_points: int = 128
     """Points of the random subsample on which the training EMD term is solved (exact assignment).
 
@@ -147,6 +148,8 @@ def train_vae(
 ) -> TrainResult:
     """Train a TunnelVAE on `objects` stage by stage; write vae.npz, metrics.json, train_config.json.
 
+    vae.npz is also written after every stage (a checkpoint that `--evaluate-only` can score).
+
     The metrics are measured on held-out vehicles with the float16 weights as written.
     """
     torch.set_num_threads(settings.threads)
@@ -164,6 +167,8 @@ def train_vae(
     for tunnel in range(len(shape.rfs)):
         steps = settings.base_steps if tunnel == 0 else settings.tunnel_steps
         history += train_stage(model, objects, train_idx, (val_clouds, val_half), tunnel=tunnel, steps=steps, settings=settings, config=config, rng=rng, log=log)
+        save_weights(model, out_dir / "vae.npz")
+        log(f"checkpoint after RF {shape.rfs[tunnel]}: {out_dir / 'vae.npz'} ({time.perf_counter() - start:.0f}s)")
     train_s = time.perf_counter() - start
     weights_path = save_weights(model, out_dir / "vae.npz")
     result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=dataset_info, train_s=train_s, history=history, log=log)
