@@ -39,6 +39,15 @@ def test_rf8_chains_tail256_then_tail128_and_head128_then_head256():
     assert torch.allclose(model.decode(mu1, rf=8), expected)
 
 
+def test_tunnel_hidden_layers_are_at_least_the_set_width():
+    model = TunnelVAE(ModelShape(num_points=64, conv=(8, 16), decoder=(32,), tunnel_hidden=24))
+    assert [t.hidden[0].out_features for t in model.tails] == [24, 24, 24, 24, 24]
+    assert [h[0].out_features for h in model.heads] == [24, 24, 24, 24, 24]
+    narrow = TunnelVAE(ModelShape(num_points=64, conv=(8, 16), decoder=(32,), tunnel_hidden=0))
+    assert [t.hidden[0].out_features for t in narrow.tails] == [16, 16, 8, 4, 2]
+    assert [h[0].out_features for h in narrow.heads] == [16, 16, 8, 4, 2]
+
+
 def test_decoder_points_stay_within_the_bounded_box():
     model = TunnelVAE(TINY).eval()
     with torch.no_grad():
@@ -59,6 +68,17 @@ def test_weights_written_before_the_bound_load_with_a_linear_output(tmp_path):
     arrays["__shape__"] = np.array(json.dumps(raw))
     np.savez(path, **arrays)
     assert load_model(path).shape.bound == 0.0
+
+
+def test_weights_written_before_the_tunnel_width_load_with_the_narrow_tunnels(tmp_path):
+    path = save_weights(TunnelVAE(ModelShape(num_points=64, conv=(8, 16), decoder=(32,), tunnel_hidden=0)), tmp_path / "vae.npz")
+    with np.load(path) as data:
+        arrays = dict(data)
+    raw = json.loads(str(arrays["__shape__"]))
+    del raw["tunnel_hidden"]
+    arrays["__shape__"] = np.array(json.dumps(raw))
+    np.savez(path, **arrays)
+    assert load_model(path).shape.tunnel_hidden == 0
 
 
 def test_unknown_rf_is_refused():

@@ -39,6 +39,8 @@ class ModelShape:
     rfs: tuple[int, ...] = (4, 8, 16, 32, 64)
     conv: tuple[int, ...] = (64, 128, 256)
     decoder: tuple[int, ...] = (512,)
+    tunnel_hidden: int = 256
+    """Hidden width of every tail and head: at least this (and at least the wider of its ends; 0: the ends only)."""
     bound: float = OUTPUT_BOUND
     """The decoder's outputs are `bound * tanh(.)`: box-frame points stay within the box (0: unbounded)."""
 
@@ -85,11 +87,12 @@ class PointNetEncoder(nn.Module):
 class Tail(nn.Module):
     """One tail layer: input (B, in) -> mean (B, out), log-variance (B, out)."""
 
-    def __init__(self, width_in: int, width_out: int):
+    def __init__(self, width_in: int, width_out: int, *, hidden: int = 0):
         super().__init__()
-        self.hidden = nn.Sequential(nn.Linear(width_in, width_in), nn.ReLU())
-        self.mean = nn.Linear(width_in, width_out)
-        self.logvar = nn.Linear(width_in, width_out)
+        width = max(width_in, hidden)
+        self.hidden = nn.Sequential(nn.Linear(width_in, width), nn.ReLU())
+        self.mean = nn.Linear(width, width_out)
+        self.logvar = nn.Linear(width, width_out)
         nn.init.zeros_(self.logvar.weight)
         nn.init.constant_(self.logvar.bias, INITIAL_LOGVAR)
 
@@ -98,9 +101,10 @@ class Tail(nn.Module):
         return self.mean(hidden), self.logvar(hidden).clamp(-12.0, 8.0)
 
 
-def head(width_in: int, width_out: int) -> nn.Sequential:
+def head(width_in: int, width_out: int, *, hidden: int = 0) -> nn.Sequential:
     """One head layer: latent (B, in) -> (B, out), the input of the next head out or the decoder."""
-    return nn.Sequential(nn.Linear(width_in, width_out), nn.ReLU(), nn.Linear(width_out, width_out))
+    width = max(width_out, hidden)
+    return nn.Sequential(nn.Linear(width_in, width), nn.ReLU(), nn.Linear(width, width_out))
 
 
 class FCDecoder(nn.Module):
@@ -131,8 +135,8 @@ class TunnelVAE(nn.Module):
         dims = shape.latent_dims
         widths = (shape.feature_dim, *dims)
         self.encoder = PointNetEncoder(shape.conv)
-        self.tails = nn.ModuleList(Tail(widths[k], widths[k + 1]) for k in range(len(dims)))
-        self.heads = nn.ModuleList(head(widths[k + 1], widths[k]) for k in range(len(dims)))
+        self.tails = nn.ModuleList(Tail(widths[k], widths[k + 1], hidden=shape.tunnel_hidden) for k in range(len(dims)))
+        self.heads = nn.ModuleList(head(widths[k + 1], widths[k], hidden=shape.tunnel_hidden) for k in range(len(dims)))
         self.decoder = FCDecoder(shape.feature_dim, shape.decoder, shape.num_points, bound=shape.bound)
 
     def tunnel_of(self, rf: int) -> int:

@@ -43,6 +43,7 @@ def load_model(path: str | Path | None = None) -> TunnelVAE:
     with np.load(path, allow_pickle=False) as data:
         raw = json.loads(str(data["__shape__"]))
         raw.setdefault("bound", 0.0)  # written before the decoder's output was bounded: a linear output
+        raw.setdefault("tunnel_hidden", 0)  # written before the tunnels' hidden width was set: their ends' widths
         shape = ModelShape(**{key: tuple(value) if isinstance(value, list) else value for key, value in raw.items()})
         model = TunnelVAE(shape)
         state = {}
