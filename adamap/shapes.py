@@ -208,7 +208,11 @@ class ShapeDecoder:
             layers = model.decoder.layers
             hidden = layers[:-1](current)
             weight, bias = self._last_layer(points=points, offset=offset)
-            clouds = torch.nn.functional.linear(hidden, weight, bias).view(len(order), -1, 3).numpy()
+            clouds = torch.nn.functional.linear(hidden, weight, bias)
+            bound = model.decoder.bound
+            if bound > 0:  # the decoder's own output bound (see FCDecoder)
+                clouds = bound * torch.tanh(clouds)
+            clouds = clouds.view(len(order), -1, 3).numpy()
         result = np.empty_like(clouds)
         result[np.array(order)] = clouds
         return result
