@@ -71,7 +71,8 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
         runtime.warm_up()
-    newest_update = catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
+    catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
+    newest_update = -1  # an edge answers with a snapshot of frame 0 before any frame is done: no frame counts as had
     for vehicle_id in runtimes:
         bus.declare_token(keys.vehicle_presence(vehicle_id))
     frames, skipped, edge_back = 0, 0, False
