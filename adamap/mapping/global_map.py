@@ -326,7 +326,7 @@ class GlobalMap:
         for row in range(count):
             quality = self.grids.quality(int(table.slot[row]))
             if full_shapes:
-                shape = self.fused_cloud(int(table.object_id[row])) if quality else None
+                shape = self.grids.cloud(int(table.slot[row])) if quality else None
             else:
                 shape = self._downlink_shape(row, quality, may_resend=row in resend)
                 quality = self._downlink[int(table.object_id[row])][0] if shape is not None else 0
