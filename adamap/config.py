@@ -281,8 +281,10 @@ class MappingConfig:
     """Point budget of an object's fused cloud."""
     reuse_max_age_s: float = 2.0
     """A shape younger than this may be reused (AdaMap-Reuse)."""
-    reuse_min_points: int = 1024
-    """Fused points an object needs before its shape counts as good."""
+    reuse_min_points: int = 512
+    """Fused points (occupied cells of the fusion grid) an object needs before its shape counts as
+    good. The shipped decoder keeps its points inside the box, so a car's fused cloud fills about
+    500 to 1,000 cells of the 20^3 grid after a few frames."""
     process_noise_mps2: float = 2.0
     """Standard deviation of the white-noise acceleration of the constant-velocity model, m/s^2."""
     min_position_std_m: float = 0.1
