@@ -386,11 +386,6 @@ class ObjectDescriptor(Message):
             int(report_stamp_ns) - int(self.stamp_ns),
         ]
 
-    @classmethod
-    def _from_wire_arrays(cls, items, where: str, report_stamp_ns: int) -> list[ObjectDescriptor]:
-        """Decode a report's descriptor arrays into descriptors."""
-        return DescriptorColumns.from_wire(items, where, report_stamp_ns).descriptors()
-
 
 _INT_COLUMNS = ((0, "track_id"), (3, "label"), (4, "shape_codec"), (5, "rf"), (7, "num_points"), (8, "stamp_ns"))
 

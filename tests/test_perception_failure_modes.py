@@ -12,25 +12,12 @@ from adamap.perception.bench import bench_tracker
 from adamap.perception.boxfit import VEHICLE_TYPES, classify, classify_many, fit_box
 from adamap.perception.detection import ClusterDetector, TrackPriors, prior_heading
 from adamap.perception.tracker import Boxes, MultiObjectTracker, learned_size, learned_sizes, plausible_extents, smooth_yaw
-from adamap.world.source import SensorFrame
 from tests.test_perception_boxfit import visible_faces
+from tests.test_perception_fast_paths import FlatGround, scan_frame
 
 STEP_NS = 100_000_000
 
 
-def _frame(points: np.ndarray) -> SensorFrame:
-    cloud = np.column_stack([points, np.zeros(len(points))]).astype(np.float32)
-    return SensorFrame(0, 0, 0, cloud, np.eye(4), np.zeros(3), None)
-
-
-class _FlatAt:
-    """Flat ground at z = 0 (the LiDAR frame is the world frame here)."""
-
-    def mask(self, points):
-        return np.abs(np.asarray(points)[:, 2]) <= 0.25
-
-    def ground_height(self, xy):
-        return np.zeros(len(xy))
 
 
 def _prior(center, size, yaw, label, headed):
@@ -43,7 +30,7 @@ def test_a_turning_vehicle_is_boxed_at_its_points_heading_not_its_old_course():
     points = visible_faces([25.0, 8.0], 7.2, 2.3, 2.6, yaw)
     assert abs(prior_heading(points, 0.0, headed=True) - yaw) < np.radians(1.5)
     detection = ClusterDetector().detect(
-        _frame(points), background=_FlatAt(), priors=_prior([25.0, 8.0], [7.2, 2.3, 2.6], 0.0, "truck", True)
+        scan_frame(points), background=FlatGround(), priors=_prior([25.0, 8.0], [7.2, 2.3, 2.6], 0.0, "truck", True)
     )[0]
     assert abs(detection.yaw_rad - yaw) < np.radians(1.5)
     assert detection.size_m[1] < 2.5  # boxed at the old course, its width would read 4.6 m
@@ -54,7 +41,7 @@ def test_points_overrule_a_track_whose_length_and_width_are_swapped():
     points = visible_faces([-4.5, 3.5], 4.4, 1.9, 1.6, np.pi)
     assert abs(np.sin(prior_heading(points, np.pi / 2, headed=False))) < 0.05
     detection = ClusterDetector().detect(
-        _frame(points), background=_FlatAt(), priors=_prior([-4.0, 3.5], [4.65, 1.82, 1.46], np.pi / 2, "sedan", False)
+        scan_frame(points), background=FlatGround(), priors=_prior([-4.0, 3.5], [4.65, 1.82, 1.46], np.pi / 2, "sedan", False)
     )[0]
     assert np.linalg.norm(detection.center_m[:2] - [-4.5, 3.5]) < 0.15
     assert abs(np.sin(detection.yaw_rad)) < 0.05
@@ -65,7 +52,7 @@ def test_a_track_group_whose_box_is_no_vehicle_gives_its_cluster_back():
     # still detected, fitted on its own.
     points = visible_faces([20.0, 5.0], 4.6, 1.8, 1.45, 0.0)
     priors = _prior([20.0, 5.0], [15.0, 2.5, 3.1], 0.0, "bus", False)
-    detections = ClusterDetector().detect(_frame(points), background=_FlatAt(), priors=priors)
+    detections = ClusterDetector().detect(scan_frame(points), background=FlatGround(), priors=priors)
     assert len(detections) == 1
     assert np.linalg.norm(detections[0].center_m[:2] - [20.0, 5.0]) < 0.15
     assert detections[0].label == "sedan"
@@ -78,7 +65,7 @@ def test_a_fragment_close_to_a_vehicle_joins_it():
     points = visible_faces(center, 4.5, 1.9, 1.4, np.pi / 2, spacing=0.1)
     gap = (points[:, 1] > -12.6) & (points[:, 1] < -11.95)
     points = points[~gap]
-    detections = ClusterDetector().detect(_frame(points), background=_FlatAt())
+    detections = ClusterDetector().detect(scan_frame(points), background=FlatGround())
     assert len(detections) == 1
     assert len(detections[0].point_indices) == len(points)
     assert np.linalg.norm(detections[0].center_m[:2] - center) < 0.15

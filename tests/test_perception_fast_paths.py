@@ -98,12 +98,13 @@ def test_fit_with_a_track_heading_and_size_grows_to_the_tracks_size():
     assert abs(box.yaw_rad) < 1e-9
 
 
-def _frame(points: np.ndarray) -> SensorFrame:
+def scan_frame(points: np.ndarray) -> SensorFrame:
+    """A scan of `points` (N, 3) with the LiDAR at the world origin."""
     cloud = np.column_stack([points, np.zeros(len(points))]).astype(np.float32)
     return SensorFrame(0, 0, 0, cloud, np.eye(4), np.zeros(3), None)
 
 
-class _FlatAt:
+class FlatGround:
     """Flat ground at z = 0 (the LiDAR frame is the world frame here)."""
 
     def mask(self, points):
@@ -119,11 +120,11 @@ def test_track_priors_join_the_fragments_of_one_vehicle():
     points = visible_faces(center, 11.0, 2.5, 3.1, yaw, spacing=0.15)
     points = points[np.abs(points[:, 0] - 2.0) > 0.6]
     detector = ClusterDetector()
-    assert len(detector.detect(_frame(points), background=_FlatAt())) == 2
+    assert len(detector.detect(scan_frame(points), background=FlatGround())) == 2
     priors = TrackPriors(
         np.array([[*center, 1.55]]), np.array([[11.0, 2.5, 3.1]]), np.array([yaw]), ["bus"], np.array([True])
     )
-    joined = detector.detect(_frame(points), background=_FlatAt(), priors=priors)
+    joined = detector.detect(scan_frame(points), background=FlatGround(), priors=priors)
     assert len(joined) == 1
     assert len(joined[0].point_indices) == len(points)
     assert np.linalg.norm(joined[0].center_m[:2] - center) < 0.15

@@ -60,25 +60,25 @@ def test_decoder_points_stay_within_the_bounded_box():
 
 
 def test_weights_written_before_the_bound_load_with_a_linear_output(tmp_path):
-    path = save_weights(TunnelVAE(TINY), tmp_path / "vae.npz")
-    with np.load(path) as data:
-        arrays = dict(data)
-    raw = json.loads(str(arrays["__shape__"]))
-    del raw["bound"]
-    arrays["__shape__"] = np.array(json.dumps(raw))
-    np.savez(path, **arrays)
+    path = _without_shape_field(save_weights(TunnelVAE(TINY), tmp_path / "vae.npz"), "bound")
     assert load_model(path).shape.bound == 0.0
 
 
 def test_weights_written_before_the_tunnel_width_load_with_the_narrow_tunnels(tmp_path):
-    path = save_weights(TunnelVAE(ModelShape(num_points=64, conv=(8, 16), decoder=(32,), tunnel_hidden=0)), tmp_path / "vae.npz")
+    narrow = ModelShape(num_points=64, conv=(8, 16), decoder=(32,), tunnel_hidden=0)
+    path = _without_shape_field(save_weights(TunnelVAE(narrow), tmp_path / "vae.npz"), "tunnel_hidden")
+    assert load_model(path).shape.tunnel_hidden == 0
+
+
+def _without_shape_field(path, name: str):
+    """The weights file `path` rewritten as a version without the shape field `name` wrote it."""
     with np.load(path) as data:
         arrays = dict(data)
     raw = json.loads(str(arrays["__shape__"]))
-    del raw["tunnel_hidden"]
+    del raw[name]
     arrays["__shape__"] = np.array(json.dumps(raw))
     np.savez(path, **arrays)
-    assert load_model(path).shape.tunnel_hidden == 0
+    return path
 
 
 def test_unknown_rf_is_refused():
