@@ -81,18 +81,21 @@ class ShapeEncoder:
         self.num_points = representation.num_points
         self._rng = np.random.default_rng(seed)
 
-    def box_cloud(self, request: ShapeRequest) -> np.ndarray:
-        """(num_points, 3) the object's cloud in its box frame, resampled."""
+    def encoder_cloud(self, request: ShapeRequest) -> np.ndarray:
+        """(min(M, num_points), 3) what the encoder takes: the object's M points in its box
+        frame, a random `num_points` of them when there are more. Its latent is that of the
+        cloud resampled to `num_points`, whose repeats the encoder's max pooling ignores
+        (`Representation.encode_points`)."""
         box = to_box_frame(request.points_world[:, :3], center=request.center_m, size=request.size_m, yaw=request.yaw_rad)
-        return resample(box, self.num_points, rng=self._rng)
+        return box if len(box) <= self.num_points else resample(box, self.num_points, rng=self._rng)
 
     def encode(self, requests: list[ShapeRequest]) -> list[bytes]:
         """Shape bytes per request, in order."""
         out: list[bytes] = [b""] * len(requests)
         vae = [i for i, r in enumerate(requests) if r.codec.startswith("vae") and len(r.points_world)]
         if vae:
-            clouds = np.stack([self.box_cloud(requests[i]) for i in vae]).astype(np.float32)
-            latents = self.representation.encode(clouds, [requests[i].rf for i in vae])
+            clouds = [self.encoder_cloud(requests[i]) for i in vae]
+            latents = self.representation.encode_points(clouds, [requests[i].rf for i in vae])
             for i, mu in zip(vae, latents):
                 out[i] = encode_latent(mu, precision=requests[i].codec.removeprefix("vae-"))
         for i, request in enumerate(requests):

@@ -10,6 +10,9 @@ from adamap.representation.model import ModelShape, TunnelVAE, set_stage
 from adamap.representation.runtime import Representation, load_model, save_weights
 from adamap.representation.train import TrainSettings, step_loss
 from adamap.config import RepresentationConfig
+from adamap.representation.codec import encode_latent
+from adamap.representation.frames import resample, to_box_frame
+from adamap.shapes import ShapeEncoder, ShapeRequest
 
 TINY = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
 
@@ -140,6 +143,45 @@ def test_batched_mixed_rf_encode_decode_equals_one_rf_at_a_time():
             mu, _ = model.encode(torch.from_numpy(clouds[i : i + 1]), rf=rf)
             np.testing.assert_allclose(latents[i], mu[0].numpy(), atol=1e-4)
             np.testing.assert_allclose(recon[i], model.decode(mu, rf=rf)[0].numpy(), atol=1e-4)
+
+
+def _trained_runtime(seed: int) -> Representation:
+    """A TINY model after two base-stage steps, as the runtime serves it."""
+    torch.manual_seed(seed)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 2, np.random.default_rng(0))
+    return Representation(model)
+
+
+def test_encoding_an_objects_own_points_gives_the_latent_of_its_resampled_cloud():
+    rep = _trained_runtime(3)
+    rng = np.random.default_rng(4)
+    objects = [rng.uniform(-1, 1, (count, 3)).astype(np.float32) for count in (1, 5, 63, 64, 40, 2)]
+    rfs = [4, 64, 8, 16, 32, 4]
+    resampled = np.stack([resample(points, 64, rng=rng) for points in objects]).astype(np.float32)
+    for own, full in zip(rep.encode_points(objects, rfs), rep.encode(resampled, rfs)):
+        np.testing.assert_allclose(own, full, atol=1e-6)
+    with pytest.raises(ValueError, match="1 to 64 points"):
+        rep.encode_points([np.zeros((65, 3), np.float32)], [4])
+    with pytest.raises(ValueError, match="1 to 64 points"):
+        rep.encode_points([np.zeros((0, 3), np.float32)], [4])
+
+
+def test_shape_encoder_sends_the_latent_of_the_resampled_cloud():
+    rep = _trained_runtime(5)
+    rng = np.random.default_rng(6)
+    center, size, yaw = np.array([10.0, -4.0, 0.8]), np.array([4.5, 1.8, 1.5]), 0.6
+    requests = [
+        ShapeRequest(points_world=center + rng.uniform(-0.8, 0.8, (count, 3)), center_m=center, size_m=size, yaw_rad=yaw,
+                     codec="vae-float16", rf=rf)
+        for count, rf in ((20, 4), (64, 8), (300, 16))
+    ]
+    sent = ShapeEncoder(rep).encode(requests)
+    for request, shape in zip(requests[:2], sent[:2]):
+        box = to_box_frame(request.points_world, center=center, size=size, yaw=yaw)
+        expected = rep.encode(resample(box, 64, rng=rng)[None].astype(np.float32), [request.rf])[0]
+        np.testing.assert_array_equal(shape, encode_latent(expected, precision="float16"))
+    assert len(sent[2]) == 2 * rep.latent_dim(16)  # 300 points: a random 64 of them, float16
 
 
 def test_runtime_refuses_wrong_shapes():

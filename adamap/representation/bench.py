@@ -73,7 +73,9 @@ def bench_baselines(objects: ObjectClouds) -> dict:
 
 
 def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, with_emd: bool = True) -> dict:
-    """Per level: CD (mean, p95) and EMD in metres, bytes, compression ratio, ms per object."""
+    """Per level: CD (mean, p95) and EMD in metres, bytes, compression ratio, ms per object
+    (`encode_ms_per_object` on what a vehicle encodes, `encoder_clouds`; `encode_1024_ms_per_object`
+    on the clouds resampled to 1024 points)."""
     result = {}
     raw_bytes = objects.num_points * 12
     truth_m = to_metric_box_frame(clouds, size=objects.sizes)
@@ -82,6 +84,10 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
         rep.decode(rep.encode(clouds[:8], rfs[:8]), rfs[:8])
         start = time.perf_counter()
         latents = rep.encode(clouds, rfs)
+        encode_1024_ms = (time.perf_counter() - start) * 1e3 / len(clouds)
+        own = encoder_clouds(objects, clouds)
+        start = time.perf_counter()
+        rep.encode_points(own, rfs)
         encode_ms = (time.perf_counter() - start) * 1e3 / len(clouds)
         for precision in PRECISIONS:
             wire = list(quantize(np.stack(latents), precision=precision))
@@ -99,9 +105,17 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
                 "cd_m_mean": float(cd.mean()), "cd_m_p95": float(np.percentile(cd, 95)),
                 "cd_vs_raw_m_mean": float(cd_raw.mean()), "emd_m_mean": float(np.mean(emd)),
                 "bytes_per_object": size, "compression_ratio_mean": float(np.mean(raw_bytes / size)),
-                "encode_ms_per_object": encode_ms, "decode_ms_per_object": decode_ms,
+                "encode_ms_per_object": encode_ms, "encode_1024_ms_per_object": encode_1024_ms,
+                "decode_ms_per_object": decode_ms,
             }
     return result
+
+
+def encoder_clouds(objects: ObjectClouds, clouds: np.ndarray) -> list[np.ndarray]:
+    """What a vehicle's encoder takes of each object (`ShapeEncoder.encoder_cloud`): its own
+    points when it has at most 1024, else its resampled cloud (a random 1024 of them)."""
+    limit = clouds.shape[1]
+    return [objects.raw(i) if objects.num_points[i] <= limit else clouds[i] for i in range(len(objects))]
 
 
 def holdout_clouds(objects: ObjectClouds, *, num_points: int = 1024) -> np.ndarray:

@@ -69,10 +69,14 @@ class PointNetEncoder(nn.Module):
 
     def forward(self, clouds: torch.Tensor) -> torch.Tensor:
         batch, count, _ = clouds.shape
-        features = clouds.reshape(batch * count, 3)
+        return self.point_features(clouds.reshape(batch * count, 3)).view(batch, count, -1).amax(dim=1)
+
+    def point_features(self, points: torch.Tensor) -> torch.Tensor:
+        """The per-point layers alone: (P, 3) -> (P, F), before the pooling."""
+        features = points
         for linear, norm in zip(self.linears, self.norms):
             features = torch.relu(norm(linear(features)))
-        return features.view(batch, count, -1).amax(dim=1)
+        return features
 
     def fuse_norms(self) -> None:
         """Fold eval-mode batch norm into the linear layers (inference only; same outputs)."""

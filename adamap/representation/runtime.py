@@ -21,6 +21,8 @@ WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vae.npz"
 ENCODER_CHUNK = 8
 """Objects per base-encoder call: 8 x 1024 points of 256 features fit the cache (about 2x faster than 64)."""
+POINT_CHUNK = ENCODER_CHUNK * 1024
+"""Points per per-point-layer call of `encode_points` (the same cache budget)."""
 
 
 def save_weights(model: TunnelVAE, path: str | Path, *, dtype=np.float16) -> Path:
@@ -90,6 +92,17 @@ class Representation:
         chunks = [self.model.encoder(clouds[i : i + ENCODER_CHUNK]) for i in range(0, len(clouds), ENCODER_CHUNK)]
         return torch.cat(chunks)
 
+    def _ragged_features(self, clouds: Sequence[np.ndarray]) -> torch.Tensor:
+        """Base-encoder features (B, F) of clouds with any number of points each: the per-point
+        layers over all points at once, then the max over each cloud's own rows."""
+        counts = np.array([len(c) for c in clouds], dtype=np.int64)
+        points = torch.from_numpy(np.concatenate(clouds).astype(np.float32, copy=False))
+        chunks = [self.model.encoder.point_features(points[i : i + POINT_CHUNK]) for i in range(0, len(points), POINT_CHUNK)]
+        features = torch.cat(chunks)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).tolist()
+        # one amax per cloud: faster here than np.maximum.reduceat (13x), torch.segment_reduce (9x) or index_reduce (3x)
+        return torch.stack([features[s : s + n].amax(dim=0) for s, n in zip(starts, counts.tolist())])
+
     @torch.inference_mode()
     def encode(self, clouds: np.ndarray, rfs: Sequence[int]) -> list[np.ndarray]:
         """Latent means, one (1024 / rf,) float32 per cloud of `clouds` (B, N, 3) box frame."""
@@ -97,11 +110,33 @@ class Representation:
         if clouds.ndim != 3 or clouds.shape[1:] != (self.num_points, 3):
             raise ValueError(f"clouds must be (B, {self.num_points}, 3), got {clouds.shape}")
         tunnels = self._tunnels(rfs, len(clouds))
-        latents: list[np.ndarray | None] = [None] * len(clouds)
         if len(clouds) == 0:
             return []
-        current = self._features(torch.from_numpy(clouds))
-        pending = np.arange(len(clouds))
+        return self._tails(self._features(torch.from_numpy(clouds)), tunnels)
+
+    @torch.inference_mode()
+    def encode_points(self, clouds: Sequence[np.ndarray], rfs: Sequence[int]) -> list[np.ndarray]:
+        """Latent means of box-frame clouds (M_i, 3) of 1 to `num_points` points each, without
+        resampling them to `num_points`.
+
+        The encoder pools with a max over points, so a cloud gives the same latent as its
+        resampling to `num_points` whenever that holds every point at least once, as `resample`
+        does when M_i < num_points: the repeated points change nothing but the work (an object
+        of 200 points costs a fifth of one of 1024).
+        """
+        clouds = [np.asarray(c, dtype=np.float32).reshape(-1, 3) for c in clouds]
+        tunnels = self._tunnels(rfs, len(clouds))
+        if not clouds:
+            return []
+        counts = [len(c) for c in clouds]
+        if min(counts) < 1 or max(counts) > self.num_points:
+            raise ValueError(f"each cloud needs 1 to {self.num_points} points, got {min(counts)} to {max(counts)}")
+        return self._tails(self._ragged_features(clouds), tunnels)
+
+    def _tails(self, current: torch.Tensor, tunnels: np.ndarray) -> list[np.ndarray]:
+        """Each object's latent mean after the tails up to its tunnel, from features (B, F)."""
+        latents: list[np.ndarray | None] = [None] * len(current)
+        pending = np.arange(len(current))
         for k in range(int(tunnels.max()) + 1):
             current = self.model.tails[k](current)[0]
             done = tunnels[pending] == k
