@@ -69,6 +69,7 @@ class VehicleRuntime:
         self.score = score
         self._rng = np.random.default_rng(config.control.seed * 100_003 + vehicle_id)
         self._seen_feedback = -1
+        self._localize_cpu_ms = 0.0
         self._to_score = None
         self._score_rng = np.random.default_rng([vehicle_id, 1])
 
@@ -87,12 +88,16 @@ class VehicleRuntime:
         for rf in self.representation.rfs:
             self.representation.decode(self.representation.encode(cloud, [rf]), [rf])
 
-    def step(self, frame_index: int, *, stamp_ns: int, local_map: LocalMap) -> tuple[VehicleReport, dict]:
+    def step(self, frame_index: int, *, stamp_ns: int, local_map: LocalMap, finish: bool = True) -> tuple[VehicleReport, dict]:
+        """This frame's report and its diagnostic row. With `finish` False, a tracking frame's
+        detector and tracker correction are left for `finish_frame`, to run once the report is
+        out (the next step runs them first otherwise); the row's `detect_ms` and
+        `localize_cpu_ms` are then those of the work done so far."""
         frame = self.source.frame(self.vehicle_id, frame_index)
         self._learn(local_map)
         start = time.thread_time()
-        localized = self.localizer.step(frame, background=self.background)
-        localize_cpu_ms = _ms(start)
+        localized = self.localizer.localize(frame, background=self.background)
+        localize_cpu_ms = self._localize_cpu_ms = _ms(start)
         start = time.thread_time()
         decision = self._decide(localized, frame, local_map, stamp_ns)
         control_ms = _ms(start)
@@ -122,7 +127,18 @@ class VehicleRuntime:
                       "objects_sent": len(descriptors), "predicted_p": decision.predicted_p,
                       "parts_ms": {name: value for name, value in timings.items() if name.endswith("_ms")}}
         self._to_score = (descriptors, localized, frame) if self.score else None
+        if finish:
+            diagnostic["parts_ms"].update(self.finish_frame())
         return report, diagnostic
+
+    def finish_frame(self) -> dict:
+        """Run the last frame's deferred detector and tracker correction (nothing if none is
+        pending); the diagnostic row's parts it completes: `detect_ms` and `localize_cpu_ms`."""
+        start = time.thread_time()
+        corrected = self.localizer.correct()
+        if corrected is None:
+            return {}
+        return {"detect_ms": corrected.detect_ms, "localize_cpu_ms": self._localize_cpu_ms + _ms(start)}
 
     def score_last(self) -> dict:
         """The reconstruction CD of the last frame's report (evaluation only; call it after the

@@ -46,12 +46,44 @@ def test_rle_switch_goes_to_tracking_and_back():
     assert used[9] is False
     for r in results:
         assert r.detect_ms >= 0 and r.track_ms >= 0
-        expected = r.track_ms + r.extract_ms if r.used_tracking else r.detect_ms + r.track_ms
-        assert r.latency_ms == pytest.approx(expected)
+        expected = r.predict_ms + r.extract_ms if r.used_tracking else r.detect_ms + r.track_ms
+        assert r.latency_ms == pytest.approx(expected) and r.predict_ms <= r.track_ms
     tracked = results[6].objects[0]
     assert tracked.source == "tracking" and tracked.kalman_covariance.shape == (4, 4)
     assert np.allclose(tracked.velocity_mps[:2], [10.0, 0.0], atol=0.5)
     assert results[0].objects[0].source == "detection"
+
+
+class CountingDetector(ScriptedDetector):
+    def __init__(self, centers):
+        super().__init__(centers)
+        self.calls = 0
+
+    def detect(self, frame, *, background=None):
+        self.calls += 1
+        return super().detect(frame, background=background)
+
+
+def test_a_tracking_frames_output_is_ready_before_its_detector_runs():
+    centers = [(5.0 + 1.0 * i, 0.0) for i in range(8)]
+    split_detector = CountingDetector(centers)
+    split = HybridLocalizer(PerceptionConfig(), detector=split_detector)
+    whole = HybridLocalizer(PerceptionConfig(), detector=ScriptedDetector(centers))
+    stepped = [whole.step(frame_at(i)) for i in range(8)]
+    for i, reference in enumerate(stepped):
+        result = split.localize(frame_at(i))
+        assert result.used_tracking == reference.used_tracking
+        if result.used_tracking:
+            assert split_detector.calls == i and np.isnan(result.detect_ms)  # the output came first
+            assert result.objects and result.latency_ms == pytest.approx(result.predict_ms + result.extract_ms)
+        else:
+            assert split_detector.calls == i + 1  # a detection frame's output is the detector's
+        if i % 2:  # odd frames are corrected now, even ones by the next localize
+            assert split.correct() is (result if result.used_tracking else None)
+        assert [o.track_id for o in result.objects] == [o.track_id for o in reference.objects]
+        assert np.allclose([o.center_m for o in result.objects], [o.center_m for o in reference.objects])
+    assert split_detector.calls == 8 and split.correct() is None
+    assert [r.used_tracking for r in stepped[4:7:2]] == [True, True]  # even tracking frames were corrected late
 
 
 def test_detection_mode_never_uses_the_tracker():
@@ -139,7 +171,7 @@ def test_tracking_mode_reports_predictions_and_finds_vehicles_that_come_into_vie
     results = [localizer.step(frame_at(i)) for i in range(10)]
     assert [r.used_tracking for r in results[:2]] == [False, False] and all(r.used_tracking for r in results[2:])
     for r in results[2:]:
-        assert r.latency_ms == pytest.approx(r.track_ms + r.extract_ms)
+        assert r.latency_ms == pytest.approx(r.predict_ms + r.extract_ms)
         assert all(o.source == "tracking" for o in r.objects)
     assert len(results[3].objects) == 1 and len(results[9].objects) == 2
     late = min(results[9].objects, key=lambda o: abs(o.center_m[1] - 6.0))

@@ -50,6 +50,25 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
         assert np.min(np.linalg.norm(truth.centers[:, :2] - obj.center_m[:2], axis=1)) < 2.0
 
 
+def test_a_tracking_frames_report_goes_out_before_its_detector_runs(runtime_parts):
+    now, later = _runtime(runtime_parts, "adamap-lite", vehicle_id=2), _runtime(runtime_parts, "adamap-lite", vehicle_id=2)
+    tracking_frames = 0
+    for frame in range(6):
+        stamp_ns = frame * 100_000_000
+        report, diagnostic = now.step(frame, stamp_ns=stamp_ns, local_map=LocalMap())
+        deferred, partial = later.step(frame, stamp_ns=stamp_ns, local_map=LocalMap(), finish=False)
+        assert [o.track_id for o in deferred.objects] == [o.track_id for o in report.objects]
+        tracking = bool(report.timings_ms["used_tracking"])
+        completed = later.finish_frame()
+        assert bool(completed) == tracking  # a detection frame's detector ran before its report
+        if tracking:
+            tracking_frames += 1
+            assert partial["parts_ms"]["detect_ms"] == 0.0 and completed["detect_ms"] > 0
+            assert completed["localize_cpu_ms"] > partial["parts_ms"]["localize_cpu_ms"]
+            assert diagnostic["parts_ms"]["detect_ms"] > 0  # `finish` (the default) ran it inside the step
+    assert tracking_frames > 0
+
+
 def test_ego_pose_reads_back_t_l2g(runtime_parts):
     frame = runtime_parts[0].frame(1, 0)
     x, y, z, roll, pitch, yaw = ego_pose(frame)

@@ -101,15 +101,18 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             continue
         if clock == "lockstep" and tick.frame > 0 and edge.live:
             newest_update = _wait_for_update(updates, local_map, refusals, newest_update, tick.frame - 1, map_wait_s)
+        rows = []
         for vehicle_id, runtime in runtimes.items():
             if tick.frame >= runtime.num_frames:
                 continue
-            report, diagnostic = runtime.step(tick.frame, stamp_ns=tick.stamp_ns, local_map=local_map)
+            report, diagnostic = runtime.step(tick.frame, stamp_ns=tick.stamp_ns, local_map=local_map, finish=False)
             payload = report.encode()
             bus.put(keys.vehicle_descriptors(vehicle_id), payload)
+            rows.append((runtime, {**diagnostic, "size_bytes": len(payload)}))
+        for runtime, row in rows:  # every report is out: the tracking frames' detectors run now
+            row["parts_ms"].update(runtime.finish_frame())
             if diagnostics is None:
                 continue
-            row = {**diagnostic, "size_bytes": len(payload)}
             if clock == "realtime":
                 deferred.append((runtime, runtime.take_scoring(), row))
             else:

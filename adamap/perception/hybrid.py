@@ -6,26 +6,28 @@ The relative localization error (RLE) of a track is the distance between its pre
 detected centre; it is taken over the tracks the tracker would report (confirmed by
 `confirm_hits` detections and detected last frame). When at least `rle_share` of this frame's matched tracks have an RLE under
 `rle_threshold_m`, the NEXT frame uses the tracker's output (predicted boxes, points taken
-from the new scan inside them) and only the tracker's time counts in that frame's latency; the
-detector still runs in that frame, off the latency path, to keep the tracker honest and to
-give the next RLE. Otherwise the next frame uses the detector's output and its time counts.
-A tracking frame reports the confirmed tracks that were detected in one of the last
-`report_max_misses` + 1 frames (a track coasts over one missed detection).
+from the new scan inside them) and only the tracker's prediction and the extraction count in
+that frame's latency: its output is ready before the detector runs (`localize`), and the
+detector and the tracker's correction run after the output has gone out (`correct`), to keep
+the tracker honest and to give the next RLE. Otherwise the next frame uses the detector's
+output, which is ready once the detector and the correction are done, and their time counts.
+`step` is the two at once. A tracking frame reports the confirmed tracks that were detected in
+one of the last `report_max_misses` + 1 frames (a track coasts over one missed detection).
 
 A vehicle the detector sees first in a tracking frame is not reported in that frame, though
-the detector has already found it: its box comes out only when the detector is done, so
-reporting it would make the frame's output wait for the detector, and the frame's latency
-would honestly be the detector's (the paper counts only the tracker's time in a tracking
-frame). It is reported once its track is confirmed (`confirm_hits` detections, so that its
-velocity is known), in the next detection frame or the frame after confirmation.
+the detector will find it: its box comes out only when the detector is done, so reporting it
+would make the frame's output wait for the detector, and the frame's latency would honestly be
+the detector's (the paper counts only the tracker's time in a tracking frame). It is reported
+once its track is confirmed (`confirm_hits` detections, so that its velocity is known), in the
+next detection frame or the frame after confirmation.
 
 Modes: "hybrid" (above), "detection" (the detector's output every frame: the No_Track
 ablation) and "tracking" (the tracker's output every frame, the paper's tracking column: after
 the first `confirm_hits` frames, which seed the tracks from the detector so that they have a
 velocity, every frame reports the tracks' predicted boxes and the points inside them, and only
-the tracker's and the extraction's time counts; the detector still runs every frame off the
-latency path, since the tracker's input is the history of detected locations, as in a
-tracking frame of the hybrid).
+the prediction's and the extraction's time counts; the detector still runs every frame after
+the output, since the tracker's input is the history of detected locations, as in a tracking
+frame of the hybrid).
 """
 
 from __future__ import annotations
@@ -74,11 +76,14 @@ class LocalizedObject:
 class LocalizationResult:
     """One frame of one CAV's localization.
 
-    Times are thread CPU milliseconds: `detect_ms` (nan where the detector did not run),
-    `track_ms` (predict + associate + update), `extract_ms` (points from the predicted boxes;
-    0 where not done). `latency_ms` is what counts on the data
-    plane: track_ms + extract_ms where `used_tracking`, else detect_ms + track_ms. `rle_m` (P,)
-    holds the RLE of every matched track; `next_uses_tracking` is the switch for the next frame.
+    Times are thread CPU milliseconds: `predict_ms` (the tracker's prediction), `detect_ms`
+    (nan until the detector ran), `track_ms` (predict + associate + update once corrected),
+    `extract_ms` (points from the predicted boxes; 0 where not done). `latency_ms` is what
+    counts on the data plane, the work before the output is ready: predict_ms + extract_ms
+    where `used_tracking`, else detect_ms + track_ms. `rle_m` (P,) holds the RLE of every
+    matched track; `next_uses_tracking` is the switch for the next frame. A tracking frame's
+    result is complete only after `HybridLocalizer.correct` (detect_ms, track_ms, rle_m and
+    next_uses_tracking are filled in then).
     """
 
     vehicle_id: int
@@ -92,10 +97,21 @@ class LocalizationResult:
     latency_ms: float
     rle_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     next_uses_tracking: bool = False
+    predict_ms: float = 0.0
+
+
+@dataclass
+class _Pending:
+    """A frame whose detection and correction are still to run."""
+
+    frame: SensorFrame
+    background: StaticBackground | None
+    predicted: TrackSet
+    result: LocalizationResult
 
 
 class HybridLocalizer:
-    """Per-CAV localization; call `step` once per frame, in order."""
+    """Per-CAV localization; call `step` (or `localize`, then `correct`) once per frame, in order."""
 
     def __init__(
         self, config: PerceptionConfig | None = None, *, detector: Detector | None = None, rate_hz: float = 10.0
@@ -107,11 +123,63 @@ class HybridLocalizer:
         self.tracker = MultiObjectTracker(self.config, rate_hz=rate_hz)
         self.use_tracking = False
         self.frames_seen = 0
+        self._pending: _Pending | None = None
 
     def step(self, frame: SensorFrame, *, background: StaticBackground | None = None) -> LocalizationResult:
-        """Localize the vehicles of `frame` (world frame)."""
-        result = self._detect_and_track(frame, background)
+        """Localize the vehicles of `frame` (world frame), the detector's correction included."""
+        result = self.localize(frame, background=background)
+        self.correct()
+        return result
+
+    def localize(self, frame: SensorFrame, *, background: StaticBackground | None = None) -> LocalizationResult:
+        """This frame's output (world frame). In a tracking frame it is ready before the
+        detector runs, and the detector and the tracker's correction wait for `correct` (which
+        the next `localize` calls first, if it was not called); in a detection frame they run here."""
+        self.correct()
+        used_tracking = self._uses_tracking()
         self.frames_seen += 1
+        start = now_ms()
+        predicted = self.tracker.predict(frame.stamp_ns)
+        predict_ms = now_ms() - start
+        extract_ms, tracked = 0.0, []
+        if used_tracking:
+            start = now_ms()
+            tracked = self._tracked_objects(frame, predicted)
+            extract_ms = now_ms() - start
+        result = LocalizationResult(
+            frame.vehicle_id, frame.frame, frame.stamp_ns, tracked, used_tracking, float("nan"), predict_ms, extract_ms,
+            predict_ms + extract_ms if used_tracking else float("nan"), predict_ms=predict_ms,
+        )
+        self._pending = _Pending(frame, background, predicted, result)
+        if not used_tracking:
+            self.correct()
+        return result
+
+    def correct(self) -> LocalizationResult | None:
+        """Run the pending frame's detector and correct the tracker with its detections; that
+        frame's result, now complete (None when nothing was pending)."""
+        if self._pending is None:
+            return None
+        pending, self._pending = self._pending, None
+        frame, predicted, result = pending.frame, pending.predicted, pending.result
+        start = now_ms()
+        if getattr(self.detector, "accepts_priors", False):
+            detections = self.detector.detect(frame, background=pending.background, priors=self._priors(frame, predicted))
+        else:
+            detections = self.detector.detect(frame, background=pending.background)
+        boxes = Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar)
+        result.detect_ms = now_ms() - start
+        start = now_ms()
+        update = self.tracker.update(boxes)
+        pairs = update.association.pairs
+        pairs = pairs[self._reportable(predicted)[pairs[:, 0]]]
+        result.rle_m = np.linalg.norm(predicted.centers[pairs[:, 0]] - boxes.centers[pairs[:, 1]], axis=1)
+        result.track_ms += now_ms() - start
+        self.use_tracking = self._switch(result.rle_m, len(boxes))
+        result.next_uses_tracking = self.use_tracking
+        if not result.used_tracking:
+            result.objects = _detected_objects(detections, boxes, update.detection_track_ids, self.tracker.snapshot())
+            result.latency_ms = result.detect_ms + result.track_ms
         return result
 
     def _uses_tracking(self) -> bool:
@@ -119,40 +187,6 @@ class HybridLocalizer:
         if self.config.mode == "tracking":
             return self.frames_seen >= self.config.confirm_hits
         return self.use_tracking and self.config.mode == "hybrid"
-
-    def _detect_and_track(self, frame: SensorFrame, background) -> LocalizationResult:
-        used_tracking = self._uses_tracking()
-        start = now_ms()
-        predicted = self.tracker.predict(frame.stamp_ns)
-        track_ms = now_ms() - start
-        extract_ms, tracked = 0.0, []
-        if used_tracking:
-            start = now_ms()
-            tracked = self._tracked_objects(frame, predicted)
-            extract_ms = now_ms() - start
-        start = now_ms()
-        if getattr(self.detector, "accepts_priors", False):
-            detections = self.detector.detect(frame, background=background, priors=self._priors(frame, predicted))
-        else:
-            detections = self.detector.detect(frame, background=background)
-        boxes = Boxes.of_detections(detections, world_from_lidar=frame.world_from_lidar)
-        detect_ms = now_ms() - start
-        start = now_ms()
-        update = self.tracker.update(boxes)
-        pairs = update.association.pairs
-        pairs = pairs[self._reportable(predicted)[pairs[:, 0]]]
-        rle_m = np.linalg.norm(predicted.centers[pairs[:, 0]] - boxes.centers[pairs[:, 1]], axis=1)
-        track_ms += now_ms() - start
-        self.use_tracking = self._switch(rle_m, len(boxes))
-        if used_tracking:
-            objects, latency_ms = tracked, track_ms + extract_ms
-        else:
-            objects = _detected_objects(detections, boxes, update.detection_track_ids, self.tracker.snapshot())
-            latency_ms = detect_ms + track_ms
-        return LocalizationResult(
-            frame.vehicle_id, frame.frame, frame.stamp_ns, objects, used_tracking,
-            detect_ms, track_ms, extract_ms, latency_ms, rle_m, self.use_tracking,
-        )
 
     def _priors(self, frame: SensorFrame, predicted: TrackSet) -> TrackPriors:
         """The predicted tracks as the detector's priors, in the scan's LiDAR frame."""
