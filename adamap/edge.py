@@ -24,7 +24,9 @@ from adamap.mapping.local_map import LocalMap
 from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
-from adamap.schema import LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, VehicleReport, VehicleState
+from adamap.representation.codec import latent_size_bytes
+from adamap.schema import (LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, ObjectDescriptor, VehicleReport,
+                           VehicleState)
 from adamap.shapes import ShapeDecoder
 
 
@@ -68,6 +70,17 @@ class EdgeRuntime:
         self.resumed = False
         """True from a restore (`restore_map`) until the next frame's updates went out with a snapshot."""
         self._ingested_live = 0
+
+    def warm_up(self, *, frames: int = 3, vehicles: int = 8) -> None:
+        """Pay what the first frames would otherwise pay for (first calls into the decoder at
+        every RF and precision, the matching, fusion and the map's publishing) without touching
+        this runtime's state: a scratch runtime sharing the decoder processes a few frames of
+        made-up reports and is dropped."""
+        scratch = EdgeRuntime(self.config, decoder=self.decoder, cell_id=self.cell_id, refusals=Refusals("edge-warm-up"))
+        for frame in range(frames):
+            stamp_ns = (frame + 1) * 100_000_000
+            delivered = [_warm_up_report(vehicle, frame, stamp_ns) for vehicle in range(vehicles)]
+            scratch.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=delivered)
 
     def arrival(self, message: DeliveredReport) -> Arrival | None:
         """Decode a delivered report's inner report (timed: it is edge work); None after refusing it."""
@@ -268,3 +281,24 @@ def restore_map(global_map: GlobalMap, state: LocalMap) -> int:
     global_map.set_vehicles(state.vehicles())
     global_map.published = state
     return len(objects)
+
+
+def _warm_up_report(vehicle_id: int, frame: int, stamp_ns: int) -> DeliveredReport:
+    """A made-up delivered report for `EdgeRuntime.warm_up`: `vehicle_id` sees ten sedans in a
+    row, moving at 10 m/s along x, their shapes at every RF and precision (zero latents)."""
+    objects = []
+    for k, (rf, precision) in enumerate((rf, p) for rf in (4, 8, 16, 32, 64) for p in ("float16", "int8")):
+        objects.append(ObjectDescriptor(
+            track_id=k, center_m=np.array([10.0 * k + 1.0 * frame + 0.1 * vehicle_id, 5.0, 0.8]), yaw_rad=0.0,
+            size_m=np.array([4.5, 1.8, 1.5]), label="sedan", label_probability=0.9, existence_probability=0.9,
+            velocity_mps=np.array([10.0, 0.0, 0.0]), kalman_covariance=np.diag([0.04, 0.04, 0.25, 0.25]),
+            shape_codec=f"vae-{precision}", rf=rf, shape=bytes(latent_size_bytes(rf, precision)), num_points=300,
+            stamp_ns=stamp_ns,
+        ))
+    report = VehicleReport(
+        vehicle_id=vehicle_id, frame=frame, stamp_ns=stamp_ns, ego_pose=np.array([0.0, 20.0 * vehicle_id, 1.8, 0.0, 0.0, 0.0]),
+        ego_velocity_mps=np.zeros(3), timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap",
+        objects=objects,
+    ).encode()
+    return DeliveredReport(vehicle_id=vehicle_id, frame=frame, size_bytes=len(report), delay_ms=10.0, delay_parts_ms={},
+                           sinr_db=10.0, rate_bps=1e6, lost=False, report=report)

@@ -83,3 +83,24 @@ def test_updates_carry_the_objects_and_a_snapshot_every_k_frames():
             assert MapUpdate.decode(update.encode()).frame == frame
     assert len(edge.snapshot(frame=99, stamp_ns=1).objects) > 0
     assert {v.vehicle_id for v in edge.snapshot(frame=99, stamp_ns=1).vehicles} == {0, 1}
+
+
+class RecordingDecoder(NoShapes):
+    """NoShapes that notes the (RF, codec) of every shape it was asked for."""
+
+    def __init__(self):
+        self.asked = set()
+
+    def decode(self, columns, indices, **_):
+        self.asked |= {(int(columns.rf[i]), int(columns.codec[i])) for i in indices}
+        return super().decode(columns, indices)
+
+
+def test_warm_up_exercises_every_shape_level_and_leaves_the_map_untouched():
+    decoder = RecordingDecoder()
+    edge = EdgeRuntime(AdaMapConfig(), decoder=decoder)
+    edge.warm_up()
+    assert len(decoder.asked) == 10  # 5 RFs x 2 precisions
+    assert len(edge.map) == 0 and edge.frames_done == 0 and not edge.vehicles and edge.refusals.total == 0
+    result = edge.process_frame(frame=0, stamp_ns=100_000_000, delivered=[_delivered(r, delay_ms=5.0) for r in _reports(2)])
+    assert {r.vehicle_id for r in result.records} == {0, 1} and edge.frames_done == 1
