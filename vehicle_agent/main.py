@@ -11,10 +11,13 @@ Ports:
 
 Per tick, each hosted vehicle in turn: sense, localize, transform, decide (control plane against
 the local map), encode, publish; its compute is measured on its own (thread CPU time, one thread).
+Once every hosted vehicle's report is out, the detectors of the tracking frames run (the hybrid
+localizer's correction, off the latency path).
 In lock-step the agent first waits (bounded) for the map update of the previous frame, so every
 vehicle decides on the same map, but only while an edge is up: with the edge gone the vehicles
 go on deciding on the map they hold, and when an edge comes back they ask it for a snapshot. In
-both clocks the agent takes the newest tick (latest-only), so an agent that fell behind skips the
+both clocks the agent takes the newest of the ticks waiting (each one decoded, so a malformed
+tick is refused even when a newer one makes it moot), so an agent that fell behind skips the
 frames it missed instead of working through stale ones; map updates are a FIFO (every delta
 counts).
 """
@@ -66,7 +69,7 @@ def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) 
 def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, refusals: Refusals,
         diagnostics: JsonLines | None = None, map_wait_s: float = 5.0) -> int:
     """Serve ticks until a stop tick; returns the number of frames processed."""
-    ticks = bus.subscribe(keys.clock(), latest_only=1)
+    ticks = bus.subscribe(keys.clock())
     updates = bus.subscribe(keys.map_updates())
     edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
@@ -86,16 +89,16 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
         newest_update = max(newest_update, apply_updates(updates, local_map, refusals))
         if item is None:
             continue
-        tick = refusals.decode(Tick, item.key, item.payload)
+        tick, stale = newest_tick([item, *ticks.drain()], refusals)
         if tick is None:
             continue
         if tick.stop:
             break
+        if stale:
+            skipped += stale
+            log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, skipped, tick.frame)
         if edge_back:  # an edge that just came up has no update of the frames before this tick to wait for
             newest_update, edge_back = max(newest_update, tick.frame - 1), False
-        if ticks.dropped > skipped:
-            skipped = ticks.dropped
-            log.warning("%s fell behind: %d ticks skipped so far; now at frame %d", agent, skipped, tick.frame)
         if clock == "lockstep" and newest_update >= tick.frame:
             log.warning("%s skips frame %d: its map update is already out (this agent was stalled)", agent, tick.frame)
             continue
@@ -125,6 +128,17 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
         diagnostics.write({**row, **runtime.score_pending(scoring)})
     log.info("%s stops after %d frames; %d messages refused", agent, frames, refusals.total)
     return frames
+
+
+def newest_tick(items, refusals: Refusals) -> tuple[Tick | None, int]:
+    """The tick to act on among the samples waiting (oldest first) and how many good ones it
+    skips: a stop tick wins; every sample is decoded, so a malformed one is refused even when a
+    newer tick makes it moot."""
+    good = [t for t in (refusals.decode(Tick, item.key, item.payload) for item in items) if t is not None]
+    stops = [t for t in good if t.stop]
+    if stops:
+        return stops[0], 0
+    return (good[-1], len(good) - 1) if good else (None, 0)
 
 
 class EdgeWatch:
