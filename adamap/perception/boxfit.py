@@ -191,10 +191,17 @@ def length_axis_first(
     end-on) the vehicle extends away from the sensor: the axis nearer the viewing ray is the
     length, unless the view is diagonal, where the longer visible side is taken.
     """
+    return _length_axis_first(extents, axes, lambda: centroid_xy, height_m=height_m)
+
+
+def _length_axis_first(extents: np.ndarray, axes: np.ndarray, centroid_of, *, height_m: float) -> bool:
+    """`length_axis_first` with the centroid from `centroid_of()`, called only when the viewing
+    ray decides (the mean of a large cluster costs more than the rest of the fit)."""
     if extents.max() >= MAX_WIDTH_M:
         return bool(extents[0] >= extents[1])
     if height_m < BUS_MIN_HEIGHT_M and extents.max() > NON_BUS_WIDTH_M:
         return bool(extents[0] >= extents[1])
+    centroid_xy = centroid_of()
     ray = centroid_xy / max(float(np.linalg.norm(centroid_xy)), 1e-6)
     alignment = np.abs(axes @ ray)
     if alignment.max() > 0.8:
@@ -217,28 +224,41 @@ def fit_box(
     it is the length axis. `size_m` (3,) (a track's learned size) replaces the class prior as
     the size a partly seen vehicle is grown to, and then any shorter extent is grown to it.
     """
+    z = points[:, 2]
+    z_range = (float(z.min()), float(z.max()))
+    return fit_box_in_range(points, ground_z=ground_z, z_range=z_range, label=label, yaw_rad=yaw_rad, size_m=size_m)
+
+
+def fit_box_in_range(
+    points: np.ndarray,
+    *,
+    ground_z: float,
+    z_range: tuple[float, float],
+    label: str | None = None,
+    yaw_rad: float | None = None,
+    size_m: np.ndarray | None = None,
+) -> FittedBox:
+    """`fit_box` of points (n, 3) whose lowest and highest z, `z_range`, the caller knows."""
     xy = points[:, :2].astype(np.float64)
     if yaw_rad is None:
         stride = max(1, len(xy) // FIT_POINTS)
         theta = lshape_yaw(xy[::stride])
         axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
-        projected = xy @ axes.T
-        lo, hi = projected.min(axis=0), projected.max(axis=0)
-        height = float(points[:, 2].max()) - ground_z
-        if not length_axis_first(hi - lo, axes, xy.mean(axis=0), height_m=height):
+        lo, hi = axis_ranges(xy @ axes.T)
+        height = z_range[1] - ground_z
+        if not _length_axis_first(hi - lo, axes, lambda: xy.mean(axis=0), height_m=height):
             axes, lo, hi = axes[::-1] * [[1.0], [-1.0]], lo[::-1] * [1, -1], hi[::-1] * [1, -1]
             lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
     else:
         axes = np.array([[np.cos(yaw_rad), np.sin(yaw_rad)], [-np.sin(yaw_rad), np.cos(yaw_rad)]])
-        projected = xy @ axes.T
-        lo, hi = projected.min(axis=0), projected.max(axis=0)
-    top = float(points[:, 2].max())
+        lo, hi = axis_ranges(xy @ axes.T)
+    top = z_range[1]
     visible = np.array([hi[0] - lo[0], hi[1] - lo[1], max(top - ground_z, 0.1)])
     label = label or classify(*visible)
     learned = size_m is not None
     prior = typical_size(label, visible[2]) if size_m is None else np.asarray(size_m, dtype=np.float64)
     share = 1.0 if learned else COMPLETE_SHARE
-    hidden_below = float(points[:, 2].min()) - ground_z > HIDDEN_BELOW_M
+    hidden_below = z_range[0] - ground_z > HIDDEN_BELOW_M
     (l0, l1), (w0, w1) = (
         complete_extent(lo[i], hi[i], prior[i], share=share, middle_seen=hidden_below and hi[i] - lo[i] > FACE_DEPTH_M)
         for i in range(2)
@@ -249,3 +269,11 @@ def fit_box(
     yaw = float(np.arctan2(axes[0, 1], axes[0, 0]))
     center = np.array([center_xy[0], center_xy[1], ground_z + height / 2])
     return FittedBox(center, size, yaw, label, visible / size)
+
+
+def axis_ranges(projected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (2,) each: `projected.min(axis=0)`, `projected.max(axis=0)` of points projected
+    on two axes (n, 2), column by column (numpy reduces a two-wide array over axis 0 row by
+    row, many times slower; a minimum or maximum is the same in any order)."""
+    columns = projected.T
+    return np.array([columns[0].min(), columns[1].min()]), np.array([columns[0].max(), columns[1].max()])

@@ -28,17 +28,36 @@ def grid_cells(xy: np.ndarray, *, cell_m: float) -> tuple[np.ndarray, tuple[int,
 
 def cluster_bev(xy: np.ndarray, *, cell_m: float, min_points: int) -> list[np.ndarray]:
     """Clusters of points (n, 2) as index arrays into `xy`, each with at least `min_points`."""
-    if len(xy) < min_points:
+    if len(xy) < min_points or len(xy) == 0:
         return []
-    cells, shape, _ = grid_cells(xy, cell_m=cell_m)
-    occupied = np.zeros(shape, dtype=bool)
-    occupied[cells[:, 0], cells[:, 1]] = True
-    labels, count = ndimage.label(occupied, structure=EIGHT_CONNECTED)
-    point_labels = labels[cells[:, 0], cells[:, 1]]
-    order = np.argsort(point_labels, kind="stable")
-    bounds = np.searchsorted(point_labels[order], np.arange(1, count + 2))
+    order, bounds = cluster_order(xy, cell_m=cell_m)
     sizes = np.diff(bounds)
     return [order[bounds[i] : bounds[i + 1]] for i in np.flatnonzero(sizes >= min_points)]
+
+
+def cluster_order(xy: np.ndarray, *, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """All clusters of points (n >= 1, 2) at once: cluster k is `order[bounds[k]:bounds[k + 1]]`
+    (ascending indices into `xy`), clusters numbered as `cluster_bev` lists them.
+
+    Column by column, the same arithmetic as `grid_cells` (the same cells); the grid is one flat
+    array, and the sort by cluster is a stable sort of 16-bit labels where they fit (numpy's
+    radix sort; a stable sort's result does not depend on its algorithm).
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    origin_x, origin_y = x.min() - cell_m, y.min() - cell_m
+    cx = np.floor((x - origin_x) / cell_m).astype(np.int64)
+    cy = np.floor((y - origin_y) / cell_m).astype(np.int64)
+    nx, ny = int(cx.max()) + 2, int(cy.max()) + 2
+    flat = cx * ny + cy
+    occupied = np.zeros(nx * ny, dtype=bool)
+    occupied[flat] = True
+    labels, count = ndimage.label(occupied.reshape(nx, ny), structure=EIGHT_CONNECTED)
+    point_labels = labels.reshape(-1)[flat]
+    if count < 2**16:
+        point_labels = point_labels.astype(np.uint16)
+    order = np.argsort(point_labels, kind="stable")
+    bounds = np.searchsorted(point_labels[order], np.arange(1, count + 2))
+    return order, bounds
 
 
 def local_ground_z(xy: np.ndarray, z: np.ndarray, *, cell_m: float) -> np.ndarray:

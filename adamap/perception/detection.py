@@ -29,8 +29,8 @@ import numpy as np
 
 from adamap.config import PerceptionConfig
 from adamap.geometry import invert, wrap_angle
-from adamap.perception.boxfit import FIT_POINTS, MAX_WIDTH_M, SIZE_LIMITS_M, fit_box, lshape_yaw
-from adamap.perception.clustering import cluster_bev, local_ground_z
+from adamap.perception.boxfit import FIT_POINTS, MAX_WIDTH_M, SIZE_LIMITS_M, axis_ranges, fit_box_in_range, lshape_yaw
+from adamap.perception.clustering import cluster_order, local_ground_z
 from adamap.world.source import SensorFrame, StaticBackground
 
 
@@ -104,20 +104,16 @@ class ClusterDetector:
     def detect(
         self, frame: SensorFrame, *, background: StaticBackground | None = None, priors: TrackPriors | None = None
     ) -> list[Detection]:
-        points = frame.points_in_lidar[:, :3]
         foreground = self.foreground(frame, background=background)
-        xy = points[foreground.indices, :2]
-        clusters = cluster_bev(xy, cell_m=self.config.cell_m, min_points=1)
-        if not clusters:
+        if len(foreground.indices) == 0:
             return []
-        centroids = np.array([xy[c].mean(axis=0) for c in clusters])
-        rows = [foreground.indices[c] for c in clusters]
-        ground = foreground.ground_z_of(centroids, rows)
-        groups = _group_by_priors(centroids, priors)
+        clusters = _Clusters.of(frame.points_in_lidar, foreground.indices, cell_m=self.config.cell_m)
+        ground = foreground.ground_z_of(clusters.centroids, clusters.rows)
+        groups = _group_by_priors(clusters.centroids, priors)
         floating_m = self.config.max_floating_m if background is None else self.config.max_floating_mapped_m
-        return self._fit_groups(points, rows, centroids, ground, groups, priors, floating_m)
+        return self._fit_groups(clusters, ground, groups, priors, floating_m)
 
-    def _fit_groups(self, points, rows, centroids, ground, groups, priors, floating_m: float) -> list[Detection]:
+    def _fit_groups(self, clusters: "_Clusters", ground, groups, priors, floating_m: float) -> list[Detection]:
         """Boxes of the cluster groups, largest first, smaller ones joining accepted boxes.
 
         A track's group whose box is no vehicle (the track's prior no longer fits what it
@@ -125,22 +121,27 @@ class ClusterDetector:
         back, each fitted on its own as if no track had claimed it.
         """
         config = self.config
-        sizes = np.array([sum(len(rows[c]) for c in g[1]) for g in groups])
-        accepted: list[_Accepted] = []
+        rows, centroids, counts = clusters.rows, clusters.centroids, clusters.counts
+        sizes = np.array([int(counts[g[1]].sum()) for g in groups])
+        accepted = _AcceptedBoxes()
         fragments: list[int] = []
 
+        def box(owner, members) -> Detection | None:
+            points, indices, z_range = clusters.gather(members)
+            return self._box(points, indices, float(np.min(ground[members])), owner, priors, floating_m, z_range)
+
         def fit(owner, members) -> bool:
-            indices = np.concatenate([rows[c] for c in members])
-            detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors, floating_m)
+            detection = box(owner, members)
             if detection is not None:
-                accepted.append(_Accepted.of(detection, owner, list(members), points[indices, :2]))
+                accepted.append(_Accepted.of(detection, owner, list(members), clusters.xy_of(members)))
             return detection is not None
 
         def fit_alone(cluster: int) -> None:
-            host = _host(centroids[cluster], points[rows[cluster], :2], accepted)
+            xy = clusters.xy_of([cluster])
+            host = _host(centroids[cluster], xy, accepted)
             if host is not None:
-                accepted[host].join(cluster, points[rows[cluster], :2])
-            elif len(rows[cluster]) < config.min_cluster_points or not fit(None, [cluster]):
+                accepted.items[host].join(cluster, xy)
+            elif counts[cluster] < config.min_cluster_points or not fit(None, [cluster]):
                 fragments.append(cluster)
 
         for number in np.argsort(-sizes, kind="stable"):
@@ -150,14 +151,13 @@ class ClusterDetector:
             elif sizes[number] < config.min_cluster_points:
                 fragments.extend(members)
             elif not fit(owner, members):
-                for cluster in sorted(members, key=lambda c: -len(rows[c])):
+                for cluster in sorted(members, key=lambda c: -counts[c]):
                     fit_alone(cluster)
         detections = []
-        for item in accepted:
+        for item in accepted.items:
             detection, owner, members = item.detection, item.owner, item.members
-            if len(members) > 1 and len(detection.point_indices) < sum(len(rows[c]) for c in members):
-                indices = np.concatenate([rows[c] for c in members])
-                detection = self._box(points[indices], indices, float(np.min(ground[members])), owner, priors, floating_m) or detection
+            if len(members) > 1 and len(detection.point_indices) < int(counts[members].sum()):
+                detection = box(owner, members) or detection
             detections.append(detection)
         return _attach_fragments(detections, [rows[f] for f in fragments], centroids[fragments])
 
@@ -166,7 +166,7 @@ class ClusterDetector:
         config = self.config
         points = frame.points_in_lidar[:, :3]
         world_from_lidar = frame.world_from_lidar.astype(np.float32)
-        world = points @ world_from_lidar[:3, :3].T + world_from_lidar[:3, 3]
+        world = _translate(points @ world_from_lidar[:3, :3].T, world_from_lidar[:3, 3])
         if background is not None:
             keep = ~np.asarray(background.mask(world), dtype=bool)
             ground_z_of = _map_ground(frame.world_from_lidar, background)
@@ -175,10 +175,10 @@ class ClusterDetector:
             above = world[:, 2] - ground
             keep = (above > config.ground_clearance_m) & (above < config.max_object_height_m)
             ground_z_of = _scan_ground(points[:, 2] - above)
-        off_ego = (np.abs(points[:, 0]) > config.ego_half_length_m) | (
-            np.abs(points[:, 1]) > config.ego_half_width_m
-        )
-        return Foreground(np.flatnonzero(keep & off_ego), ground_z_of)
+        kept = np.flatnonzero(keep)
+        near = frame.points_in_lidar.take(kept, axis=0)
+        off_ego = (np.abs(near[:, 0]) > config.ego_half_length_m) | (np.abs(near[:, 1]) > config.ego_half_width_m)
+        return Foreground(kept[off_ego], ground_z_of)
 
     def _box(
         self,
@@ -188,21 +188,83 @@ class ClusterDetector:
         owner: int | None,
         priors: TrackPriors | None,
         floating_m: float,
+        z_range: tuple[float, float],
     ) -> Detection | None:
+        """The detection of points (n, 3) (scan rows `indices`, lowest and highest z `z_range`),
+        or None where they are no vehicle."""
         config = self.config
-        lowest = float(points[:, 2].min()) - ground_z
-        tallest = float(points[:, 2].max()) - ground_z
+        lowest = z_range[0] - ground_z
+        tallest = z_range[1] - ground_z
         if lowest > floating_m or tallest < config.min_object_height_m:
             return None
         if owner is None:
-            box = fit_box(points, ground_z=ground_z)
+            box = fit_box_in_range(points, ground_z=ground_z, z_range=z_range)
         else:
             yaw = prior_heading(points, float(priors.yaws[owner]), headed=bool(priors.headed[owner]))
-            box = fit_box(points, ground_z=ground_z, label=priors.labels[owner], yaw_rad=yaw, size_m=priors.sizes[owner])
+            box = fit_box_in_range(
+                points, ground_z=ground_z, z_range=z_range, label=priors.labels[owner], yaw_rad=yaw, size_m=priors.sizes[owner]
+            )
         if box.size_m[0] > config.max_length_m or box.size_m[1] > config.max_width_m:
             return None
         confidence = float(1.0 - np.exp(-len(points) / 40.0))
         return Detection(box.center_m, box.size_m, box.yaw_rad, box.label, confidence, indices, box.seen_share * box.size_m)
+
+
+@dataclass
+class _Clusters:
+    """A scan's foreground clusters (see `cluster_order`), their points side by side.
+
+    Cluster k is rows `bounds[k]:bounds[k + 1]` of `points` (F, 4) (the scan's rows, cluster by
+    cluster, each in scan order), `rows` its scan rows (C arrays), `counts` (C,) its sizes,
+    `centroids` (C, 2) float32 its mean xy (as `xy[c].mean(axis=0)`), `z_low`, `z_high` (C,)
+    its lowest and highest z.
+    """
+
+    points: np.ndarray
+    bounds: np.ndarray
+    rows: list[np.ndarray]
+    counts: np.ndarray
+    centroids: np.ndarray
+    z_low: np.ndarray
+    z_high: np.ndarray
+
+    @classmethod
+    def of(cls, cloud: np.ndarray, indices: np.ndarray, *, cell_m: float) -> "_Clusters":
+        """The clusters of the scan rows `indices` (F >= 1) of `cloud` (N, 4)."""
+        foreground = cloud.take(indices, axis=0)
+        order, bounds = cluster_order(foreground[:, :2], cell_m=cell_m)
+        points = foreground.take(order, axis=0)
+        sorted_rows = indices[order]
+        rows = [sorted_rows[bounds[k] : bounds[k + 1]] for k in range(len(bounds) - 1)]
+        counts = np.diff(bounds)
+        x, y, z = (np.ascontiguousarray(points[:, axis]) for axis in range(3))
+        centroids = np.column_stack([_segment_means(x, bounds), _segment_means(y, bounds)])
+        starts = bounds[:-1]
+        return cls(points, bounds, rows, counts, centroids, np.minimum.reduceat(z, starts), np.maximum.reduceat(z, starts))
+
+    def gather(self, members: list[int]) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+        """Points (n, 3), scan rows (n,) and z range of clusters `members`, in that order."""
+        indices = np.concatenate([self.rows[c] for c in members])
+        z_range = (float(np.min(self.z_low[members])), float(np.max(self.z_high[members])))
+        return self._stack(members)[:, :3], indices, z_range
+
+    def xy_of(self, members: list[int]) -> np.ndarray:
+        """(n, 2) float32 xy of clusters `members`, in that order."""
+        return self._stack(members)[:, :2]
+
+    def _stack(self, members: list[int]) -> np.ndarray:
+        b = self.bounds
+        if len(members) == 1:
+            return self.points[b[members[0]] : b[members[0] + 1]]
+        return np.concatenate([self.points[b[c] : b[c + 1]] for c in members])
+
+
+def _segment_means(values: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """(C,) the mean of each segment `values[bounds[k]:bounds[k + 1]]` of (F,), as numpy's `mean`
+    of it along an axis other than the last computes it: a running sum in the values' dtype,
+    element by element (`cumsum`), then divided by the count."""
+    sums = np.array([np.cumsum(values[bounds[k] : bounds[k + 1]])[-1] for k in range(len(bounds) - 1)], dtype=values.dtype)
+    return np.true_divide(sums, np.diff(bounds)).astype(values.dtype)
 
 
 HEADING_TOLERANCE_RAD = np.radians(25.0)
@@ -222,7 +284,8 @@ def prior_heading(points: np.ndarray, yaw: float, *, headed: bool) -> float:
     xy = points[:: max(1, len(points) // FIT_POINTS), :2].astype(np.float64)
     theta = nearest_axis(lshape_yaw(xy), yaw)
     axes = np.array([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
-    extents = np.ptp(xy @ axes.T, axis=0)  # of the strided subset: within centimetres
+    lo, hi = axis_ranges(xy @ axes.T)
+    extents = hi - lo  # of the strided subset: within centimetres
     if extents[1] >= MAX_WIDTH_M and extents[1] > extents[0]:
         return _turned(theta, yaw)
     if headed and extents[0] < MAX_WIDTH_M and abs(float(wrap_angle(theta - yaw))) > HEADING_TOLERANCE_RAD:
@@ -303,8 +366,7 @@ class _Accepted:
             self._extend(xy)
 
     def _extend(self, xy: np.ndarray) -> None:
-        projected = xy.astype(np.float64) @ self.axes.T
-        lo, hi = projected.min(axis=0), projected.max(axis=0)
+        lo, hi = axis_ranges(xy.astype(np.float64) @ self.axes.T)
         self.lo = lo if self.lo is None else np.minimum(self.lo, lo)
         self.hi = hi if self.hi is None else np.maximum(self.hi, hi)
 
@@ -314,28 +376,47 @@ class _Accepted:
         if self.lo is None:
             for part in self.xy:
                 self._extend(part)
-        projected = xy.astype(np.float64) @ self.axes.T
-        lo, hi = projected.min(axis=0), projected.max(axis=0)
+        lo, hi = axis_ranges(xy.astype(np.float64) @ self.axes.T)
         gap = np.maximum(np.maximum(lo - self.hi, self.lo - hi), 0.0)
         union = np.maximum(hi, self.hi) - np.minimum(lo, self.lo)
         return bool(np.all(gap <= JOIN_GAP_M) and union[0] <= LARGEST_M[0] and union[1] <= LARGEST_M[1])
 
 
-def _host(centroid: np.ndarray, xy: np.ndarray, accepted: list[_Accepted], *, margin_m: float = 0.3) -> int | None:
+class _AcceptedBoxes:
+    """The accepted boxes while the detector works (`items`, in order of acceptance), with
+    their footprints as arrays, made again only after a box is added."""
+
+    def __init__(self):
+        self.items: list[_Accepted] = []
+        self._footprints = None
+
+    def append(self, item: _Accepted) -> None:
+        self.items.append(item)
+        self._footprints = None
+
+    def footprints(self, margin_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (K, 2), half sizes grown by `margin_m` (K, 2) and yaws (K,) of the boxes."""
+        if self._footprints is None or self._footprints[0] != margin_m:
+            detections = [a.detection for a in self.items]
+            centers = np.array([d.center_m[:2] for d in detections])
+            half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
+            yaws = np.array([d.yaw_rad for d in detections])
+            self._footprints = (margin_m, centers, half, yaws)
+        return self._footprints[1:]
+
+
+def _host(centroid: np.ndarray, xy: np.ndarray, accepted: _AcceptedBoxes, *, margin_m: float = 0.3) -> int | None:
     """The accepted box a cluster (centroid (2,), points (n, 2)) joins, if any: the first whose
     footprint (grown by margin_m) holds the centroid, else the first that `takes` its points."""
-    if not accepted:
+    if not accepted.items:
         return None
-    detections = [a.detection for a in accepted]
-    centers = np.array([d.center_m[:2] for d in detections])
-    half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
-    yaws = np.array([d.yaw_rad for d in detections])
+    centers, half, yaws = accepted.footprints(margin_m)
     inside = _inside_footprints(centroid[None, :], centers, half, yaws)[0]
     if inside.any():
         return int(np.flatnonzero(inside)[0])
     near = np.flatnonzero(np.linalg.norm(centers - centroid, axis=1) <= LARGEST_M[0] / 2 + JOIN_GAP_M)
     for k in near:
-        if accepted[k].takes(xy):
+        if accepted.items[k].takes(xy):
             return int(k)
     return None
 
@@ -361,6 +442,22 @@ def _attach_fragments(
     for owner, parts in extra.items():
         detections[owner].point_indices = np.concatenate([detections[owner].point_indices, *parts])
     return detections
+
+
+_ROWS_PER_BLOCK = 1024
+"""Rows of an (N, 3) array added to in one long inner loop by `_translate`."""
+
+
+def _translate(rotated: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """`rotated + offset` for rotated (N, 3) and offset (3,) of one dtype, in place: element by
+    element as numpy's broadcast sum (the same values), but in blocks of _ROWS_PER_BLOCK rows
+    seen as one row, whose inner loop is long (a broadcast inner loop of 3 is slow)."""
+    blocks = len(rotated) // _ROWS_PER_BLOCK * _ROWS_PER_BLOCK
+    width = 3 * _ROWS_PER_BLOCK
+    head = rotated[:blocks].reshape(-1, width)
+    np.add(head, np.tile(offset, _ROWS_PER_BLOCK), out=head)
+    np.add(rotated[blocks:], offset, out=rotated[blocks:])
+    return rotated
 
 
 def _map_ground(world_from_lidar: np.ndarray, background: StaticBackground):

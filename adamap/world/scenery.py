@@ -233,20 +233,64 @@ class TownBackground:
     def mask(self, points_in_world: np.ndarray) -> np.ndarray:
         """(N,) True where a world point (N, 3) lies on the ground or on static scenery.
 
-        One pass over the coordinates: the ground test first (skipped sines on flat ground),
-        then one flat lookup in the raster for the points off the ground and over the raster.
+        The ground test first (on flat ground in the points' own precision: float32 points are
+        compared with the largest float32 within the tolerance, which decides exactly as in
+        float64), then one lookup in the raster for the points off the ground only: their cell
+        in float64, the cell's lowest bottom and highest top read together (see `_spans`).
         """
-        points = np.asarray(points_in_world, dtype=np.float64).reshape(-1, 3)
-        x, y, z = points[:, 0], points[:, 1], points[:, 2]
-        flat = not any(self.layout.ground.amplitudes_m)
-        above = z if flat else z - self.ground_height(points[:, :2])
-        on = np.abs(above) <= self.tolerance_m
-        scale = 1.0 / self.raster_m
-        fx = (x - self._origin[0]) * scale
-        fy = (y - self._origin[1]) * scale
-        nx, ny = self._top.shape
-        rows = np.flatnonzero((fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny) & ~on)
-        cell = fx[rows].astype(np.int64) * ny + fy[rows].astype(np.int64)
-        z = z[rows]
-        on[rows] = (z >= self._bottom.ravel()[cell]) & (z <= self._top.ravel()[cell])
+        points = np.asarray(points_in_world)
+        if points.dtype != np.float32:
+            points = points.astype(np.float64, copy=False)
+        points = points.reshape(-1, 3)
+        on = self._on_ground(points)
+        rows = np.flatnonzero(~on)
+        off = points.take(rows, axis=0)
+        spans = self._spans().take(self._cells(off)).view(np.float32).reshape(-1, 2)
+        z = off[:, 2]
+        on[rows] = (z >= spans[:, 0]) & (z <= spans[:, 1])
         return on
+
+    def _cells(self, points: np.ndarray) -> np.ndarray:
+        """(N,) the raster cell (flat index) of every point (N, 3), `_spans`' empty last item
+        for points off the raster; the cell is worked out in float64."""
+        nx, ny = self._top.shape
+        scale = 1.0 / self.raster_m
+        fx = points[:, 0].astype(np.float64)
+        fy = points[:, 1].astype(np.float64)
+        np.multiply(np.subtract(fx, self._origin[0], out=fx), scale, out=fx)
+        np.multiply(np.subtract(fy, self._origin[1], out=fy), scale, out=fy)
+        inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+        index = np.int32 if nx * ny < 2**31 - 1 else np.int64
+        with np.errstate(invalid="ignore"):  # off the raster: replaced below
+            cell = fx.astype(index)
+            cell *= index(ny)
+            cell += fy.astype(index)
+        return np.where(inside, cell, index(nx * ny))
+
+    def _on_ground(self, points: np.ndarray) -> np.ndarray:
+        """(N,) whether points (N, 3) (float32 or float64) lie within the tolerance of the ground."""
+        z = points[:, 2]
+        if any(self.layout.ground.amplitudes_m):
+            return np.abs(z - self.ground_height(points[:, :2])) <= self.tolerance_m
+        if z.dtype == np.float32:
+            return np.abs(z) <= _float32_at_most(self.tolerance_m)
+        return np.abs(z) <= self.tolerance_m
+
+    def _spans(self) -> np.ndarray:
+        """(cells + 1,) the raster's bottom and top of every cell as one 8-byte item (two float32,
+        read with `view(np.float32)`), so that a lookup reads one place, and last an empty
+        span (bottom inf, top -inf) for points off the raster; made on first use."""
+        spans = self.__dict__.get("_spans_cache")
+        if spans is None:
+            pairs = np.stack([self._bottom.ravel(), self._top.ravel()], axis=-1)
+            pairs = np.concatenate([pairs, np.array([[np.inf, -np.inf]], dtype=np.float32)])
+            spans = np.ascontiguousarray(pairs).view(np.uint64).reshape(-1)
+            self._spans_cache = spans
+        return spans
+
+
+def _float32_at_most(value: float) -> np.float32:
+    """The largest float32 no greater than `value`: for a float32 v, v <= value exactly when v <=
+    this (v converted to float64 is exact)."""
+    candidate = np.float32(value)
+    return candidate if float(candidate) <= value else np.nextafter(candidate, np.float32(-np.inf))
