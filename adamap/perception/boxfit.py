@@ -12,6 +12,8 @@ Everything here works in the LiDAR frame with the sensor at the origin, z up.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,23 +104,174 @@ class FittedBox:
 def lshape_yaw(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) -> float:
     """Heading in [0, pi/2) that best explains the points (n, 2) as a rectangle's L.
 
-    All `steps` candidate angles are scored at once; the best is refined at 1/10 of the step.
+    The best of `steps` candidate angles (see `coarse_closeness`: the same best as scoring all of
+    them) is refined at 1/10 of the step.
     """
-    coarse = np.arange(steps) * (np.pi / 2 / steps)
-    best = coarse[int(np.argmax(_closeness(xy, coarse, floor_m)))]
-    fine = best + np.linspace(-0.5, 0.5, 11) * (np.pi / 2 / steps)
-    return float(np.mod(fine[int(np.argmax(_closeness(xy, fine, floor_m)))], np.pi / 2))
+    grid = _angle_grid(steps)
+    closeness = coarse_closeness(xy, steps=steps, floor_m=floor_m)
+    index = int(np.argmax(closeness))
+    fine = grid.angles[index] + grid.fine_offsets
+    return float(np.mod(fine[int(np.argmax(_fine_closeness(xy, fine, grid, index, closeness[index], floor_m)))], np.pi / 2))
+
+
+def _fine_closeness(xy: np.ndarray, fine: np.ndarray, grid: "_AngleGrid", index: int, best: float, floor_m: float) -> np.ndarray:
+    """`_closeness(xy, fine, floor_m)`; its middle angle is the coarse best (`grid` angle
+    `index`, closeness `best`), not scored again where its cosine and sine are the same."""
+    cos, sin = np.cos(fine), np.sin(fine)
+    middle = len(fine) // 2
+    if cos[middle] != grid.cos[index] or sin[middle] != grid.sin[index] or not np.isfinite(best):
+        return _closeness(xy, fine, floor_m)
+    others = np.flatnonzero(np.arange(len(fine)) != middle)
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    closeness = np.empty(len(fine))
+    closeness[others] = _sum_inverse(_distances(x, y, cos[others], sin[others]), floor_m)
+    closeness[middle] = best
+    return closeness
+
+
+SAMPLED_EVERY = 5
+"""The L-shape search first scores every fifth candidate angle (and the last), so that every
+other angle lies at most 2 steps from a scored one."""
+
+FULL_SEARCH_POINTS = 40
+"""Fewer points than this: every candidate angle is scored (bounding costs more than it saves)."""
+
+BOUND_SLACK = 1e-8
+"""Relative slack on an angle's upper bound before it is ruled out: far above the rounding of
+the sums (at most about n * 1.1e-16 for n terms)."""
+
+
+@dataclass(frozen=True)
+class _AngleGrid:
+    """The candidate angles of `lshape_yaw` for one number of steps (made once per `steps`).
+
+    `angles`, `cos`, `sin` (A,) as `_closeness` computes them; `sampled` (S,) the angles scored
+    first; `skipped` (A - S,) the others; `below`, `above` (A - S,) the position in `sampled` of
+    the nearest sampled angle below and above each (S: none within `turns`), `turns_below`,
+    `turns_above` (A - S,) how many steps away it is (0: none); `turns` the most steps
+    bounded, `turn_counts` (turns, 1, 1) 1 to `turns`; `step` the angle step; `fine_offsets` (11,) the refinement's offsets.
+    """
+
+    angles: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    sampled: np.ndarray
+    skipped: np.ndarray
+    below: np.ndarray
+    above: np.ndarray
+    turns_below: np.ndarray
+    turns_above: np.ndarray
+    turns: int
+    turn_counts: np.ndarray
+    step: float
+    fine_offsets: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def _angle_grid(steps: int) -> _AngleGrid:
+    angles = np.arange(steps) * (np.pi / 2 / steps)
+    turns = SAMPLED_EVERY // 2
+    sampled = np.arange(0, steps, SAMPLED_EVERY)
+    if steps - 1 - sampled[-1] > turns:
+        sampled = np.append(sampled, steps - 1)
+    skipped = np.setdiff1d(np.arange(steps), sampled)
+    lower = np.searchsorted(sampled, skipped) - 1  # sampled[lower] < skipped < sampled[lower + 1]
+    turns_below = skipped - sampled[lower]
+    turns_above = np.where(lower + 1 < len(sampled), sampled[np.minimum(lower + 1, len(sampled) - 1)] - skipped, 0)
+    turns_below = np.where(turns_below <= turns, turns_below, 0)
+    turns_above = np.where(turns_above <= turns, turns_above, 0)
+    below = np.where(turns_below > 0, lower, len(sampled))
+    above = np.where(turns_above > 0, lower + 1, len(sampled))
+    grid = _AngleGrid(
+        angles, np.cos(angles), np.sin(angles), sampled, skipped, below, above, turns_below, turns_above, turns,
+        np.arange(1, turns + 1, dtype=np.float64)[:, None, None],
+        float(np.pi / 2 / steps), np.linspace(-0.5, 0.5, 11) * (np.pi / 2 / steps),
+    )
+    for value in vars(grid).values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return grid
+
+
+def coarse_closeness(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) -> np.ndarray:
+    """(steps,) the closeness of points (n, 2) at every candidate angle k * (pi / 2) / steps,
+    exactly as `_closeness` scores it, or -inf where the angle cannot be the best: the same
+    argmax (the first best angle) with about a third of the work.
+
+    The sampled angles (`_AngleGrid`) are scored first. Turning the axes by an angle d moves
+    each point's distance to the nearest side of the points' bounding rectangle by at most
+    (r + R) d, r the point's distance from any centre and R the largest (at most the diagonal
+    of the points' x-y bounding box, from its centre), so the sum of 1 / max(distance -
+    diagonal * d, floor) at a sampled angle bounds the closeness at the angles d away (with
+    a margin for rounding); one of those is scored only where its bound reaches the best
+    sampled closeness.
+    """
+    grid = _angle_grid(steps)
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    if len(xy) < FULL_SEARCH_POINTS or floor_m <= 0 or not np.isfinite(xy).all():
+        return _sum_inverse(_distances(x, y, grid.cos, grid.sin), floor_m)
+    closeness = np.full(steps, -np.inf)
+    distance = _distances(x, y, grid.cos[grid.sampled], grid.sin[grid.sampled])
+    sampled = _sum_inverse(distance, floor_m)
+    closeness[grid.sampled] = sampled
+    loose = np.maximum(distance[None] - _turn_margin(x, y, grid.step) * grid.turn_counts, floor_m)
+    bounds = np.full((grid.turns + 1, len(grid.sampled) + 1), np.inf)
+    bounds[1:, :-1] = np.divide(1.0, loose, out=loose).sum(axis=2)
+    bound = np.minimum(bounds[grid.turns_below, grid.below], bounds[grid.turns_above, grid.above])
+    open_ = grid.skipped[bound * (1 + BOUND_SLACK) >= sampled.max()]
+    if len(open_):
+        closeness[open_] = _sum_inverse(_distances(x, y, grid.cos[open_], grid.sin[open_]), floor_m)
+    return closeness
+
+
+def _turn_margin(x: np.ndarray, y: np.ndarray, step: float) -> float:
+    """How far any point's (x, y (n,)) distance to the nearest side can move when the axes turn
+    by `step`: the diagonal of the points' bounding box times the step, grown for the rounding
+    of the distances (far below 1e-9 m)."""
+    x_lo, x_hi, y_lo, y_hi = float(x.min()), float(x.max()), float(y.min()), float(y.max())
+    rounding_m = 1e-9 + 1e-12 * max(-x_lo, x_hi, -y_lo, y_hi)
+    return math.hypot(x_hi - x_lo, y_hi - y_lo) * step * (1 + 1e-9) + 4 * rounding_m
 
 
 def _closeness(xy: np.ndarray, angles: np.ndarray, floor_m: float) -> np.ndarray:
     """The closeness criterion of every candidate angle (A,): sum of 1 / distance to the L."""
-    cos, sin = np.cos(angles), np.sin(angles)
-    along = xy[:, :1] * cos + xy[:, 1:2] * sin
-    across = -xy[:, :1] * sin + xy[:, 1:2] * cos
-    d_along = np.minimum(along - along.min(axis=0), along.max(axis=0) - along)
-    d_across = np.minimum(across - across.min(axis=0), across.max(axis=0) - across)
-    distance = np.maximum(np.minimum(d_along, d_across), floor_m)
-    return (1.0 / distance).sum(axis=0)
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    return _sum_inverse(_distances(x, y, np.cos(angles), np.sin(angles)), floor_m)
+
+
+def _distances(x: np.ndarray, y: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """(A, n) each point's (x, y (n,) float64) distance to the nearest side of the points'
+    bounding rectangle along the axes at each angle (cosines and sines (A,)).
+
+    Along the axis x cos + y sin, across it y cos - x sin (the same values as -x sin + y cos),
+    each rounded as numpy rounds the broadcast expressions; one angle per row, so that every
+    operation runs along the points.
+    """
+    count = len(cos)
+    cos, sin = cos[:, None], sin[:, None]
+    projected = np.empty((2 * count, len(x)))
+    along, across = projected[:count], projected[count:]
+    np.multiply(x, cos, out=along)
+    along += y * sin
+    np.multiply(y, cos, out=across)
+    across -= x * sin
+    distance = projected - projected.min(axis=1, keepdims=True)
+    np.subtract(projected.max(axis=1, keepdims=True), projected, out=projected)
+    np.minimum(distance, projected, out=distance)
+    return np.minimum(distance[:count], distance[count:], out=projected[:count])
+
+
+def _sum_inverse(distance: np.ndarray, floor_m: float) -> np.ndarray:
+    """(A,) the sum over points of 1 / max(distance, floor_m) of (A, n), point after point.
+
+    The terms are laid out (n, A) in C order, which numpy sums over the first axis row after
+    row when at least two wide (one column alone it would sum pairwise, with other roundings).
+    """
+    terms = np.maximum(distance.T, floor_m, order="C")
+    np.divide(1.0, terms, out=terms)
+    if terms.shape[1] == 1:
+        return np.cumsum(terms[:, 0])[-1:]
+    return terms.sum(axis=0)
 
 
 def classify(length_m: float, width_m: float, height_m: float) -> str:

@@ -166,7 +166,7 @@ class ClusterDetector:
         config = self.config
         points = frame.points_in_lidar[:, :3]
         world_from_lidar = frame.world_from_lidar.astype(np.float32)
-        world = _translate(points @ world_from_lidar[:3, :3].T, world_from_lidar[:3, 3])
+        world = _world_points(points, world_from_lidar)
         if background is not None:
             keep = ~np.asarray(background.mask(world), dtype=bool)
             ground_z_of = _map_ground(frame.world_from_lidar, background)
@@ -444,20 +444,14 @@ def _attach_fragments(
     return detections
 
 
-_ROWS_PER_BLOCK = 1024
-"""Rows of an (N, 3) array added to in one long inner loop by `_translate`."""
-
-
-def _translate(rotated: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """`rotated + offset` for rotated (N, 3) and offset (3,) of one dtype, in place: element by
-    element as numpy's broadcast sum (the same values), but in blocks of _ROWS_PER_BLOCK rows
-    seen as one row, whose inner loop is long (a broadcast inner loop of 3 is slow)."""
-    blocks = len(rotated) // _ROWS_PER_BLOCK * _ROWS_PER_BLOCK
-    width = 3 * _ROWS_PER_BLOCK
-    head = rotated[:blocks].reshape(-1, width)
-    np.add(head, np.tile(offset, _ROWS_PER_BLOCK), out=head)
-    np.add(rotated[blocks:], offset, out=rotated[blocks:])
-    return rotated
+def _world_points(points: np.ndarray, world_from_lidar: np.ndarray) -> np.ndarray:
+    """(N, 3) the world coordinates of LiDAR points (N, 3), `points @ R.T + t` with R, t of the
+    float32 transform `world_from_lidar`: the same values (BLAS computes R @ points.T with the
+    same products and sums, transposed), laid out coordinate by coordinate (a column-major
+    (N, 3) view), so that adding t and reading a coordinate run along contiguous memory."""
+    world = world_from_lidar[:3, :3] @ points.T
+    world += world_from_lidar[:3, 3:4]
+    return world.T
 
 
 def _map_ground(world_from_lidar: np.ndarray, background: StaticBackground):

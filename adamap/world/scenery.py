@@ -243,24 +243,28 @@ class TownBackground:
             points = points.astype(np.float64, copy=False)
         points = points.reshape(-1, 3)
         on = self._on_ground(points)
-        rows = np.flatnonzero(~on)
-        off = points.take(rows, axis=0)
-        spans = self._spans().take(self._cells(off)).view(np.float32).reshape(-1, 2)
-        z = off[:, 2]
-        on[rows] = (z >= spans[:, 0]) & (z <= spans[:, 1])
+        off = ~on
+        x, y, z = (points[:, axis][off] for axis in range(3))
+        spans = self._spans().take(self._cells(x, y)).view(np.float32).reshape(-1, 2)
+        on[off] = (z >= spans[:, 0]) & (z <= spans[:, 1])
         return on
 
-    def _cells(self, points: np.ndarray) -> np.ndarray:
-        """(N,) the raster cell (flat index) of every point (N, 3), `_spans`' empty last item
+    def _cells(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(N,) the raster cell (flat index) of every point (x, y (N,)), `_spans`' empty last item
         for points off the raster; the cell is worked out in float64."""
         nx, ny = self._top.shape
         scale = 1.0 / self.raster_m
-        fx = points[:, 0].astype(np.float64)
-        fy = points[:, 1].astype(np.float64)
+        fx = x.astype(np.float64)
+        fy = y.astype(np.float64)
         np.multiply(np.subtract(fx, self._origin[0], out=fx), scale, out=fx)
         np.multiply(np.subtract(fy, self._origin[1], out=fy), scale, out=fy)
-        inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
         index = np.int32 if nx * ny < 2**31 - 1 else np.int64
+        if len(fx) and fx.min() >= 0 and fx.max() < nx and fy.min() >= 0 and fy.max() < ny:
+            cell = fx.astype(index)  # all on the raster (the common case: no test per point)
+            cell *= index(ny)
+            cell += fy.astype(index)
+            return cell
+        inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
         with np.errstate(invalid="ignore"):  # off the raster: replaced below
             cell = fx.astype(index)
             cell *= index(ny)
