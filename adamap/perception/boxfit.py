@@ -108,25 +108,11 @@ def lshape_yaw(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) -> flo
     them) is refined at 1/10 of the step.
     """
     grid = _angle_grid(steps)
-    closeness = coarse_closeness(xy, steps=steps, floor_m=floor_m)
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    closeness = _coarse_closeness(x, y, grid, floor_m)
     index = int(np.argmax(closeness))
     fine = grid.angles[index] + grid.fine_offsets
-    return float(np.mod(fine[int(np.argmax(_fine_closeness(xy, fine, grid, index, closeness[index], floor_m)))], np.pi / 2))
-
-
-def _fine_closeness(xy: np.ndarray, fine: np.ndarray, grid: "_AngleGrid", index: int, best: float, floor_m: float) -> np.ndarray:
-    """`_closeness(xy, fine, floor_m)`; its middle angle is the coarse best (`grid` angle
-    `index`, closeness `best`), not scored again where its cosine and sine are the same."""
-    cos, sin = np.cos(fine), np.sin(fine)
-    middle = len(fine) // 2
-    if cos[middle] != grid.cos[index] or sin[middle] != grid.sin[index] or not np.isfinite(best):
-        return _closeness(xy, fine, floor_m)
-    others = np.flatnonzero(np.arange(len(fine)) != middle)
-    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    closeness = np.empty(len(fine))
-    closeness[others] = _sum_inverse(_distances(x, y, cos[others], sin[others]), floor_m)
-    closeness[middle] = best
-    return closeness
+    return float(np.mod(fine[int(np.argmax(_fine_closeness(x, y, fine, grid, index, closeness[index], floor_m)))], np.pi / 2))
 
 
 SAMPLED_EVERY = 5
@@ -145,11 +131,13 @@ the sums (at most about n * 1.1e-16 for n terms)."""
 class _AngleGrid:
     """The candidate angles of `lshape_yaw` for one number of steps (made once per `steps`).
 
-    `angles`, `cos`, `sin` (A,) as `_closeness` computes them; `sampled` (S,) the angles scored
-    first; `skipped` (A - S,) the others; `below`, `above` (A - S,) the position in `sampled` of
-    the nearest sampled angle below and above each (S: none within `turns`), `turns_below`,
-    `turns_above` (A - S,) how many steps away it is (0: none); `turns` the most steps
-    bounded, `turn_counts` (turns, 1, 1) 1 to `turns`; `step` the angle step; `fine_offsets` (11,) the refinement's offsets.
+    `angles` (A,) as `lshape_yaw` computes them, `cos`, `sin` (A, 1) their cosines and sines as
+    `np.cos(angles)`, `np.sin(angles)`; `sampled` (S,) the angles scored first; `skipped`
+    (A - S,) the others; `below`, `above` (A - S,) the position in `sampled` of the nearest
+    sampled angle below and above each (S: none within `turns` steps), `turns_below`,
+    `turns_above` (A - S,) how many steps away it is (0: none); `turn_counts` (turns, 1, 1)
+    1 to `turns`; `step` the angle step; `fine_offsets` (11,) the refinement's offsets and
+    `fine_others` (10, 1) the refined angles other than the middle one.
     """
 
     angles: np.ndarray
@@ -161,10 +149,10 @@ class _AngleGrid:
     above: np.ndarray
     turns_below: np.ndarray
     turns_above: np.ndarray
-    turns: int
     turn_counts: np.ndarray
     step: float
     fine_offsets: np.ndarray
+    fine_others: np.ndarray
 
 
 @functools.lru_cache(maxsize=8)
@@ -182,10 +170,11 @@ def _angle_grid(steps: int) -> _AngleGrid:
     turns_above = np.where(turns_above <= turns, turns_above, 0)
     below = np.where(turns_below > 0, lower, len(sampled))
     above = np.where(turns_above > 0, lower + 1, len(sampled))
+    fine_offsets = np.linspace(-0.5, 0.5, 11) * (np.pi / 2 / steps)
     grid = _AngleGrid(
-        angles, np.cos(angles), np.sin(angles), sampled, skipped, below, above, turns_below, turns_above, turns,
-        np.arange(1, turns + 1, dtype=np.float64)[:, None, None],
-        float(np.pi / 2 / steps), np.linspace(-0.5, 0.5, 11) * (np.pi / 2 / steps),
+        angles, np.cos(angles)[:, None], np.sin(angles)[:, None], sampled, skipped, below, above, turns_below,
+        turns_above, np.arange(1, turns + 1, dtype=np.float64)[:, None, None], float(np.pi / 2 / steps),
+        fine_offsets, np.flatnonzero(np.arange(len(fine_offsets)) != len(fine_offsets) // 2)[:, None],
     )
     for value in vars(grid).values():
         if isinstance(value, np.ndarray):
@@ -206,16 +195,21 @@ def coarse_closeness(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) 
     a margin for rounding); one of those is scored only where its bound reaches the best
     sampled closeness.
     """
-    grid = _angle_grid(steps)
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    if len(xy) < FULL_SEARCH_POINTS or floor_m <= 0 or not np.isfinite(xy).all():
+    return _coarse_closeness(x, y, _angle_grid(steps), floor_m)
+
+
+def _coarse_closeness(x: np.ndarray, y: np.ndarray, grid: _AngleGrid, floor_m: float) -> np.ndarray:
+    """`coarse_closeness` of the points x, y (n,)."""
+    margin = _turn_margin(x, y, grid.step) if len(x) >= FULL_SEARCH_POINTS and floor_m > 0 else math.nan
+    if not math.isfinite(margin):  # few points, no floor, or points not finite: score every angle
         return _sum_inverse(_distances(x, y, grid.cos, grid.sin), floor_m)
-    closeness = np.full(steps, -np.inf)
+    closeness = np.full(len(grid.angles), -np.inf)
     distance = _distances(x, y, grid.cos[grid.sampled], grid.sin[grid.sampled])
     sampled = _sum_inverse(distance, floor_m)
     closeness[grid.sampled] = sampled
-    loose = np.maximum(distance[None] - _turn_margin(x, y, grid.step) * grid.turn_counts, floor_m)
-    bounds = np.full((grid.turns + 1, len(grid.sampled) + 1), np.inf)
+    loose = np.maximum(distance[None] - margin * grid.turn_counts, floor_m)
+    bounds = np.full((len(grid.turn_counts) + 1, len(grid.sampled) + 1), np.inf)
     bounds[1:, :-1] = np.divide(1.0, loose, out=loose).sum(axis=2)
     bound = np.minimum(bounds[grid.turns_below, grid.below], bounds[grid.turns_above, grid.above])
     open_ = grid.skipped[bound * (1 + BOUND_SLACK) >= sampled.max()]
@@ -227,28 +221,44 @@ def coarse_closeness(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) 
 def _turn_margin(x: np.ndarray, y: np.ndarray, step: float) -> float:
     """How far any point's (x, y (n,)) distance to the nearest side can move when the axes turn
     by `step`: the diagonal of the points' bounding box times the step, grown for the rounding
-    of the distances (far below 1e-9 m)."""
+    of the distances (far below 1e-9 m); nan or inf where a point is not finite."""
     x_lo, x_hi, y_lo, y_hi = float(x.min()), float(x.max()), float(y.min()), float(y.max())
     rounding_m = 1e-9 + 1e-12 * max(-x_lo, x_hi, -y_lo, y_hi)
     return math.hypot(x_hi - x_lo, y_hi - y_lo) * step * (1 + 1e-9) + 4 * rounding_m
 
 
+def _fine_closeness(
+    x: np.ndarray, y: np.ndarray, fine: np.ndarray, grid: _AngleGrid, index: int, best: float, floor_m: float
+) -> np.ndarray:
+    """The closeness of points x, y (n,) at the refined angles `fine` (11,), as `_closeness`
+    scores them; the middle one is the coarse best (`grid` angle `index`, closeness `best`),
+    not scored again where its cosine and sine are the same."""
+    cos, sin = np.cos(fine), np.sin(fine)
+    middle = len(fine) // 2
+    if cos[middle] != grid.cos[index, 0] or sin[middle] != grid.sin[index, 0] or not math.isfinite(best):
+        return _sum_inverse(_distances(x, y, cos[:, None], sin[:, None]), floor_m)
+    others = grid.fine_others
+    closeness = np.empty(len(fine))
+    closeness[others[:, 0]] = _sum_inverse(_distances(x, y, cos[others], sin[others]), floor_m)
+    closeness[middle] = best
+    return closeness
+
+
 def _closeness(xy: np.ndarray, angles: np.ndarray, floor_m: float) -> np.ndarray:
     """The closeness criterion of every candidate angle (A,): sum of 1 / distance to the L."""
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    return _sum_inverse(_distances(x, y, np.cos(angles), np.sin(angles)), floor_m)
+    return _sum_inverse(_distances(x, y, np.cos(angles)[:, None], np.sin(angles)[:, None]), floor_m)
 
 
 def _distances(x: np.ndarray, y: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
-    """(A, n) each point's (x, y (n,) float64) distance to the nearest side of the points'
-    bounding rectangle along the axes at each angle (cosines and sines (A,)).
+    """(A, n) each point's (x, y (n,)) distance to the nearest side of the points' bounding
+    rectangle along the axes at each angle (cosines and sines (A, 1)).
 
     Along the axis x cos + y sin, across it y cos - x sin (the same values as -x sin + y cos),
     each rounded as numpy rounds the broadcast expressions; one angle per row, so that every
     operation runs along the points.
     """
     count = len(cos)
-    cos, sin = cos[:, None], sin[:, None]
     projected = np.empty((2 * count, len(x)))
     along, across = projected[:count], projected[count:]
     np.multiply(x, cos, out=along)

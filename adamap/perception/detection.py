@@ -22,6 +22,7 @@ body type.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -384,7 +385,7 @@ class _Accepted:
 
 class _AcceptedBoxes:
     """The accepted boxes while the detector works (`items`, in order of acceptance), with
-    their footprints as arrays, made again only after a box is added."""
+    their footprints, made again only after a box is added."""
 
     def __init__(self):
         self.items: list[_Accepted] = []
@@ -394,31 +395,44 @@ class _AcceptedBoxes:
         self.items.append(item)
         self._footprints = None
 
-    def footprints(self, margin_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centres (K, 2), half sizes grown by `margin_m` (K, 2) and yaws (K,) of the boxes."""
+    def footprints(self, margin_m: float) -> list[tuple[float, float, float, float, float, float]]:
+        """Per box (centre x, y, half length and width grown by `margin_m`, cos and sin of the
+        yaw), as `_inside_footprints` computes them for all the boxes."""
         if self._footprints is None or self._footprints[0] != margin_m:
             detections = [a.detection for a in self.items]
             centers = np.array([d.center_m[:2] for d in detections])
             half = np.array([d.size_m[:2] for d in detections]) / 2 + margin_m
             yaws = np.array([d.yaw_rad for d in detections])
-            self._footprints = (margin_m, centers, half, yaws)
-        return self._footprints[1:]
+            rows = np.column_stack([centers, half, np.cos(yaws), np.sin(yaws)])
+            self._footprints = (margin_m, [tuple(row) for row in rows.tolist()])
+        return self._footprints[1]
 
 
 def _host(centroid: np.ndarray, xy: np.ndarray, accepted: _AcceptedBoxes, *, margin_m: float = 0.3) -> int | None:
     """The accepted box a cluster (centroid (2,), points (n, 2)) joins, if any: the first whose
-    footprint (grown by margin_m) holds the centroid, else the first that `takes` its points."""
+    footprint (grown by margin_m) holds the centroid, else the first within reach that `takes`
+    its points.
+
+    One centroid against a few boxes: Python floats, the same operations and roundings as
+    `_inside_footprints` and `np.linalg.norm` (a product, a sum, a square root each).
+    """
     if not accepted.items:
         return None
-    centers, half, yaws = accepted.footprints(margin_m)
-    inside = _inside_footprints(centroid[None, :], centers, half, yaws)[0]
-    if inside.any():
-        return int(np.flatnonzero(inside)[0])
-    near = np.flatnonzero(np.linalg.norm(centers - centroid, axis=1) <= LARGEST_M[0] / 2 + JOIN_GAP_M)
-    for k in near:
-        if accepted.items[k].takes(xy):
-            return int(k)
+    boxes = accepted.footprints(margin_m)
+    x, y = float(centroid[0]), float(centroid[1])
+    for k, (cx, cy, half_length, half_width, cos, sin) in enumerate(boxes):
+        dx, dy = x - cx, y - cy
+        if abs(dx * cos + dy * sin) <= half_length and abs(-dx * sin + dy * cos) <= half_width:
+            return k
+    for k, (cx, cy, *_) in enumerate(boxes):
+        dx, dy = cx - x, cy - y
+        if math.sqrt(dx * dx + dy * dy) <= _REACH_M and accepted.items[k].takes(xy):
+            return k
     return None
+
+
+_REACH_M = float(LARGEST_M[0] / 2 + JOIN_GAP_M)
+"""A cluster whose centroid is further than this from an accepted box's centre cannot join it."""
 
 
 def _attach_fragments(

@@ -246,7 +246,10 @@ class TownBackground:
         off = ~on
         x, y, z = (points[:, axis][off] for axis in range(3))
         spans = self._spans().take(self._cells(x, y)).view(np.float32).reshape(-1, 2)
-        on[off] = (z >= spans[:, 0]) & (z <= spans[:, 1])
+        bottom, top = np.ascontiguousarray(spans.T)
+        static = np.greater_equal(z, bottom)
+        static &= z <= top
+        on[off] = static
         return on
 
     def _cells(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -259,7 +262,7 @@ class TownBackground:
         np.multiply(np.subtract(fx, self._origin[0], out=fx), scale, out=fx)
         np.multiply(np.subtract(fy, self._origin[1], out=fy), scale, out=fy)
         index = np.int32 if nx * ny < 2**31 - 1 else np.int64
-        if len(fx) and fx.min() >= 0 and fx.max() < nx and fy.min() >= 0 and fy.max() < ny:
+        if len(fx) and self._all_on_raster(x, y):
             cell = fx.astype(index)  # all on the raster (the common case: no test per point)
             cell *= index(ny)
             cell += fy.astype(index)
@@ -270,6 +273,15 @@ class TownBackground:
             cell *= index(ny)
             cell += fy.astype(index)
         return np.where(inside, cell, index(nx * ny))
+
+    def _all_on_raster(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """Whether every point (x, y (N >= 1,)) has its cell on the raster: the cell coordinate
+        (v - origin) / raster_m in float64 only grows with v, so the extremes decide."""
+        nx, ny = self._top.shape
+        scale = 1.0 / self.raster_m
+        low_x, high_x = ((np.float64(v) - self._origin[0]) * scale for v in (x.min(), x.max()))
+        low_y, high_y = ((np.float64(v) - self._origin[1]) * scale for v in (y.min(), y.max()))
+        return bool(low_x >= 0 and high_x < nx and low_y >= 0 and high_y < ny)
 
     def _on_ground(self, points: np.ndarray) -> np.ndarray:
         """(N,) whether points (N, 3) (float32 or float64) lie within the tolerance of the ground."""
@@ -286,9 +298,11 @@ class TownBackground:
         span (bottom inf, top -inf) for points off the raster; made on first use."""
         spans = self.__dict__.get("_spans_cache")
         if spans is None:
-            pairs = np.stack([self._bottom.ravel(), self._top.ravel()], axis=-1)
-            pairs = np.concatenate([pairs, np.array([[np.inf, -np.inf]], dtype=np.float32)])
-            spans = np.ascontiguousarray(pairs).view(np.uint64).reshape(-1)
+            pairs = np.empty((self._bottom.size + 1, 2), dtype=np.float32)
+            pairs[:-1, 0] = self._bottom.reshape(-1)
+            pairs[:-1, 1] = self._top.reshape(-1)
+            pairs[-1] = (np.inf, -np.inf)
+            spans = pairs.view(np.uint64).reshape(-1)
             self._spans_cache = spans
         return spans
 
