@@ -1,11 +1,12 @@
 """Oriented box fitting of a vehicle's points, with class size priors for partly seen vehicles.
 
 A LiDAR sees a vehicle from one side: the points lie on the one or two faces that face the
-sensor. The heading comes from L-shape fitting (the closeness criterion of Zhang et al., 2017,
-evaluated for all candidate angles at once); the visible extents along the two box axes then
-say how much of the vehicle was seen. Where an extent is clearly shorter than the size prior of
-the vehicle's class, the face nearest the sensor is kept and the box is grown away from the
-sensor, so that the centre of a half-seen car lands where the car's centre is.
+sensor. The heading comes from L-shape fitting (the closeness criterion of Zhang et al., 2017:
+the best of all candidate angles, found exactly while scoring about a third of them, see
+`coarse_closeness`); the visible extents along the two box axes then say how much of the
+vehicle was seen. Where an extent is clearly shorter than the size prior of the vehicle's
+class, the face nearest the sensor is kept and the box is grown away from the sensor, so that
+the centre of a half-seen car lands where the car's centre is.
 
 Everything here works in the LiDAR frame with the sensor at the origin, z up.
 """
@@ -187,13 +188,14 @@ def coarse_closeness(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) 
     exactly as `_closeness` scores it, or -inf where the angle cannot be the best: the same
     argmax (the first best angle) with about a third of the work.
 
-    The sampled angles (`_AngleGrid`) are scored first. Turning the axes by an angle d moves
-    each point's distance to the nearest side of the points' bounding rectangle by at most
-    (r + R) d, r the point's distance from any centre and R the largest (at most the diagonal
-    of the points' x-y bounding box, from its centre), so the sum of 1 / max(distance -
-    diagonal * d, floor) at a sampled angle bounds the closeness at the angles d away (with
-    a margin for rounding); one of those is scored only where its bound reaches the best
-    sampled closeness.
+    The sampled angles (`_AngleGrid`) are scored first. A point's distance to a side of the
+    rectangle is the largest difference of its projection and another point's, and turning the
+    axes by an angle d changes each difference by at most the two points' separation times d:
+    so each distance moves by at most D d, D the diagonal of the points' x-y bounding box. The
+    sum of 1 / max(distance - D d, floor) at a sampled angle therefore bounds the closeness at
+    the angles d away (D d grown for rounding, see `_turn_margin`), and such an angle is
+    scored only where its bound reaches the best sampled closeness. With fewer than
+    FULL_SEARCH_POINTS points, or points not finite, every angle is scored.
     """
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
     return _coarse_closeness(x, y, _angle_grid(steps), floor_m)

@@ -40,8 +40,10 @@ def cluster_order(xy: np.ndarray, *, cell_m: float) -> tuple[np.ndarray, np.ndar
     (ascending indices into `xy`), clusters numbered as `cluster_bev` lists them.
 
     Column by column, the same arithmetic as `grid_cells` (the same cells); the grid is one flat
-    array, and the sort by cluster is a stable sort of 16-bit labels where they fit (numpy's
-    radix sort; a stable sort's result does not depend on its algorithm).
+    array, and the sort by cluster is a stable sort of 8- or 16-bit labels where they fit
+    (numpy's radix sort; a stable sort's result does not depend on its algorithm). Every point's
+    cell is occupied, so labels run from 1 to the count and `bounds` are the labels' running
+    counts.
     """
     x, y = xy[:, 0], xy[:, 1]
     origin_x, origin_y = x.min() - cell_m, y.min() - cell_m
@@ -53,10 +55,13 @@ def cluster_order(xy: np.ndarray, *, cell_m: float) -> tuple[np.ndarray, np.ndar
     occupied[flat] = True
     labels, count = ndimage.label(occupied.reshape(nx, ny), structure=EIGHT_CONNECTED)
     point_labels = labels.reshape(-1)[flat]
-    if count < 2**16:
-        point_labels = point_labels.astype(np.uint16)
+    for narrow in (np.uint8, np.uint16):
+        if count <= np.iinfo(narrow).max:
+            point_labels = point_labels.astype(narrow)
+            break
     order = np.argsort(point_labels, kind="stable")
-    bounds = np.searchsorted(point_labels[order], np.arange(1, count + 2))
+    bounds = np.zeros(count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(point_labels, minlength=count + 1)[1:], out=bounds[1:])
     return order, bounds
 
 

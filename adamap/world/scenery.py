@@ -233,10 +233,13 @@ class TownBackground:
     def mask(self, points_in_world: np.ndarray) -> np.ndarray:
         """(N,) True where a world point (N, 3) lies on the ground or on static scenery.
 
-        The ground test first (on flat ground in the points' own precision: float32 points are
-        compared with the largest float32 within the tolerance, which decides exactly as in
-        float64), then one lookup in the raster for the points off the ground only: their cell
-        in float64, the cell's lowest bottom and highest top read together (see `_spans`).
+        The same answers as testing every point in float64, with less work: the ground test
+        first (on flat ground in the points' own precision: float32 points are compared with
+        the largest float32 within the tolerance, which decides exactly as in float64), then
+        one lookup in the raster for the points off the ground only: their cell in float64
+        (no test per point where all of them lie on the raster), the cell's lowest bottom and
+        highest top read together (see `_spans`). A column-major (N, 3) array (as the detector
+        passes it) reads each coordinate from contiguous memory.
         """
         points = np.asarray(points_in_world)
         if points.dtype != np.float32:
