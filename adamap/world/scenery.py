@@ -236,10 +236,9 @@ class TownBackground:
         The same answers as testing every point in float64, with less work: the ground test
         first (on flat ground in the points' own precision: float32 points are compared with
         the largest float32 within the tolerance, which decides exactly as in float64), then
-        one lookup in the raster for the points off the ground only: their cell in float64
-        (no test per point where all of them lie on the raster), the cell's lowest bottom and
-        highest top read together (see `_spans`). A column-major (N, 3) array (as the detector
-        passes it) reads each coordinate from contiguous memory.
+        one lookup in the raster for the points off the ground only, their cell worked out in
+        float64 (without a test per point where all of them lie on the raster). A column-major
+        (N, 3) array (as the detector passes it) reads each coordinate from contiguous memory.
         """
         points = np.asarray(points_in_world)
         if points.dtype != np.float32:
@@ -248,16 +247,17 @@ class TownBackground:
         on = self._on_ground(points)
         off = ~on
         x, y, z = (points[:, axis][off] for axis in range(3))
-        spans = self._spans().take(self._cells(x, y)).view(np.float32).reshape(-1, 2)
-        bottom, top = np.ascontiguousarray(spans.T)
-        static = np.greater_equal(z, bottom)
-        static &= z <= top
+        cell, inside = self._cells(x, y)
+        static = np.greater_equal(z, self._bottom.reshape(-1).take(cell))
+        static &= z <= self._top.reshape(-1).take(cell)
+        if inside is not None:
+            static &= inside
         on[off] = static
         return on
 
-    def _cells(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """(N,) the raster cell (flat index) of every point (x, y (N,)), `_spans`' empty last item
-        for points off the raster; the cell is worked out in float64."""
+    def _cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The raster cell (flat index, (N,)) of every point (x, y (N,)), worked out in float64,
+        and (N,) whether it lies on the raster (None: all do; a point off it gets cell 0)."""
         nx, ny = self._top.shape
         scale = 1.0 / self.raster_m
         fx = x.astype(np.float64)
@@ -265,17 +265,12 @@ class TownBackground:
         np.multiply(np.subtract(fx, self._origin[0], out=fx), scale, out=fx)
         np.multiply(np.subtract(fy, self._origin[1], out=fy), scale, out=fy)
         index = np.int32 if nx * ny < 2**31 - 1 else np.int64
-        if len(fx) and self._all_on_raster(x, y):
-            cell = fx.astype(index)  # all on the raster (the common case: no test per point)
-            cell *= index(ny)
-            cell += fy.astype(index)
-            return cell
-        inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+        inside = None if len(fx) and self._all_on_raster(x, y) else (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
         with np.errstate(invalid="ignore"):  # off the raster: replaced below
             cell = fx.astype(index)
             cell *= index(ny)
             cell += fy.astype(index)
-        return np.where(inside, cell, index(nx * ny))
+        return (cell, None) if inside is None else (np.where(inside, cell, index(0)), inside)
 
     def _all_on_raster(self, x: np.ndarray, y: np.ndarray) -> bool:
         """Whether every point (x, y (N >= 1,)) has its cell on the raster: the cell coordinate
@@ -294,20 +289,6 @@ class TownBackground:
         if z.dtype == np.float32:
             return np.abs(z) <= _float32_at_most(self.tolerance_m)
         return np.abs(z) <= self.tolerance_m
-
-    def _spans(self) -> np.ndarray:
-        """(cells + 1,) the raster's bottom and top of every cell as one 8-byte item (two float32,
-        read with `view(np.float32)`), so that a lookup reads one place, and last an empty
-        span (bottom inf, top -inf) for points off the raster; made on first use."""
-        spans = self.__dict__.get("_spans_cache")
-        if spans is None:
-            pairs = np.empty((self._bottom.size + 1, 2), dtype=np.float32)
-            pairs[:-1, 0] = self._bottom.reshape(-1)
-            pairs[:-1, 1] = self._top.reshape(-1)
-            pairs[-1] = (np.inf, -np.inf)
-            spans = pairs.view(np.uint64).reshape(-1)
-            self._spans_cache = spans
-        return spans
 
 
 def _float32_at_most(value: float) -> np.float32:
