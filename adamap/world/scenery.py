@@ -233,20 +233,66 @@ class TownBackground:
     def mask(self, points_in_world: np.ndarray) -> np.ndarray:
         """(N,) True where a world point (N, 3) lies on the ground or on static scenery.
 
-        One pass over the coordinates: the ground test first (skipped sines on flat ground),
-        then one flat lookup in the raster for the points off the ground and over the raster.
+        The same answers as testing every point in float64, with less work: the ground test
+        first (on flat ground in the points' own precision: float32 points are compared with
+        the largest float32 within the tolerance, which decides exactly as in float64), then
+        one lookup in the raster for the points off the ground only, their cell worked out in
+        float64 (without a test per point where all of them lie on the raster). A column-major
+        (N, 3) array (as the detector passes it) reads each coordinate from contiguous memory.
         """
-        points = np.asarray(points_in_world, dtype=np.float64).reshape(-1, 3)
-        x, y, z = points[:, 0], points[:, 1], points[:, 2]
-        flat = not any(self.layout.ground.amplitudes_m)
-        above = z if flat else z - self.ground_height(points[:, :2])
-        on = np.abs(above) <= self.tolerance_m
-        scale = 1.0 / self.raster_m
-        fx = (x - self._origin[0]) * scale
-        fy = (y - self._origin[1]) * scale
-        nx, ny = self._top.shape
-        rows = np.flatnonzero((fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny) & ~on)
-        cell = fx[rows].astype(np.int64) * ny + fy[rows].astype(np.int64)
-        z = z[rows]
-        on[rows] = (z >= self._bottom.ravel()[cell]) & (z <= self._top.ravel()[cell])
+        points = np.asarray(points_in_world)
+        if points.dtype != np.float32:
+            points = points.astype(np.float64, copy=False)
+        points = points.reshape(-1, 3)
+        on = self._on_ground(points)
+        off = ~on
+        x, y, z = (points[:, axis][off] for axis in range(3))
+        cell, inside = self._cells(x, y)
+        static = np.greater_equal(z, self._bottom.reshape(-1).take(cell))
+        static &= z <= self._top.reshape(-1).take(cell)
+        if inside is not None:
+            static &= inside
+        on[off] = static
         return on
+
+    def _cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The raster cell (flat index, (N,)) of every point (x, y (N,)), worked out in float64,
+        and (N,) whether it lies on the raster (None: all do; a point off it gets cell 0)."""
+        nx, ny = self._top.shape
+        scale = 1.0 / self.raster_m
+        fx = x.astype(np.float64)
+        fy = y.astype(np.float64)
+        np.multiply(np.subtract(fx, self._origin[0], out=fx), scale, out=fx)
+        np.multiply(np.subtract(fy, self._origin[1], out=fy), scale, out=fy)
+        index = np.int32 if nx * ny < 2**31 - 1 else np.int64
+        inside = None if len(fx) and self._all_on_raster(x, y) else (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+        with np.errstate(invalid="ignore"):  # off the raster: replaced below
+            cell = fx.astype(index)
+            cell *= index(ny)
+            cell += fy.astype(index)
+        return (cell, None) if inside is None else (np.where(inside, cell, index(0)), inside)
+
+    def _all_on_raster(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """Whether every point (x, y (N >= 1,)) has its cell on the raster: the cell coordinate
+        (v - origin) / raster_m in float64 only grows with v, so the extremes decide."""
+        nx, ny = self._top.shape
+        scale = 1.0 / self.raster_m
+        low_x, high_x = ((np.float64(v) - self._origin[0]) * scale for v in (x.min(), x.max()))
+        low_y, high_y = ((np.float64(v) - self._origin[1]) * scale for v in (y.min(), y.max()))
+        return bool(low_x >= 0 and high_x < nx and low_y >= 0 and high_y < ny)
+
+    def _on_ground(self, points: np.ndarray) -> np.ndarray:
+        """(N,) whether points (N, 3) (float32 or float64) lie within the tolerance of the ground."""
+        z = points[:, 2]
+        if any(self.layout.ground.amplitudes_m):
+            return np.abs(z - self.ground_height(points[:, :2])) <= self.tolerance_m
+        if z.dtype == np.float32:
+            return np.abs(z) <= _float32_at_most(self.tolerance_m)
+        return np.abs(z) <= self.tolerance_m
+
+
+def _float32_at_most(value: float) -> np.float32:
+    """The largest float32 no greater than `value`: for a float32 v, v <= value exactly when v <=
+    this (v converted to float64 is exact)."""
+    candidate = np.float32(value)
+    return candidate if float(candidate) <= value else np.nextafter(candidate, np.float32(-np.inf))
