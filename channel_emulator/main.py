@@ -14,21 +14,26 @@ logged: vehicle, frame, bytes, SINR, rate, delay parts, lost or not.
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import math
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from adamap import keys
-from adamap.channel.model import ChannelModel, Delivery
+from adamap.channel.model import ChannelModel, Delivery, Message
 from adamap.channel.delayline import DelayLine
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, Tick, VehicleReport
+from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
+from channel_emulator.routing import routing_fields
 
 log = logging.getLogger(__name__)
 
+REALTIME_SUMMARY = "emulator-realtime.json"
+"""File in the run folder where a real-time emulator writes `RealTime.lateness()` when it stops."""
 REALTIME_SWITCH_INTERVAL_S = 2e-4
 """The GIL switch interval of a real-time emulator process (Python's default is 5 ms): Zenoh's
 callback thread, which stamps each arrival, gets the interpreter within this while the loop works."""
@@ -47,8 +52,10 @@ class Routed:
     """When it reaches the edge, on the clock of `sent_s`."""
     key: str
     """The delivered key it goes out on."""
-    report: VehicleReport
-    """Its header (objects not decoded)."""
+    raw_key: str
+    """The key it came on."""
+    vehicle_id: int
+    """The sending vehicle."""
     payload: bytes
     """The report's bytes, forwarded untouched."""
     delivery: Delivery
@@ -56,16 +63,18 @@ class Routed:
     sent_s: float
     """When it entered the radio."""
     wire: bytes | None = None
-    """The encoded DeliveredReport, once `Emulator.finish` made it."""
+    """The encoded DeliveredReport, once `Emulator.finish` made it (b"" when the header was refused)."""
 
 
 @dataclass
 class Emulator:
     """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
 
-    `admit` does what a report's delivery time depends on (header decode and the channel model);
-    `finish` encodes the DeliveredReport and logs the message, which the real-time loop does while
-    the report is held. `route` is the two at once.
+    `admit_batch` does what the delivery times of reports that arrived together depend on (their
+    routing fields, see `routing`, and one channel-model call); `finish` validates the whole
+    header (refusing a bad one: the report took its slots but is not delivered), encodes the
+    DeliveredReport and logs the message, which the real-time loop does while the report is
+    held. `admit` is `admit_batch` of one report; `route` is admit and finish at once.
     """
 
     model: ChannelModel
@@ -81,32 +90,55 @@ class Emulator:
         done, at its sensing stamp plus its measured compute time.
         """
         routed = self.admit(key, payload, sent_s=sent_s)
-        return None if routed is None else (routed.deliver_at_s, routed.key, self.finish(routed))
+        wire = None if routed is None else self.finish(routed)
+        return (routed.deliver_at_s, routed.key, wire) if wire else None
 
     def admit(self, key: str, payload: bytes, *, sent_s: float | None = None) -> Routed | None:
-        """Decode the header and run the channel model; None (refused and counted) if bad."""
-        report = self.refusals.decode(VehicleReport, key, payload, header_only=True)  # the edge reads the rest
-        if report is None:
+        """Read the routing fields and run the channel model; None (refused and counted) if bad."""
+        return self.admit_batch([(key, payload, sent_s)])[0]
+
+    def admit_batch(self, items: list[tuple[str, bytes, float | None]]) -> list[Routed | None]:
+        """`admit` for reports (key, payload, sent_s) that arrived together: one channel-model call.
+
+        The result is what admitting them one by one in this order gives (see `ChannelModel.deliver_batch`).
+        """
+        messages = [self._message(key, payload, sent_s) for key, payload, sent_s in items]
+        valid = [i for i, message in enumerate(messages) if message is not None]
+        deliveries = self.model.deliver_batch([messages[i] for i in valid], 0.0) if valid else []
+        routed: list[Routed | None] = [None] * len(items)
+        for i, delivery in zip(valid, deliveries):
+            self.lost += delivery.lost
+            self.delivered += not delivery.lost
+            key, payload, _ = items[i]
+            routed[i] = Routed(delivery.deliver_at_s, keys.delivered_uplink(delivery.cell_id, delivery.ue_id), key,
+                               delivery.ue_id, payload, delivery, messages[i].sent_s)
+        return routed
+
+    def _message(self, key: str, payload: bytes, sent_s: float | None) -> Message | None:
+        """The report's channel-model message, or None (refused and counted)."""
+        try:
+            fields = routing_fields(payload)
+        except SchemaError as error:
+            self.refusals.refuse(key, str(error), size_bytes=len(payload))
+            return None
+        if keys.vehicle_descriptors(fields.vehicle_id) != key:
+            self.refusals.refuse(key, f"report of vehicle {fields.vehicle_id} on another vehicle's key", size_bytes=len(payload))
             return None
         if sent_s is None:
-            sent_s = sent_time_s(report.stamp_ns, report.timings_ms.get("compute_ms", 0.0))
-        if keys.vehicle_descriptors(report.vehicle_id) != key:
-            self.refusals.refuse(key, f"report of vehicle {report.vehicle_id} on another vehicle's key", size_bytes=len(payload))
-            return None
-        velocity = report.ego_velocity_mps
-        delivery = self.model.deliver(
-            ue_id=report.vehicle_id, size_bytes=len(payload), position_m=(float(report.ego_pose[0]), float(report.ego_pose[1])),
-            speed_mps=math.hypot(float(velocity[0]), float(velocity[1])), now_s=sent_s,
-        )
-        self.lost += delivery.lost
-        self.delivered += not delivery.lost
-        return Routed(delivery.deliver_at_s, keys.delivered_uplink(delivery.cell_id, report.vehicle_id), report, payload,
-                      delivery, sent_s)
+            sent_s = sent_time_s(fields.stamp_ns, fields.compute_ms)
+        return Message(ue_id=fields.vehicle_id, size_bytes=len(payload), position_m=fields.position_m,
+                       speed_mps=fields.speed_mps, sent_s=sent_s)
 
     def finish(self, routed: Routed) -> bytes:
-        """The DeliveredReport bytes of `routed` (made and logged once)."""
+        """The DeliveredReport bytes of `routed` (made and logged once); b"" if its header is refused."""
         if routed.wire is None:
-            delivery, report = routed.delivery, routed.report
+            report = self.refusals.decode(VehicleReport, routed.raw_key, routed.payload, header_only=True)  # the edge reads the rest
+            if report is None:
+                self.lost -= routed.delivery.lost
+                self.delivered -= not routed.delivery.lost
+                routed.wire = b""
+                return routed.wire
+            delivery = routed.delivery
             routed.wire = DeliveredReport(
                 vehicle_id=report.vehicle_id, frame=report.frame, size_bytes=len(routed.payload),
                 delay_ms=delivery.delay_ms, delay_parts_ms=_parts(delivery), sinr_db=float(delivery.sinr_db),
@@ -140,84 +172,122 @@ def sent_time_s(report_stamp_ns: int, compute_ms: float) -> float:
     return report_stamp_ns * 1e-9 + compute_ms * 1e-3
 
 
-def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> None:
-    """Serve until a stop tick arrives."""
+def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> dict | None:
+    """Serve until a stop tick arrives; in real time, returns `RealTime.lateness()`."""
     raw = bus.subscribe(keys.all_vehicle_descriptors())
     ticks = bus.subscribe(keys.clock())
+    lateness = None
     if clock == "lockstep":
         _serve_lockstep(bus, emulator, raw, ticks, poll_s=poll_s)
     else:
-        RealTime(bus, emulator).serve(raw, ticks, poll_s=poll_s)
+        loop = RealTime(bus, emulator)
+        loop.serve(raw, ticks, poll_s=poll_s)
+        lateness = loop.lateness()
+        log.info("real time: %d reports put out, late by p50 %.3f ms, p99 %.3f ms, max %.3f ms", lateness["reports"],
+                 lateness["late_ms"]["p50"], lateness["late_ms"]["p99"], lateness["late_ms"]["max"])
     log.info("emulator stops: %d delivered, %d lost, %d refused", emulator.delivered, emulator.lost, emulator.refusals.total)
+    return lateness
 
 
 def _serve_lockstep(bus, emulator: Emulator, raw, ticks, *, poll_s: float) -> None:
     """Forward each report at once, the emulated delay attached."""
     while not _stopped(ticks, emulator.refusals):
         sample = raw.get(timeout_s=poll_s)
-        for item in ([sample] if sample else []) + raw.drain():
-            routed = emulator.route(item.key, item.payload)
-            if routed:
-                bus.put(routed[1], routed[2])
+        items = ([sample] if sample else []) + raw.drain()
+        for routed in emulator.admit_batch([(item.key, item.payload, None) for item in items]):
+            wire = None if routed is None else emulator.finish(routed)
+            if wire:
+                bus.put(routed.key, wire)
 
 
 class RealTime:
     """The real-time loop: one thread holds the reports in a heap and puts each out when due.
 
     A report enters the radio when its sample arrived (the transport's monotonic stamp, taken on
-    Zenoh's thread), so the time spent decoding and modelling it is inside its emulated delay,
-    not added to it. Reports that arrive together are admitted first (header and model, which
-    fix their delivery times), putting out any report that falls due in between; encoding and
-    logging wait until nothing is due within `lead_s`, and a report due before it was encoded is
-    encoded as it goes out. Between events the loop sleeps on the inbox until the next arrival or
-    the next delivery time.
+    Zenoh's callback thread), so the time spent decoding and modelling it is inside its emulated
+    delay, not added to it. That stamp needs the interpreter, so while reports are arriving the
+    loop leaves it free: arrivals wait in `pending` until the inbox has been quiet for `quiet_s`
+    (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
+    admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
+    Then they are admitted in one batch (routing fields and one channel-model call, which fix
+    their delivery times). Reports due are put out first; validating, encoding and logging a held
+    report wait until nothing is pending or due within `lead_s` (a report due before that is
+    finished as it goes out). Between events the loop sleeps on the inbox.
     """
 
-    def __init__(self, bus, emulator: Emulator, *, lead_s: float = 0.5e-3, clock_s=time.monotonic):
-        self.bus, self.emulator, self.lead_s, self.clock_s = bus, emulator, lead_s, clock_s
+    def __init__(self, bus, emulator: Emulator, *, lead_s: float = 0.5e-3, quiet_s: float = 0.5e-3, guard_s: float = 2e-3,
+                 clock_s=time.monotonic):
+        self.bus, self.emulator, self.clock_s = bus, emulator, clock_s
+        self.lead_s, self.quiet_s, self.guard_s = lead_s, quiet_s, guard_s
         self.line = DelayLine()
+        self.pending: list = []
+        """Samples arrived and not admitted yet, oldest first."""
         self.unfinished: collections.deque[Routed] = collections.deque()
         self.late_s: collections.deque[float] = collections.deque(maxlen=100_000)
         """How late the latest reports went out against their delivery times (this process's clock)."""
+        self._earliest_due_s = math.inf
+        self._admit_s_per_report = 1e-4
+        """Running estimate of the admission time of one report in a batch."""
 
     def serve(self, raw, ticks, *, poll_s: float) -> None:
-        """Serve until a stop tick arrives; reports still held then are logged, not delivered."""
+        """Serve until a stop tick arrives; reports still pending or held then are logged, not delivered."""
         while not _stopped(ticks, self.emulator.refusals):
             self.put_due()
-            arrivals = raw.drain()
-            if arrivals:
-                for item in arrivals:
-                    self.admit(item)
-                    self.put_due()
+            self.hold(raw.drain())
+            now_s, due_s = self.clock_s(), self.line.next_due_s()
+            if self.pending and now_s >= self.admit_by_s():
+                self.admit()
                 continue
-            due = self.line.next_due_s()
-            if self.unfinished and (due is None or due - self.clock_s() > self.lead_s):
+            if not self.pending and self.unfinished and (due_s is None or due_s - now_s > self.lead_s):
                 self.emulator.finish(self.unfinished.popleft())
                 continue
-            timeout = poll_s if due is None else min(poll_s, max(0.0, due - self.clock_s()))
-            item = raw.get(timeout_s=timeout)
+            wake_s = min(now_s + poll_s, math.inf if due_s is None else due_s, self.admit_by_s() if self.pending else math.inf)
+            item = raw.get(timeout_s=max(0.0, wake_s - now_s))
             if item is not None:
-                self.admit(item)
+                self.hold([item])
+        self.admit()
         for routed in self.unfinished:
             self.emulator.finish(routed)
-        if self.late_s:
-            late_ms = sorted(x * 1e3 for x in self.late_s)
-            log.info("real time: %d reports put out, late by p50 %.3f ms, p99 %.3f ms", len(late_ms),
-                     late_ms[len(late_ms) // 2], late_ms[min(len(late_ms) - 1, int(0.99 * len(late_ms)))])
 
-    def admit(self, item) -> None:
-        """Route one raw sample and hold it until its delivery time."""
-        routed = self.emulator.admit(item.key, item.payload, sent_s=item.received_ns * 1e-9)
-        if routed is not None:
-            routed.deliver_at_s = self.line.push(ue_id=routed.report.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
-            self.unfinished.append(routed)
+    def hold(self, items: list) -> None:
+        """Keep arrived samples for the next admission."""
+        for item in items:
+            self.pending.append(item)
+            bound_s = self.emulator.model.min_delay_ms(len(item.payload)) * 1e-3
+            self._earliest_due_s = min(self._earliest_due_s, item.received_ns * 1e-9 + bound_s)
+
+    def admit_by_s(self) -> float:
+        """When the pending samples must be admitted: the inbox quiet, or in time for the earliest due."""
+        in_time_s = self._earliest_due_s - self.guard_s - len(self.pending) * self._admit_s_per_report
+        return min(self.pending[-1].received_ns * 1e-9 + self.quiet_s, in_time_s)
+
+    def admit(self) -> None:
+        """Route the pending samples (one batch) and hold each report until its delivery time."""
+        if not self.pending:
+            return
+        items, self.pending, self._earliest_due_s = self.pending, [], math.inf
+        start_s = self.clock_s()
+        for routed in self.emulator.admit_batch([(item.key, item.payload, item.received_ns * 1e-9) for item in items]):
+            if routed is not None:
+                routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
+                self.unfinished.append(routed)
+        per_report_s = (self.clock_s() - start_s) / len(items)
+        self._admit_s_per_report = 0.8 * self._admit_s_per_report + 0.2 * per_report_s
+
+    def lateness(self) -> dict:
+        """How late the reports went out against their delivery times: count and p50, p99, max in ms."""
+        late_ms = sorted(x * 1e3 for x in self.late_s)
+        at = (lambda q: late_ms[min(len(late_ms) - 1, int(q * len(late_ms)))]) if late_ms else (lambda q: float("nan"))
+        return {"reports": len(late_ms), "late_ms": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)}}
 
     def put_due(self) -> None:
         """Put out every held report whose delivery time has come."""
         now_s = self.clock_s()
         for routed in self.line.pop_due(now_s):
-            self.bus.put(routed.key, self.emulator.finish(routed))
-            self.late_s.append(self.clock_s() - routed.deliver_at_s)
+            wire = self.emulator.finish(routed)
+            if wire:
+                self.bus.put(routed.key, wire)
+                self.late_s.append(self.clock_s() - routed.deliver_at_s)
 
 
 def _stopped(ticks, refusals: Refusals) -> bool:
@@ -239,7 +309,9 @@ def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     with Bus(transport) as bus:
         bus.declare_token(keys.records("emulator"))
-        run(bus, emulator, clock=clock)
+        lateness = run(bus, emulator, clock=clock)
+    if run_dir and lateness is not None:
+        Path(run_dir, REALTIME_SUMMARY).write_text(json.dumps(lateness))
     if messages is not None:
         messages.close()
     refusals.close()

@@ -51,7 +51,9 @@ def bench_channel(
         typer.echo(json.dumps(result))
         return
     typer.echo(f"channel model, {result['ues']} UEs, {result['bandwidth_hz'] / 1e3:g} kHz {result['mode']}, {result['deliveries']} deliveries")
-    typer.echo("  cost per message: mean {mean:.0f} us, p50 {p50:.0f} us, p99 {p99:.0f} us".format(**result["cost_us"]))
+    typer.echo("  cost per message, a frame of all UEs per call: mean {mean:.0f} us, p50 {p50:.0f} us, p99 {p99:.0f} us".format(**result["cost_us"])
+               + " ({})".format(", ".join(f"{size} {cost:.0f} us" for size, cost in result["cost_us_by_size"].items())))
+    typer.echo("  cost per message, one per call: mean {mean:.0f} us, p50 {p50:.0f} us, p99 {p99:.0f} us".format(**result["cost_one_by_one_us"]))
     typer.echo("  per-UE rate: mean {mean:.3g} +- {std:.3g}, min {min:.3g}, p10 {p10:.3g}, p50 {p50:.3g}, p90 {p90:.3g}, max {max:.3g} bit/s"
                .format(**result["rate_bps"]))
     for size, stats in result["delay_ms"].items():
@@ -63,6 +65,9 @@ def bench_channel(
         typer.echo("  real-time emulator overhead ({messages_delivered} of {messages_sent} messages, {bytes_per_message} B): ".format(**emulator)
                    + "p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
                    + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator))
+        if emulator["emulator_late_ms"]:
+            typer.echo("  of which the emulator put reports out late by p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {max:.2f} ms"
+                       .format(**emulator["emulator_late_ms"]))
 
 
 def register(app: typer.Typer, bench: typer.Typer, channel: typer.Typer) -> None:

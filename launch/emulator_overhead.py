@@ -6,25 +6,29 @@ the intended delivery is its send time plus the emulated delay the emulator atta
 overhead is what arrives later than that (two local Zenoh hops, the wait for Zenoh's callback
 thread, and how late the emulator puts the report out).
 The CPU time each process spent per message is reported beside it, since on a shared machine
-the overhead mostly says whether the emulator got the CPU it needs.
+the overhead mostly says whether the emulator got the CPU it needs, and so is the emulator's own
+account of how late it put the reports out (`RealTime.lateness`, its share of the overhead).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from adamap import keys
 from adamap.config import TransportConfig
-from adamap.schema import DeliveredReport
+from adamap.schema import DeliveredReport, Tick
 from adamap.testing.messages import sample_report
 from adamap.testing.ports import loopback_endpoint
 from adamap.transport import Bus
+from channel_emulator.main import REALTIME_SUMMARY
 
 
 def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 5.0, objects: int = 6) -> dict:
@@ -35,10 +39,15 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
                                  "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
-            return _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid)
+            result = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid)
+            proc.wait(timeout=30)  # _drive sent the stop tick
         finally:
-            proc.terminate()
-            proc.wait(timeout=30)
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=30)
+        summary = Path(folder, REALTIME_SUMMARY)
+        result["emulator_late_ms"] = json.loads(summary.read_text())["late_ms"] if summary.exists() else None
+        return result
 
 
 def _process_cpu_s(pid: int) -> float:
@@ -78,6 +87,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
                     sent = sent_ns[(message.vehicle_id, message.frame)]
                     overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
         emulator_cpu_s = _process_cpu_s(emulator_pid) - emulator_cpu_s
+        bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
     values = np.array(overheads)
     return {
         "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": int(len(values)),

@@ -4,36 +4,49 @@ import numpy as np
 import pytest
 
 from adamap.channel import fading, pathloss
-from adamap.channel.link import link_budget, moved_state, new_link_state
+from adamap.channel.link import link_budget, link_budgets, moved_state, new_link_state, step_latents
 from adamap.config import ChannelConfig
 
 
-def _walk(config, *, radius_m, steps, rng):
-    """Shadowing (dB) and latents along a circle walked in about 1 m steps."""
-    state = new_link_state(position_m=(radius_m, 0.0), num_bs=1, rng=rng)
+def _walks(config, *, radius_m, steps, walkers, rng):
+    """Shadowing (dB) and NLOS latents, shape (walkers, steps), of UEs walking a circle in ~1 m steps.
+
+    Each walker starts from its stationary state at its own point of the circle; `step_latents`
+    and `link_budgets` move them all at once (what the channel model does for a frame's UEs).
+    """
+    phase = rng.uniform(0, 2 * np.pi, walkers)
+
+    def position(step):
+        angle = phase + step / radius_m
+        return radius_m * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+    latents, previous = rng.standard_normal((walkers, 3, 1)), position(0)
     sf, nlos_z = [], []
-    for step in range(1, steps):
-        angle = step / radius_m
-        state = moved_state(state, position_m=(radius_m * np.cos(angle), radius_m * np.sin(angle)), config=config, rng=rng)
-        sf.append(link_budget(state, config=config).shadowing_db)
-        nlos_z.append(state.sf_nlos_z[0])
-    return np.array(sf), np.array(nlos_z)
+    for step in range(1, steps + 1):
+        current = position(step)
+        moved = np.hypot(*(current - previous).T)
+        latents = step_latents(latents, moved_m=moved, normals=rng.standard_normal((walkers, 3, 1)), config=config)
+        sf.append(link_budgets(current, latents, config=config).shadowing_db)
+        nlos_z.append(latents[:, 2, 0])
+        previous = current
+    return np.stack(sf, axis=1), np.stack(nlos_z, axis=1)
 
 
 def _decorrelation_m(x, step_m):
-    """Lag (m) where the autocorrelation first falls below 1/e, interpolated."""
+    """Lag (m) where the autocorrelation (pooled over the rows of x) first falls below 1/e, interpolated."""
     x = x - x.mean()
     lags = np.arange(0, 60)
-    corr = np.array([np.dot(x[: len(x) - k], x[k:]) / np.dot(x, x) for k in lags])
+    steps = x.shape[1]
+    corr = np.array([np.sum(x[:, : steps - k] * x[:, k:]) / np.sum(x[:, : steps - k] ** 2) for k in lags])
     k = int(np.argmax(corr < np.exp(-1)))
     frac = (corr[k - 1] - np.exp(-1)) / (corr[k - 1] - corr[k])
     return (k - 1 + frac) * step_m
 
 
-def test_los_shadowing_std_and_decorrelation_over_a_long_walk():
+def test_los_shadowing_std_and_decorrelation_over_long_walks():
     config = ChannelConfig()
     radius = 15.0  # always LOS: P(LOS) = 1 under 18 m
-    sf, _ = _walk(config, radius_m=radius, steps=30000, rng=np.random.default_rng(3))
+    sf, _ = _walks(config, radius_m=radius, steps=3000, walkers=12, rng=np.random.default_rng(3))
     step_m = 2 * radius * np.sin(0.5 / radius)
     assert sf.std() == pytest.approx(pathloss.SIGMA_SF_LOS_DB, rel=0.1)
     assert _decorrelation_m(sf, step_m) == pytest.approx(config.sf_corr_los_m, rel=0.1)
@@ -41,10 +54,21 @@ def test_los_shadowing_std_and_decorrelation_over_a_long_walk():
 
 def test_nlos_shadowing_process_decorrelates_at_13_m():
     config = ChannelConfig()
-    _, z = _walk(config, radius_m=15.0, steps=30000, rng=np.random.default_rng(4))
+    _, z = _walks(config, radius_m=15.0, steps=3000, walkers=12, rng=np.random.default_rng(4))
     step_m = 2 * 15.0 * np.sin(0.5 / 15.0)
     assert (pathloss.SIGMA_SF_NLOS_DB * z).std() == pytest.approx(pathloss.SIGMA_SF_NLOS_DB, rel=0.1)
     assert _decorrelation_m(z, step_m) == pytest.approx(config.sf_corr_nlos_m, rel=0.1)
+
+
+def test_one_ue_state_functions_equal_the_batch_ones():
+    config = ChannelConfig(bs_positions=((0.0, 0.0), (200.0, 0.0)))
+    state = new_link_state(position_m=(30.0, 40.0), num_bs=2, rng=np.random.default_rng(8))
+    moved = moved_state(state, position_m=(33.0, 44.0), config=config, rng=np.random.default_rng(9))
+    normals = np.random.default_rng(9).standard_normal((1, 3, 2))
+    np.testing.assert_array_equal(moved.latents, step_latents(state.latents[None], moved_m=np.array([5.0]), normals=normals, config=config)[0])
+    batch = link_budgets(np.array([[33.0, 44.0]]), moved.latents[None], config=config)
+    one = link_budget(moved, config=config)
+    assert (one.cell_id, one.los, one.shadowing_db) == (batch.cell_id[0], batch.los[0], batch.shadowing_db[0])
 
 
 def test_fast_fading_has_unit_mean_and_jakes_correlation():

@@ -120,6 +120,7 @@ def test_lockstep_and_realtime_give_the_same_delays(mode, scheduler):
     for model in (lockstep, realtime):
         for m in frames[0][1]:
             model.attach(ue_id=m.ue_id, position_m=m.position_m, speed_mps=m.speed_mps)
+    frames[3][1].append(dataclasses.replace(frames[3][1][4], size_bytes=3000))  # a UE sending twice in a frame
     for now_s, messages in frames:
         batched += lockstep.deliver_batch(messages, now_s)
         for m in messages:
@@ -160,3 +161,13 @@ def test_bad_config_is_refused():
         ChannelModel(dataclasses.replace(ChannelConfig(), mode="mesh"))
     with pytest.raises(ValueError, match="scheduler"):
         ChannelModel(dataclasses.replace(ChannelConfig(), scheduler="fifo"))
+
+
+def test_min_delay_bounds_every_delay():
+    for config in (ChannelConfig(), ChannelConfig(spectral_efficiency="shannon", bandwidth_hz=300e3, target_bler=0.0)):
+        model = ChannelModel(config)
+        for ue, size in enumerate((0, 10, 500, 2000, 20000)):
+            for step in range(30):
+                d = model.deliver(ue_id=ue, size_bytes=size, position_m=(5.0 + step, 3.0), speed_mps=5.0, now_s=0.123 + 0.1 * step)
+                assert d.delay_ms >= model.min_delay_ms(size) - 1e-9
+        assert model.min_delay_ms(2000) == config.access_delay_ms + np.ceil(16000 / (7.4063 * config.bandwidth_hz * 5e-4)) * 0.5 + config.backhaul_delay_ms

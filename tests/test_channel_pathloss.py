@@ -1,10 +1,12 @@
 """TR 38.901 UMi street canyon path loss, LOS probability and LOS state."""
 
+import math
+
 import numpy as np
 import pytest
 
 from adamap.channel import pathloss
-from adamap.channel.link import link_budget, moved_state, new_link_state
+from adamap.channel.link import LinkState, link_budget, link_budgets, new_link_state, step_latents
 from adamap.config import ChannelConfig
 
 FC = 3.5e9
@@ -63,24 +65,42 @@ def test_los_state_is_spatially_consistent():
 
     Independent draws at each step would change state on 2 p (1 - p) = 47 % of the steps; the
     latent with 50 m correlation changes on about 6 % (an exponentially correlated latent
-    crosses its threshold in short bursts)."""
+    crosses its threshold in short bursts). Ten walkers from their own points of the circle."""
     config = ChannelConfig()
     rng = np.random.default_rng(2)
-    state = new_link_state(position_m=(60.0, 0.0), num_bs=1, rng=rng)
+    walkers, steps = 10, 2000
+    phase = rng.uniform(0, 2 * np.pi, walkers)
+    latents = rng.standard_normal((walkers, 3, 1))
     states = []
-    for step in range(20000):
-        angle = step / 60.0
-        state = moved_state(state, position_m=(60 * np.cos(angle), 60 * np.sin(angle)), config=config, rng=rng)
-        states.append(link_budget(state, config=config).los)
-    changes = np.count_nonzero(np.diff(states))
-    assert changes < 0.1 * 20000
+    for step in range(steps):
+        angle = phase + step / 60.0
+        position = 60.0 * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        moved = np.full(walkers, 0.0 if step == 0 else 2 * 60.0 * np.sin(0.5 / 60.0))
+        latents = step_latents(latents, moved_m=moved, normals=rng.standard_normal((walkers, 3, 1)), config=config)
+        states.append(link_budgets(position, latents, config=config).los)
+    states = np.stack(states, axis=1)
+    changes = np.count_nonzero(np.diff(states, axis=1))
+    assert changes < 0.1 * walkers * steps
     assert np.mean(states) == pytest.approx(float(pathloss.los_probability(60.0)), abs=0.1)
 
 
-def test_the_per_message_path_loss_equals_the_array_formulas():
-    umi = pathloss.umi_link(carrier_hz=FC, bs_height_m=10.0, ue_height_m=1.5)
-    d = np.concatenate([[1.0, 10.0, 18.0, 209.9, 210.2], np.random.default_rng(9).uniform(1.0, 3000.0, 200)])
-    for los in (True, False):
-        expected = pathloss.path_loss_db(d, los, carrier_hz=FC, bs_height_m=10.0, ue_height_m=1.5)
-        np.testing.assert_allclose([umi.path_loss_db(float(x), los) for x in d], expected, rtol=0, atol=1e-9)
-    np.testing.assert_allclose([pathloss.los_probability_at(float(x)) for x in d], pathloss.los_probability(d), rtol=0, atol=1e-12)
+def test_link_budgets_serve_the_strongest_base_station_with_the_formulas():
+    config = ChannelConfig(bs_positions=((0.0, 0.0), (250.0, 0.0), (0.0, 250.0)))
+    rng = np.random.default_rng(9)
+    positions = rng.uniform(-100.0, 350.0, (400, 2))
+    latents = rng.standard_normal((400, 3, 3))
+    budgets = link_budgets(positions, latents, config=config)
+    kwargs = dict(carrier_hz=config.carrier_hz, bs_height_m=config.bs_height_m, ue_height_m=config.ue_height_m)
+    for i in range(0, 400, 7):
+        rx = []
+        for b, bs in enumerate(config.bs_positions):
+            d = float(np.hypot(*(positions[i] - bs)))
+            los = 0.5 * (1 + math.erf(latents[i, 0, b] / math.sqrt(2))) < float(pathloss.los_probability(d))
+            sigma_z = pathloss.SIGMA_SF_LOS_DB * latents[i, 1, b] if los else pathloss.SIGMA_SF_NLOS_DB * latents[i, 2, b]
+            rx.append((config.ue_power_dbm + config.bs_gain_dbi - float(pathloss.path_loss_db(d, los, **kwargs)) - sigma_z, los, d))
+        best = int(np.argmax([r[0] for r in rx]))
+        assert budgets.cell_id[i] == best and budgets.los[i] == rx[best][1]
+        assert budgets.rx_power_dbm[i] == pytest.approx(rx[best][0], abs=1e-9)
+        assert budgets.distance_m[i] == pytest.approx(rx[best][2], abs=1e-9)
+    one = link_budget(LinkState(tuple(positions[5]), latents[5]), config=config)
+    assert (one.cell_id, one.los, one.rx_power_dbm) == (budgets.cell_id[5], budgets.los[5], budgets.rx_power_dbm[5])

@@ -4,15 +4,17 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from adamap import keys
 from adamap.channel.model import ChannelModel
 from adamap.config import ChannelConfig
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, Tick
+from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
 from adamap.testing import MemoryBus
 from adamap.testing.messages import sample_report
-from channel_emulator.main import Emulator, run
+from channel_emulator.main import Emulator, RealTime, run
+from channel_emulator.routing import routing_fields
 
 
 def _emulator(tmp_path=None, **changes):
@@ -87,3 +89,83 @@ def test_lockstep_forwards_at_once_and_realtime_holds():
                 assert held_ms >= delay_ms * 0.9
             else:
                 assert held_ms < delay_ms  # forwarded at once: the delay only travels with it
+
+
+def test_a_batch_is_routed_like_reports_one_by_one():
+    rng = np.random.default_rng(5)
+    items = [(keys.vehicle_descriptors(v), sample_report(rng, objects=3, vehicle_id=v, frame=f).encode(), 0.1 * f + 0.001 * v)
+             for f in range(2) for v in (4, 9, 2)]
+    items.append((keys.vehicle_descriptors(9), items[1][1], 0.15))  # vehicle 9 twice in the batch: it queues
+    items.insert(2, (keys.vehicle_descriptors(3), b"not msgpack", 0.0))
+    batched, single = _emulator(), _emulator()
+    together = batched.admit_batch(items)
+    alone = [single.admit(key, payload, sent_s=sent_s) for key, payload, sent_s in items]
+    assert together[2] is None and alone[2] is None and batched.refusals.total == 1
+    assert [r and (r.key, r.delivery) for r in together] == [r and (r.key, r.delivery) for r in alone]
+    assert [batched.finish(r) for r in together if r] == [single.finish(r) for r in alone if r]
+
+
+def test_routing_fields_agree_with_the_header_and_refuse_what_it_refuses():
+    rng = np.random.default_rng(6)
+    for vehicle_id in range(5):
+        report = sample_report(rng, objects=2, vehicle_id=vehicle_id)
+        if vehicle_id % 2:
+            report.ego_pose = report.ego_pose.astype(np.float32)
+        header = VehicleReport.decode_header(report.encode())
+        fields = routing_fields(report.encode())
+        assert fields.vehicle_id == vehicle_id and fields.stamp_ns == header.stamp_ns
+        assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1]))
+        assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float)))
+        assert fields.compute_ms == header.timings_ms["compute_ms"]
+    bad = []
+    for change in ({"ego_pose": np.array([np.nan, 0, 0, 0, 0, 0])}, {"ego_pose": np.zeros(5)}, {"vehicle_id": -1},
+                   {"ego_velocity_mps": np.array([500.0, 0, 0])}, {"timings_ms": {"compute_ms": -2.0}}):
+        report = sample_report(rng, objects=1)
+        for name, value in change.items():
+            setattr(report, name, value)
+        payload = report.encode()
+        with pytest.raises(SchemaError):
+            VehicleReport.decode_header(payload)
+        with pytest.raises(SchemaError):
+            routing_fields(payload)
+        bad.append(payload)
+    for payload in (b"", b"\x93garbage", DeliveredReport(vehicle_id=1, frame=0, size_bytes=0, delay_ms=0.0, delay_parts_ms={},
+                    sinr_db=0.0, rate_bps=0.0, lost=True, report=b"").encode()):
+        with pytest.raises(SchemaError):
+            routing_fields(payload)
+
+
+def test_a_report_with_a_bad_header_is_refused_before_it_goes_out(tmp_path):
+    emulator = _emulator(tmp_path)
+    report = sample_report(np.random.default_rng(7), vehicle_id=2)
+    report.compute_clock = "sundial"  # the routing fields are fine, the header is not
+    routed = emulator.admit(keys.vehicle_descriptors(2), report.encode())
+    assert routed is not None and emulator.delivered + emulator.lost == 1
+    assert emulator.finish(routed) == b"" and emulator.refusals.total == 1
+    assert emulator.delivered + emulator.lost == 0
+    assert emulator.route(keys.vehicle_descriptors(2), report.encode()) is None and emulator.refusals.total == 2
+
+
+def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
+    rng = np.random.default_rng(8)
+    payloads = [sample_report(rng, objects=4, vehicle_id=v).encode() for v in range(30)]
+    with MemoryBus() as bus:
+        out = bus.subscribe(keys.cell_delivered_uplink(0))
+        raw, ticks = bus.subscribe(keys.all_vehicle_descriptors()), bus.subscribe(keys.clock())
+        loop = RealTime(bus, _emulator())
+        thread = threading.Thread(target=loop.serve, args=(raw, ticks), kwargs={"poll_s": 0.01}, daemon=True)
+        thread.start()
+        sent = {}
+        for v, payload in enumerate(payloads):
+            sent[v] = time.monotonic_ns()
+            bus.put(keys.vehicle_descriptors(v), payload)
+        got = [out.get(timeout_s=5) for _ in payloads]
+        bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="t", stop=True).encode())
+        thread.join(5)
+    assert not thread.is_alive() and all(got)
+    for sample in got:
+        message = DeliveredReport.decode(sample.payload)
+        assert (sample.received_ns - sent[message.vehicle_id]) / 1e6 >= message.delay_ms * 0.9
+        assert message.delay_ms >= loop.emulator.model.min_delay_ms(message.size_bytes) - 1e-9
+    lateness = loop.lateness()
+    assert lateness["reports"] == 30 and 0 <= lateness["late_ms"]["p50"] <= lateness["late_ms"]["max"]

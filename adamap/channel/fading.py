@@ -7,8 +7,9 @@ apart; its power gain is |sqrt(K/(K+1)) + sqrt(1/(K+1)) h|^2 (Rician with factor
 Rayleigh with K = 0 in NLOS), mean 1.
 
 A message's fading path (tens of slots) is the AR(1) filter in closed form, h[n] = rho^n
-sum_{k<=n} rho^-k x[k], which is exact and well conditioned for rho >= 0.5 over at most 64 slots
-(every Doppler up to ~250 km/h at 3.5 GHz and 0.5 ms slots); longer or faster paths use lfilter.
+sum_{k<=n} rho^-k x[k], in blocks of 64 slots each starting from the last one's end: exact and
+well conditioned for rho >= 0.5 (per 0.5 ms slot at 3.5 GHz: speeds up to about 150 km/h), and
+a batch of messages (one row each) goes through it in a few numpy calls. Faster UEs use lfilter.
 """
 
 from __future__ import annotations
@@ -39,11 +40,6 @@ def jakes_rho(*, doppler_hz: float, dt_s):
     return j0(2.0 * np.pi * doppler_hz * np.asarray(dt_s, dtype=float))
 
 
-def jakes_rho_at(*, doppler_hz: float, dt_s: float) -> float:
-    """`jakes_rho` for one time step (floats in and out)."""
-    return float(j0(2.0 * math.pi * doppler_hz * dt_s))
-
-
 def complex_normal(rng: np.random.Generator, size) -> np.ndarray:
     """CN(0, 1) samples of shape `size`: all the real parts are drawn, then all the imaginary."""
     shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
@@ -51,21 +47,59 @@ def complex_normal(rng: np.random.Generator, size) -> np.ndarray:
     return (z[0] + 1j * z[1]) * _SQRT_HALF
 
 
+def complex_normal_rows(gens, counts: np.ndarray, width: int) -> np.ndarray:
+    """(len(gens), width): row i holds `complex_normal(gens[i], counts[i])`, zeros after it."""
+    draws = np.zeros((len(counts), 2 * width))
+    for row, (gen, count) in enumerate(zip(gens, counts.tolist())):
+        gen.standard_normal(out=draws[row, : 2 * count])  # the same draws as a (2, count) call
+    cols = np.arange(width)
+    inside = cols[None, :] < counts[:, None]
+    real = np.where(inside, draws[:, :width], 0.0)
+    imag = np.where(inside, draws[np.arange(len(counts))[:, None], counts[:, None] + cols[None, :]], 0.0)
+    return (real + 1j * imag) * _SQRT_HALF
+
+
 def ar1_path(h_prev: complex, *, rho_first: float, rho: float, count: int, rng: np.random.Generator) -> np.ndarray:
     """`count` fading samples after state `h_prev`: the first `rho_first` away, then `rho` apart."""
-    w = complex_normal(rng, count)
-    w[0] = rho_first * h_prev + math.sqrt(max(0.0, 1.0 - rho_first**2)) * w[0]
-    if count == 1:
-        return w
-    w[1:] *= math.sqrt(max(0.0, 1.0 - rho**2))
-    if count <= CLOSED_FORM_MAX_SLOTS and rho >= CLOSED_FORM_MIN_RHO:
-        powers = rho ** _STEPS[:count]
-        path = (w / powers).cumsum()
-        path *= powers
-        return path
-    head = w[:1]
-    tail, _ = lfilter([1.0], [1.0, -rho], w[1:], zi=np.array([rho * w[0]]))
-    return np.concatenate([head, tail])
+    w = complex_normal(rng, count)[None, :]
+    return ar1_paths(w, h_prev=np.array([h_prev]), rho_first=np.array([float(rho_first)]), rho=np.array([float(rho)]),
+                     counts=np.array([count]))[0]
+
+
+def ar1_paths(w: np.ndarray, *, h_prev: np.ndarray, rho_first: np.ndarray, rho: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Fading paths of a batch, in place on the innovations `w` (n, width) complex CN(0, 1).
+
+    Row i: `counts[i]` samples after state `h_prev[i]`, the first `rho_first[i]` away, then
+    `rho[i]` apart (entries after `counts[i]` are filled but meaningless). Rows with rho >= 0.5
+    use the closed form in blocks of 64 slots; the others the filter.
+    """
+    w[:, 0] = rho_first * h_prev + np.sqrt(np.maximum(0.0, 1.0 - rho_first**2)) * w[:, 0]
+    w[:, 1:] *= np.sqrt(np.maximum(0.0, 1.0 - rho**2))[:, None]
+    closed = rho >= CLOSED_FORM_MIN_RHO
+    if closed.all():
+        _closed_form_blocks(w, rho)
+    elif closed.any():
+        part = w[closed]
+        _closed_form_blocks(part, rho[closed])
+        w[closed] = part
+    for row in np.flatnonzero(~closed).tolist():
+        count = int(counts[row])
+        if count > 1:
+            w[row, 1:count], _ = lfilter([1.0], [1.0, -rho[row]], w[row, 1:count], zi=np.array([rho[row] * w[row, 0]]))
+    return w
+
+
+def _closed_form_blocks(w: np.ndarray, rho: np.ndarray) -> None:
+    """h[n] = rho^n sum_{k<=n} rho^-k x[k] over blocks of 64 columns, each continuing the last."""
+    powers = rho[:, None] ** _STEPS[None, :]
+    for start in range(0, w.shape[1], CLOSED_FORM_MAX_SLOTS):
+        block = w[:, start : start + CLOSED_FORM_MAX_SLOTS]
+        if start:
+            block[:, 0] += rho * w[:, start - 1]
+        scale = powers[:, : block.shape[1]]
+        path = (block / scale).cumsum(axis=1)
+        path *= scale
+        block[:] = path
 
 
 def rician_gain(h: np.ndarray, *, k_linear: float) -> np.ndarray:

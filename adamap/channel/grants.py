@@ -1,22 +1,24 @@
-"""Where a UE's slots come from: its own band (dedicated) or a shared cell's scheduler.
+"""Where a batch of messages' slots come from: each UE's own band (dedicated) or a shared cell.
 
-Slot k covers [k slot_s, (k + 1) slot_s) on one global grid. A grant source yields, in order,
-the slots a UE may transmit in and the bits each carries (ideal link adaptation on the slot's
-SINR including fast fading). `Grants.more(count)` gives the bits of the next `count` granted
-slots, continuing where the last call stopped, so a message takes slots until its payload is
-through; `slot_of(i)` is the slot of the i-th grant (int or int array) and `commit(i)` says the
-message ended in the i-th.
+Slot k covers [k slot_s, (k + 1) slot_s) on one global grid. A slot source serves a batch of
+messages, one row each, and yields in order the slots each may transmit in and the bits each
+slot carries (ideal link adaptation on the slot's SINR including fast fading):
+
+- `more(rows, counts)` gives the bits of the next `counts[i]` granted slots of message
+  `rows[i]`, continuing where its last call stopped: an array (len(rows), max(counts)), zero
+  after each row's count;
+- `slot_of(rows, index)` is the slot of each row's `index`-th grant;
+- `commit(rows, last)` says each message ended in its `last`-th grant.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
-from adamap.channel.fading import ar1_path, jakes_rho_at
+from adamap.channel.fading import ar1_paths, complex_normal_rows, jakes_rho
 from adamap.channel.spectral import CQI_EFFICIENCY, cqi_thresholds_db, spectral_efficiency
 from adamap.config import ChannelConfig
 
@@ -52,50 +54,92 @@ class RadioState:
 
 
 @dataclass
-class FadingState:
-    """A UE's last fast-fading sample on its own band."""
+class RadioStates:
+    """`RadioState` of a batch of messages, arrays of shape (n,)."""
 
-    h: complex = 0j
-    """Scattered component CN(0, 1) at slot `slot`."""
-    slot: int | None = None
-    """Slot of the sample; None before the first message."""
+    sinr_db: np.ndarray
+    """Large-scale SINR, dB."""
+    k_linear: np.ndarray
+    """Rician K factor (0 = Rayleigh)."""
+    doppler_hz: np.ndarray
+    """Maximum Doppler shift."""
+
+    def one(self, row: int) -> RadioState:
+        """The radio state of message `row`."""
+        return RadioState(float(self.sinr_db[row]), float(self.k_linear[row]), float(self.doppler_hz[row]))
 
 
-class DedicatedGrants:
-    """Consecutive slots from `start_slot` on the UE's own band, fading continuing `fading`."""
+class DedicatedSlots:
+    """Consecutive slots from each message's start slot on its UE's own band.
 
-    def __init__(self, *, fading: FadingState, radio: RadioState, start_slot: int, config, rng):
-        self._fading, self._radio, self._config, self._rng = fading, radio, config, rng
-        self._slot_s = config.slot_ms * 1e-3
-        self._rho = jakes_rho_at(doppler_hz=radio.doppler_hz, dt_s=self._slot_s)
-        self._specular = math.sqrt(radio.k_linear / (radio.k_linear + 1.0))
-        self._scattered = math.sqrt(1.0 / (radio.k_linear + 1.0))
-        self._first_slot = self._next_slot = start_slot
-        self._h_last, self._slot_last = fading.h, fading.slot
-        self._h_all: list[np.ndarray] = []
+    Each UE's fast fading continues its last sample `h_prev` (at slot `slot_prev`; `faded` False
+    for a UE that never sent, whose first sample is fresh). After `commit`, `h_end` and
+    `slot_end` hold each UE's fading at the last slot its message used.
+    """
 
-    def more(self, count: int) -> np.ndarray:
-        """The bits (float) of the next `count` slots."""
-        if self._slot_last is None:
-            rho_first = 0.0
-        else:
-            rho_first = jakes_rho_at(doppler_hz=self._radio.doppler_hz, dt_s=(self._next_slot - self._slot_last) * self._slot_s)
-        h = ar1_path(self._h_last, rho_first=rho_first, rho=self._rho, count=count, rng=self._rng)
-        self._h_all.append(h)
-        self._next_slot += count
-        self._h_last, self._slot_last = complex(h[-1]), self._next_slot - 1
-        gain = np.abs(self._specular + self._scattered * h) ** 2  # fading.rician_gain
-        gain_db = np.log10(gain)
+    def __init__(self, *, h_prev: np.ndarray, slot_prev: np.ndarray, faded: np.ndarray, radio: RadioStates,
+                 start_slot: np.ndarray, gens: list, config: ChannelConfig):
+        slot_s = config.slot_ms * 1e-3
+        self._config, self._gens, self._start, self._sinr_db = config, gens, start_slot, radio.sinr_db
+        self._rho = jakes_rho(doppler_hz=radio.doppler_hz, dt_s=slot_s)
+        gap_s = (start_slot - np.where(faded, slot_prev, start_slot)) * slot_s
+        self._rho_next = np.where(faded, jakes_rho(doppler_hz=radio.doppler_hz, dt_s=gap_s), 0.0)
+        self._h_last = np.array(h_prev, dtype=complex)
+        self._specular = np.sqrt(radio.k_linear / (radio.k_linear + 1.0))
+        self._scattered = np.sqrt(1.0 / (radio.k_linear + 1.0))
+        n = len(start_slot)
+        self._taken, self._offset = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        self._chunk, self._chunk_row = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        self._paths: list[np.ndarray] = []
+        self.h_end = self._h_last.copy()
+        self.slot_end = np.zeros(n, np.int64)
+
+    def more(self, rows: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """The bits (float) of the next `counts` slots of each of `rows`, zero after each count."""
+        width = int(counts.max())
+        w = complex_normal_rows([self._gens[row] for row in rows.tolist()], counts, width)
+        h = ar1_paths(w, h_prev=self._h_last[rows], rho_first=self._rho_next[rows], rho=self._rho[rows], counts=counts)
+        index = np.arange(len(rows))
+        self._h_last[rows], self._rho_next[rows] = h[index, counts - 1], self._rho[rows]
+        self._chunk[rows], self._chunk_row[rows], self._offset[rows] = len(self._paths), index, self._taken[rows]
+        self._taken[rows] += counts
+        self._paths.append(h)
+        gain = np.abs(self._specular[rows, None] + self._scattered[rows, None] * h) ** 2  # fading.rician_gain
+        gain_db = np.log10(np.maximum(gain, 1e-300, out=gain))  # (a gain of 0 carries nothing either way)
         gain_db *= 10.0
-        gain_db += self._radio.sinr_db
-        return slot_bits(gain_db, config=self._config)
+        gain_db += self._sinr_db[rows, None]
+        bits = slot_bits(gain_db, config=self._config)
+        bits[np.arange(width)[None, :] >= counts[:, None]] = 0.0
+        return bits
 
-    def slot_of(self, index):
-        """The slot of grant `index` (int or int array)."""
-        return self._first_slot + index
+    def slot_of(self, rows: np.ndarray, index):
+        """The slot of each row's grant `index` (int array)."""
+        return self._start[rows] + index
 
-    def commit(self, last: int) -> None:
-        """Keep the fading of grant `last` as the UE's state (the slots after it went unused)."""
-        h = self._h_all[0] if len(self._h_all) == 1 else np.concatenate(self._h_all)
-        self._fading.h = complex(h[last])
-        self._fading.slot = self._first_slot + last
+    def commit(self, rows: np.ndarray, last: np.ndarray) -> None:
+        """Keep the fading of each row's grant `last` (always in its latest chunk) as its UE's state."""
+        chunks = self._chunk[rows]
+        for chunk in range(int(chunks.min()), int(chunks.max()) + 1):
+            mine = chunks == chunk
+            at = rows[mine]
+            self.h_end[at] = self._paths[chunk][self._chunk_row[at], last[mine] - self._offset[at]]
+        self.slot_end[rows] = self._start[rows] + last
+
+
+class SharedSlots:
+    """One message's view of its cell's schedule from `start_slot` (a batch of one row)."""
+
+    def __init__(self, cell, *, ue_id: int, start_slot: int, rng: np.random.Generator):
+        self._cell, self._ue_id, self._start, self._rng = cell, ue_id, start_slot, rng
+        self._slots = np.empty(0, np.int64)
+
+    def more(self, rows: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        taken = len(self._slots)
+        self._slots, bits = self._cell.take(self._ue_id, start_slot=self._start, count=taken + int(counts[0]), rng=self._rng)
+        return bits[None, taken:]
+
+    def slot_of(self, rows: np.ndarray, index):
+        return self._slots[index]
+
+    def commit(self, rows: np.ndarray, last: np.ndarray) -> None:
+        self._cell.consume(self._ue_id, through_slot=int(self._slots[int(last[0])]))

@@ -1,10 +1,12 @@
-"""Uplink link budget of one UE towards every base station, with spatially consistent state.
+"""Uplink link budget of UEs towards every base station, with spatially consistent state.
 
 Per UE and base station the state holds three standard-normal processes in distance moved: the
 LOS-state latent (a UE is in LOS of a base station when Phi(z) < P_LOS(d2D), so its LOS state
 changes smoothly as it moves and P(LOS) holds over the population) and the LOS and NLOS
 shadowing. The UE attaches to the strongest cell (largest mean received power). Powers in dBm.
-The per-message functions here work on floats (a handful of base stations), not numpy arrays.
+
+The array functions (`step_latents`, `link_budgets`) work on a batch of UEs at once, for the
+channel model's per-frame path; `LinkState` and the functions on it are the same for one UE.
 """
 
 from __future__ import annotations
@@ -13,12 +15,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import erfc
 
 from adamap.channel import pathloss
 from adamap.config import ChannelConfig
 
 THERMAL_NOISE_DBM_PER_HZ = -174.0
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
+LATENTS = 3
+"""Rows of a UE's latents: the LOS-state latent, the LOS shadowing, the NLOS shadowing."""
 
 
 def noise_dbm(*, bandwidth_hz: float, noise_figure_db: float) -> float:
@@ -26,23 +31,95 @@ def noise_dbm(*, bandwidth_hz: float, noise_figure_db: float) -> float:
     return THERMAL_NOISE_DBM_PER_HZ + noise_figure_db + 10.0 * math.log10(bandwidth_hz)
 
 
+def _correlation_m(config: ChannelConfig) -> np.ndarray:
+    """Correlation distances of the three latents, shape (3,)."""
+    return np.array([config.los_corr_m, config.sf_corr_los_m, config.sf_corr_nlos_m])
+
+
+def step_latents(latents: np.ndarray, *, moved_m: np.ndarray, normals: np.ndarray, config: ChannelConfig) -> np.ndarray:
+    """Latents (n, 3, num_bs) after moving `moved_m` (n,): z' = R z + sqrt(1 - R^2) n (Gudmundson).
+
+    R = exp(-moved / the latent's correlation distance); `normals` (n, 3, num_bs) are N(0, 1).
+    """
+    r = np.exp(-moved_m[:, None] / _correlation_m(config)[None, :])[:, :, None]
+    return r * latents + np.sqrt(1.0 - r * r) * normals
+
+
+def predicted_latents(latents: np.ndarray, *, moved_m: np.ndarray, config: ChannelConfig) -> np.ndarray:
+    """The conditional mean of `latents` (n, 3, num_bs) after moving `moved_m` (n,): R z."""
+    return np.exp(-moved_m[:, None] / _correlation_m(config)[None, :])[:, :, None] * latents
+
+
+@dataclass(frozen=True)
+class LinkBudgets:
+    """The large-scale links of n UEs towards their serving base stations (arrays of shape (n,))."""
+
+    cell_id: np.ndarray
+    """Index of the serving base station in `ChannelConfig.bs_positions` (int)."""
+    los: np.ndarray
+    """Line of sight to the serving base station (bool)."""
+    distance_m: np.ndarray
+    """2D distance to the serving base station."""
+    path_loss_db: np.ndarray
+    """Path loss to the serving base station."""
+    shadowing_db: np.ndarray
+    """Shadow fading added to the path loss."""
+    rx_power_dbm: np.ndarray
+    """Mean received power at the serving base station."""
+
+
+def link_budgets(position_m: np.ndarray, latents: np.ndarray, *, config: ChannelConfig) -> LinkBudgets:
+    """Path loss, LOS state and shadowing of n UEs towards every BS; the strongest one serves.
+
+    `position_m` (n, 2), `latents` (n, 3, num_bs). Per base station: in LOS when Phi(los_z) <
+    P_LOS(d2D); the shadowing is sigma z of that state.
+    """
+    bs = np.asarray(config.bs_positions, dtype=float)
+    delta = bs[None, :, :] - position_m[:, None, :]
+    d2d = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1])
+    los = 0.5 * erfc(-latents[:, 0] * _INV_SQRT2) < pathloss.los_probability(d2d)
+    pl = pathloss.path_loss_db(d2d, los, carrier_hz=config.carrier_hz, bs_height_m=config.bs_height_m, ue_height_m=config.ue_height_m)
+    sf = np.where(los, pathloss.SIGMA_SF_LOS_DB * latents[:, 1], pathloss.SIGMA_SF_NLOS_DB * latents[:, 2])
+    rx = (config.ue_power_dbm + config.bs_gain_dbi) - pl - sf
+    best = rx.argmax(axis=1)  # the first of equals, like a scan keeping the strict maximum
+    rows = np.arange(len(best))
+    return LinkBudgets(best, los[rows, best], d2d[rows, best], pl[rows, best], sf[rows, best], rx[rows, best])
+
+
+def mean_sinr_db(rx_power_dbm, *, bandwidth_hz: float, config: ChannelConfig):
+    """Large-scale SINR over `bandwidth_hz`: received power over noise plus interference margin."""
+    noise = noise_dbm(bandwidth_hz=bandwidth_hz, noise_figure_db=config.noise_figure_db)
+    return rx_power_dbm - noise - config.interference_margin_db
+
+
 @dataclass
 class LinkState:
-    """One UE's large-scale state; the latents are tuples of floats, one per base station."""
+    """One UE's large-scale state."""
 
     position_m: tuple[float, float]
     """Last position (x, y), metres."""
-    los_z: tuple[float, ...]
-    """Latent of the LOS state per base station."""
-    sf_los_z: tuple[float, ...]
-    """Standard-normal LOS shadowing per base station."""
-    sf_nlos_z: tuple[float, ...]
-    """Standard-normal NLOS shadowing per base station."""
+    latents: np.ndarray
+    """(3, num_bs): the LOS-state latent, the LOS and the NLOS shadowing per base station."""
+
+    @property
+    def los_z(self) -> np.ndarray:
+        """Latent of the LOS state per base station."""
+        return self.latents[0]
+
+    @property
+    def sf_los_z(self) -> np.ndarray:
+        """Standard-normal LOS shadowing per base station."""
+        return self.latents[1]
+
+    @property
+    def sf_nlos_z(self) -> np.ndarray:
+        """Standard-normal NLOS shadowing per base station."""
+        return self.latents[2]
 
 
 @dataclass(frozen=True)
 class LinkBudget:
-    """The large-scale link of a UE at one position (no fast fading)."""
+    """The large-scale link of one UE at one position (no fast fading)."""
 
     cell_id: int
     """Index of the serving base station in `ChannelConfig.bs_positions`."""
@@ -64,74 +141,34 @@ def _xy(position_m) -> tuple[float, float]:
 
 def new_link_state(*, position_m, num_bs: int, rng: np.random.Generator) -> LinkState:
     """A UE's state at first sight: the latents drawn from their stationary N(0, 1)."""
-    draws = rng.standard_normal(3 * num_bs).tolist()
-    return LinkState(_xy(position_m), tuple(draws[:num_bs]), tuple(draws[num_bs : 2 * num_bs]), tuple(draws[2 * num_bs :]))
+    return LinkState(_xy(position_m), rng.standard_normal(LATENTS * num_bs).reshape(LATENTS, num_bs))
 
 
 def median_link_state(*, position_m, num_bs: int) -> LinkState:
     """The state of a UE never seen: every latent at its median 0."""
-    zeros = (0.0,) * num_bs
-    return LinkState(_xy(position_m), zeros, zeros, zeros)
+    return LinkState(_xy(position_m), np.zeros((LATENTS, num_bs)))
 
 
-def _moved_m(state: LinkState, position_m: tuple[float, float]) -> float:
-    return math.hypot(position_m[0] - state.position_m[0], position_m[1] - state.position_m[1])
+def _moved_m(state: LinkState, position_m: tuple[float, float]) -> np.ndarray:
+    return np.hypot([position_m[0] - state.position_m[0]], [position_m[1] - state.position_m[1]])
 
 
 def moved_state(state: LinkState, *, position_m, config: ChannelConfig, rng: np.random.Generator) -> LinkState:
-    """The state after the UE moved to `position_m` (Gudmundson steps over the distance).
-
-    Each latent steps z' = R z + sqrt(1 - R^2) n with R = exp(-moved / its correlation distance);
-    the 3 * num_bs normals n come in one draw (LOS latents, then LOS, then NLOS shadowing).
-    """
+    """The state after the UE moved to `position_m` (`step_latents`; 3 * num_bs normals in one draw)."""
     position_m = _xy(position_m)
-    moved = _moved_m(state, position_m)
-    num_bs = len(state.los_z)
-    draws = rng.standard_normal(3 * num_bs).tolist()
-    latents = []
-    for row, (z, corr_m) in enumerate(((state.los_z, config.los_corr_m), (state.sf_los_z, config.sf_corr_los_m),
-                                        (state.sf_nlos_z, config.sf_corr_nlos_m))):
-        r = math.exp(-moved / corr_m)
-        q = math.sqrt(1.0 - r * r)
-        latents.append(tuple(r * zi + q * n for zi, n in zip(z, draws[row * num_bs : (row + 1) * num_bs])))
-    return LinkState(position_m, *latents)
+    normals = rng.standard_normal(state.latents.size).reshape(1, *state.latents.shape)
+    latents = step_latents(state.latents[None], moved_m=_moved_m(state, position_m), normals=normals, config=config)
+    return LinkState(position_m, latents[0])
 
 
 def predicted_state(state: LinkState, *, position_m, config: ChannelConfig) -> LinkState:
     """The conditional mean of the state at `position_m` (no randomness, no change to `state`)."""
     position_m = _xy(position_m)
-    moved = _moved_m(state, position_m)
-
-    def decayed(z: tuple[float, ...], corr_m: float) -> tuple[float, ...]:
-        r = math.exp(-moved / corr_m)
-        return tuple(r * zi for zi in z)
-
-    return LinkState(position_m, decayed(state.los_z, config.los_corr_m), decayed(state.sf_los_z, config.sf_corr_los_m),
-                     decayed(state.sf_nlos_z, config.sf_corr_nlos_m))
+    return LinkState(position_m, predicted_latents(state.latents[None], moved_m=_moved_m(state, position_m), config=config)[0])
 
 
 def link_budget(state: LinkState, *, config: ChannelConfig) -> LinkBudget:
-    """Path loss, LOS state and shadowing towards every BS; the strongest one serves.
-
-    Per base station: in LOS when Phi(los_z) < P_LOS(d2D); the shadowing is sigma z of that state.
-    """
-    umi = pathloss.umi_link(carrier_hz=config.carrier_hz, bs_height_m=config.bs_height_m, ue_height_m=config.ue_height_m)
-    x, y = state.position_m
-    eirp_dbm = config.ue_power_dbm + config.bs_gain_dbi
-    best = None
-    for i, (bs_x, bs_y) in enumerate(config.bs_positions):
-        dx, dy = bs_x - x, bs_y - y
-        d2d = math.sqrt(dx * dx + dy * dy)
-        los = 0.5 * math.erfc(-state.los_z[i] * _INV_SQRT2) < pathloss.los_probability_at(d2d)
-        pl = umi.path_loss_db(d2d, los)
-        sf = pathloss.SIGMA_SF_LOS_DB * state.sf_los_z[i] if los else pathloss.SIGMA_SF_NLOS_DB * state.sf_nlos_z[i]
-        rx = eirp_dbm - pl - sf
-        if best is None or rx > best[5]:
-            best = (i, los, d2d, pl, sf, rx)
-    return LinkBudget(*best)
-
-
-def mean_sinr_db(budget: LinkBudget, *, bandwidth_hz: float, config: ChannelConfig) -> float:
-    """Large-scale SINR over `bandwidth_hz`: received power over noise plus interference margin."""
-    noise = noise_dbm(bandwidth_hz=bandwidth_hz, noise_figure_db=config.noise_figure_db)
-    return budget.rx_power_dbm - noise - config.interference_margin_db
+    """`link_budgets` of one UE."""
+    b = link_budgets(np.array([state.position_m], dtype=float), state.latents[None], config=config)
+    return LinkBudget(int(b.cell_id[0]), bool(b.los[0]), float(b.distance_m[0]), float(b.path_loss_db[0]),
+                      float(b.shadowing_db[0]), float(b.rx_power_dbm[0]))

@@ -13,7 +13,12 @@ Randomness: unless a generator is passed, every UE draws from its own stream see
 (config.seed, ue_id) and every shared cell from its own, so in the dedicated mode a UE's delays do
 not depend on the other UEs' calls or on their order. `deliver_batch` is exactly `deliver` applied
 in list order (the shared schedule is causal, see `scheduler`), which is what makes lock-step
-(one batch per frame) and real-time (message by message in the same order) agree.
+(one batch per frame) and real-time (message by message, or each burst as a batch) agree.
+
+A batch of messages of distinct UEs in the dedicated mode is one set of numpy calls over the
+UEs (positions, shadowing and LOS state, fast fading, SINR to bits, slots, HARQ; see `link`,
+`grants`, `transmit`): only each UE's own random draws are made one UE at a time, in the order
+a message-by-message loop makes them, so a batch and a loop give the same delays.
 """
 
 from __future__ import annotations
@@ -23,22 +28,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adamap.channel.fading import doppler_hz, gain_quantiles_db
-from adamap.channel.grants import DedicatedGrants, FadingState, RadioState, slot_bits
+from adamap.channel.fading import gain_quantiles_db
+from adamap.channel.grants import DedicatedSlots, RadioStates, SharedSlots, slot_bits
 from adamap.channel.link import (
     LinkState,
     link_budget,
+    link_budgets,
     mean_sinr_db,
     median_link_state,
-    moved_state,
-    new_link_state,
     predicted_state,
+    step_latents,
 )
+from adamap.channel.pathloss import SPEED_OF_LIGHT_MPS
 from adamap.channel.scheduler import SharedCell
+from adamap.channel.transmit import MAX_TRANSMISSION_S, transmit
+from adamap.channel.ues import UeTable
 from adamap.config import ChannelConfig
 
-MAX_TRANSMISSION_S = 10.0
-"""A message still not through after this long on the air is lost (radio link failure)."""
+__all__ = ["MAX_TRANSMISSION_S", "MODES", "ChannelModel", "Delivery", "Message", "validate"]
 MODES = ("dedicated", "shared")
 
 
@@ -93,30 +100,17 @@ class Delivery:
 
 
 @dataclass
-class _UeState:
-    link: LinkState
-    fading: FadingState
-    busy_until_slot: int
-    cell_id: int
+class _Batch:
+    """Messages of distinct UEs routed together, arrays of shape (n,)."""
 
-
-class _SharedGrants:
-    """A message's view of its cell's schedule from `start_slot` (the grant interface of `grants`)."""
-
-    def __init__(self, cell: SharedCell, *, ue_id: int, start_slot: int, rng):
-        self._cell, self._ue_id, self._start, self._rng = cell, ue_id, start_slot, rng
-        self._slots = np.empty(0, np.int64)
-
-    def more(self, count: int) -> np.ndarray:
-        taken = len(self._slots)
-        self._slots, bits = self._cell.take(self._ue_id, start_slot=self._start, count=taken + count, rng=self._rng)
-        return bits[taken:]
-
-    def slot_of(self, index):
-        return self._slots[index]
-
-    def commit(self, last: int) -> None:
-        self._cell.consume(self._ue_id, through_slot=int(self._slots[last]))
+    rows: np.ndarray
+    """The UEs' rows in the UE table."""
+    gens: list
+    """The generator each message draws from."""
+    sent_s: np.ndarray
+    """When each message enters its UE's buffer."""
+    size_bytes: np.ndarray
+    """Payload bytes."""
 
 
 class ChannelModel:
@@ -127,8 +121,8 @@ class ChannelModel:
         self.config = config
         self._slot_s = config.slot_ms * 1e-3
         self._k_los = 10.0 ** (config.rician_k_db / 10.0)
-        self._ues: dict[int, _UeState] = {}
-        self._ue_rngs: dict[int, np.random.Generator] = {}
+        self._max_slot_bits = float(slot_bits(np.inf, config=config))
+        self._ues = UeTable(num_bs=len(config.bs_positions), seed=config.seed)
         self._cells: dict[int, SharedCell] = {}
         self._cell_rngs: dict[int, np.random.Generator] = {}
 
@@ -137,27 +131,23 @@ class ChannelModel:
         rng: np.random.Generator | None = None,
     ) -> Delivery:
         """Route one message sent at `now_s`; `rng` (optional) replaces the UE's own stream."""
-        if ue_id < 0 or size_bytes < 0:
-            raise ValueError(f"deliver: ue_id and size_bytes must be >= 0, got {ue_id}, {size_bytes}")
-        gen = rng if rng is not None else self._ue_rng(ue_id)
-        ue, budget, radio = self._update(ue_id, position_m, speed_mps, gen)
-        ready_slot = math.ceil((now_s + self.config.access_delay_ms * 1e-3) / self._slot_s - 1e-9)
-        start_slot = max(ready_slot, ue.busy_until_slot)
-        grants = self._grants(ue_id, ue, budget.cell_id, radio, start_slot, rng, gen)
-        last_slot, clean_end_s, done_s, lost, slots = self._transmit(grants, size_bytes * 8, radio, gen)
-        ue.busy_until_slot = last_slot + 1
-        lost = lost or (self.config.loss_rate > 0 and gen.random() < self.config.loss_rate)
-        backhaul_s = self.config.backhaul_delay_ms * 1e-3
-        deliver_at_s = done_s + backhaul_s
-        tx_s = clean_end_s - start_slot * self._slot_s
-        return Delivery(
-            ue_id=ue_id, deliver_at_s=deliver_at_s, lost=bool(lost), delay_ms=(deliver_at_s - now_s) * 1e3,
-            access_ms=(ready_slot * self._slot_s - now_s) * 1e3, queue_ms=(start_slot - ready_slot) * self.config.slot_ms,
-            transmission_ms=tx_s * 1e3, harq_ms=(done_s - clean_end_s) * 1e3,
-            backhaul_ms=self.config.backhaul_delay_ms, sinr_db=float(radio.sinr_db),
-            rate_bps=size_bytes * 8 / tx_s if tx_s > 0 else math.inf,
-            cell_id=budget.cell_id, los=budget.los, slots=slots,
-        )
+        return self.deliver_batch([Message(ue_id, size_bytes, position_m, speed_mps, now_s)], now_s, rng)[0]
+
+    def deliver_batch(self, messages: list[Message], now_s: float, rng: np.random.Generator | None = None) -> list[Delivery]:
+        """Route a frame's messages of all UEs, in list order; equal to calling `deliver` on each.
+
+        Dedicated mode with the UEs' own streams routes the first message of every UE at once,
+        then the second of those that sent two, and so on; a shared cell or a passed `rng` (one
+        stream for all) routes them one at a time.
+        """
+        for m in messages:
+            if m.ue_id < 0 or m.size_bytes < 0:
+                raise ValueError(f"deliver: ue_id and size_bytes must be >= 0, got {m.ue_id}, {m.size_bytes}")
+        delivered: list[Delivery | None] = [None] * len(messages)
+        for group in self._groups(messages, one_at_a_time=self.config.mode == "shared" or rng is not None):
+            for i, delivery in zip(group, self._deliver_group([messages[i] for i in group], now_s, rng)):
+                delivered[i] = delivery
+        return delivered
 
     def attach(self, *, ue_id: int, position_m, speed_mps: float = 0.0, rng: np.random.Generator | None = None) -> int:
         """Make the UE known at `position_m` before it sends; returns its serving cell.
@@ -167,23 +157,14 @@ class ChannelModel:
         so that the first frame is not scheduled among the few UEs that happened to send first.
         Lock-step and real-time agree when both attach the same UEs in the same order.
         """
-        gen = rng if rng is not None else self._ue_rng(ue_id)
-        ue, budget, radio = self._update(ue_id, position_m, speed_mps, gen)
+        rows, new = self._ues.rows([ue_id])
+        gens = [rng] if rng is not None else [self._ues.gens[rows[0]]]
+        cell_ids, _, radio = self._update(rows, new, np.array([position_m], dtype=float), np.array([speed_mps], dtype=float), gens)
         if self.config.mode == "shared":
-            self._join(ue_id, ue, budget.cell_id, radio, rng)
+            self._join(ue_id, int(rows[0]), int(cell_ids[0]), radio.one(0), rng)
         else:
-            ue.cell_id = budget.cell_id
-        return budget.cell_id
-
-    def deliver_batch(self, messages: list[Message], now_s: float, rng: np.random.Generator | None = None) -> list[Delivery]:
-        """Route a frame's messages of all UEs, in list order; equal to calling `deliver` on each."""
-        return [
-            self.deliver(
-                ue_id=m.ue_id, size_bytes=m.size_bytes, position_m=m.position_m, speed_mps=m.speed_mps,
-                now_s=now_s if m.sent_s is None else m.sent_s, rng=rng,
-            )
-            for m in messages
-        ]
+            self._ues.cell_id[rows] = cell_ids
+        return int(cell_ids[0])
 
     def link_estimate(self, ue_id: int, position_m, now_s: float | None = None) -> tuple[float, float]:
         """(rate_bps, sinr_db) expected at `position_m`, changing no state.
@@ -194,11 +175,14 @@ class ChannelModel:
         its UEs. `now_s` is accepted for symmetry with `deliver`: fast fading decorrelates within
         milliseconds, so the estimate does not depend on time.
         """
-        state = self._ues.get(ue_id)
+        row = self._ues.row_of.get(ue_id)
         num_bs = len(self.config.bs_positions)
-        link = median_link_state(position_m=position_m, num_bs=num_bs) if state is None else state.link
+        if row is None:
+            link = median_link_state(position_m=position_m, num_bs=num_bs)
+        else:
+            link = LinkState(tuple(self._ues.position_m[row].tolist()), self._ues.latents[row].copy())
         budget = link_budget(predicted_state(link, position_m=position_m, config=self.config), config=self.config)
-        sinr = mean_sinr_db(budget, bandwidth_hz=self.config.bandwidth_hz, config=self.config)
+        sinr = float(mean_sinr_db(budget.rx_power_dbm, bandwidth_hz=self.config.bandwidth_hz, config=self.config))
         k_linear = 10.0 ** (self.config.rician_k_db / 10.0) if budget.los else 0.0
         bits = float(np.mean(slot_bits(sinr + gain_quantiles_db(k_linear), config=self.config)))
         rate = bits / self._slot_s * (1.0 - self.config.target_bler)
@@ -208,49 +192,100 @@ class ChannelModel:
             rate /= len(members | {ue_id})
         return rate, sinr
 
+    def min_delay_ms(self, size_bytes: int) -> float:
+        """A lower bound of the delay of any message of `size_bytes`: access, its slots at the
+        top spectral efficiency (at least one), backhaul; no queueing, no HARQ."""
+        cfg = self.config
+        slots = max(1, math.ceil(size_bytes * 8 / self._max_slot_bits))
+        return cfg.access_delay_ms + slots * cfg.slot_ms + cfg.backhaul_delay_ms
+
     def cell(self, cell_id: int) -> SharedCell | None:
         """The shared cell's scheduler state (shared mode), for inspection."""
         return self._cells.get(cell_id)
 
-    def _ue_rng(self, ue_id: int) -> np.random.Generator:
-        if ue_id not in self._ue_rngs:
-            self._ue_rngs[ue_id] = np.random.default_rng([self.config.seed, 1, ue_id])
-        return self._ue_rngs[ue_id]
+    @staticmethod
+    def _groups(messages: list[Message], *, one_at_a_time: bool) -> list[list[int]]:
+        """Indices of `messages` in groups of distinct UEs: the k-th message of each UE in group k."""
+        if one_at_a_time:
+            return [[i] for i in range(len(messages))]
+        groups: list[list[int]] = []
+        seen: dict[int, int] = {}
+        for i, m in enumerate(messages):
+            k = seen.get(m.ue_id, 0)
+            seen[m.ue_id] = k + 1
+            if k == len(groups):
+                groups.append([])
+            groups[k].append(i)
+        return groups
 
-    def _update(self, ue_id: int, position_m, speed_mps: float, gen):
-        """Move the UE and return its state, large-scale link and radio state."""
-        ue = self._moved(ue_id, position_m, gen)
-        budget = link_budget(ue.link, config=self.config)
-        speed = max(speed_mps, self.config.environment_speed_mps)
-        radio = RadioState(
-            sinr_db=mean_sinr_db(budget, bandwidth_hz=self.config.bandwidth_hz, config=self.config),
-            k_linear=self._k_los if budget.los else 0.0,
-            doppler_hz=doppler_hz(speed_mps=speed, carrier_hz=self.config.carrier_hz),
+    def _deliver_group(self, messages: list[Message], now_s: float, rng) -> list[Delivery]:
+        """Route messages of distinct UEs at once."""
+        cfg, slot_s = self.config, self._slot_s
+        rows, new = self._ues.rows([m.ue_id for m in messages])
+        gens = [rng] * len(rows) if rng is not None else [self._ues.gens[row] for row in rows.tolist()]
+        batch = _Batch(rows, gens, np.array([now_s if m.sent_s is None else m.sent_s for m in messages], dtype=float),
+                       np.array([m.size_bytes for m in messages], np.int64))
+        positions = np.array([m.position_m for m in messages], dtype=float).reshape(len(messages), 2)
+        cell_ids, los, radio = self._update(rows, new, positions, np.array([m.speed_mps for m in messages], dtype=float), gens)
+        ready_slot = np.ceil((batch.sent_s + cfg.access_delay_ms * 1e-3) / slot_s - 1e-9).astype(np.int64)
+        start_slot = np.maximum(ready_slot, self._ues.busy_until_slot[rows])
+        source = self._slot_source(messages, batch, cell_ids, radio, start_slot, rng)
+        bits = batch.size_bytes * 8
+        air = transmit(source, bits=bits, per_slot=slot_bits(radio.sinr_db, config=cfg) * (1.0 - cfg.target_bler),
+                       gens=gens, config=cfg)
+        if isinstance(source, DedicatedSlots):
+            self._ues.h[rows], self._ues.h_slot[rows], self._ues.faded[rows] = source.h_end, source.slot_end, True
+        self._ues.busy_until_slot[rows] = air.last_slot + 1
+        lost = air.lost
+        if cfg.loss_rate > 0:
+            lost = np.array([was or gen.random() < cfg.loss_rate for was, gen in zip(lost.tolist(), gens)], bool)
+        deliver_at_s = air.done_s + cfg.backhaul_delay_ms * 1e-3
+        tx_s = air.clean_end_s - start_slot * slot_s
+        rate_bps = np.where(tx_s > 0, bits / np.where(tx_s > 0, tx_s, 1.0), np.inf)
+        columns = (
+            [m.ue_id for m in messages], deliver_at_s.tolist(), lost.tolist(), ((deliver_at_s - batch.sent_s) * 1e3).tolist(),
+            ((ready_slot * slot_s - batch.sent_s) * 1e3).tolist(), ((start_slot - ready_slot) * cfg.slot_ms).tolist(),
+            (tx_s * 1e3).tolist(), ((air.done_s - air.clean_end_s) * 1e3).tolist(), [cfg.backhaul_delay_ms] * len(rows),
+            radio.sinr_db.tolist(), rate_bps.tolist(), cell_ids.tolist(), los.tolist(), air.slots.tolist(),
         )
-        return ue, budget, radio
+        return [Delivery(*values) for values in zip(*columns)]
 
-    def _moved(self, ue_id: int, position_m, gen) -> _UeState:
-        ue = self._ues.get(ue_id)
-        num_bs = len(self.config.bs_positions)
-        if ue is None:
-            ue = _UeState(new_link_state(position_m=position_m, num_bs=num_bs, rng=gen), FadingState(), 0, -1)
-            self._ues[ue_id] = ue
-        else:
-            ue.link = moved_state(ue.link, position_m=position_m, config=self.config, rng=gen)
-        return ue
+    def _update(self, rows: np.ndarray, new: np.ndarray, position_m: np.ndarray, speed_mps: np.ndarray, gens: list):
+        """Move the UEs (rows distinct) and return their serving cells, LOS states and radio states."""
+        ues, cfg = self._ues, self.config
+        normals = np.empty((len(rows), *ues.latents.shape[1:]))
+        for i, gen in enumerate(gens):
+            gen.standard_normal(out=normals[i])  # 3 x num_bs normals, one draw (new UE or moved)
+        old = ues.position_m[rows]
+        moved_m = np.hypot(position_m[:, 0] - old[:, 0], position_m[:, 1] - old[:, 1])
+        stepped = step_latents(ues.latents[rows], moved_m=moved_m, normals=normals, config=cfg)
+        latents = np.where(new[:, None, None], normals, stepped)
+        ues.latents[rows], ues.position_m[rows] = latents, position_m
+        budget = link_budgets(position_m, latents, config=cfg)
+        speed = np.maximum(speed_mps, cfg.environment_speed_mps)
+        radio = RadioStates(
+            sinr_db=mean_sinr_db(budget.rx_power_dbm, bandwidth_hz=cfg.bandwidth_hz, config=cfg),
+            k_linear=np.where(budget.los, self._k_los, 0.0),
+            doppler_hz=speed * cfg.carrier_hz / SPEED_OF_LIGHT_MPS,  # fading.doppler_hz
+        )
+        return budget.cell_id, budget.los, radio
 
-    def _grants(self, ue_id, ue: _UeState, cell_id: int, radio: RadioState, start_slot: int, rng, gen):
+    def _slot_source(self, messages, batch: _Batch, cell_ids, radio: RadioStates, start_slot, rng):
+        ues = self._ues
         if self.config.mode == "dedicated":
-            ue.cell_id = cell_id
-            return DedicatedGrants(fading=ue.fading, radio=radio, start_slot=start_slot, config=self.config, rng=gen)
-        cell, cell_rng = self._join(ue_id, ue, cell_id, radio, rng)
-        return _SharedGrants(cell, ue_id=ue_id, start_slot=start_slot, rng=cell_rng)
+            ues.cell_id[batch.rows] = cell_ids
+            return DedicatedSlots(h_prev=ues.h[batch.rows], slot_prev=ues.h_slot[batch.rows], faded=ues.faded[batch.rows],
+                                  radio=radio, start_slot=start_slot, gens=batch.gens, config=self.config)
+        ue_id, row = messages[0].ue_id, int(batch.rows[0])  # a shared cell routes one message at a time
+        cell, cell_rng = self._join(ue_id, row, int(cell_ids[0]), radio.one(0), rng)
+        return SharedSlots(cell, ue_id=ue_id, start_slot=int(start_slot[0]), rng=cell_rng)
 
-    def _join(self, ue_id, ue: _UeState, cell_id: int, radio: RadioState, rng):
+    def _join(self, ue_id: int, row: int, cell_id: int, radio, rng):
         """Attach the UE to its shared cell (handing over from the old one); the cell and its rng."""
-        if ue.cell_id != cell_id and ue.cell_id in self._cells:
-            self._cells[ue.cell_id].detach(ue_id)
-        ue.cell_id = cell_id
+        old = int(self._ues.cell_id[row])
+        if old != cell_id and old in self._cells:
+            self._cells[old].detach(ue_id)
+        self._ues.cell_id[row] = cell_id
         cell_rng = rng if rng is not None else self._cell_rng(cell_id)
         cell = self._cells.setdefault(cell_id, SharedCell(cell_id=cell_id, config=self.config))
         cell.attach(ue_id, radio, rng=cell_rng)
@@ -260,40 +295,6 @@ class ChannelModel:
         if cell_id not in self._cell_rngs:
             self._cell_rngs[cell_id] = np.random.default_rng([self.config.seed, 2, cell_id])
         return self._cell_rngs[cell_id]
-
-    def _transmit(self, grants, bits: int, radio: RadioState, gen) -> tuple[int, float, float, bool, int]:
-        """Take slots until `bits` are through; block errors cost their slot and a HARQ round trip.
-
-        Returns (last slot, end of the error-free transmission s, done s, lost, slots used).
-        """
-        cfg, slot_s = self.config, self._slot_s
-        per_slot = float(slot_bits(radio.sinr_db, config=cfg)) * (1.0 - cfg.target_bler)
-        count = int(min(4096, max(8, 1.3 * bits / per_slot + 4))) if per_slot > 0 else 256
-        cap_chunks, fail_chunks = [], []
-        taken, max_slots = 0, int(MAX_TRANSMISSION_S / slot_s)
-        while True:
-            cap_chunks.append(grants.more(count))
-            fail_chunks.append(gen.random(count) < cfg.target_bler)
-            taken += count
-            caps = cap_chunks[0] if len(cap_chunks) == 1 else np.concatenate(cap_chunks)
-            fails = fail_chunks[0] if len(fail_chunks) == 1 else np.concatenate(fail_chunks)
-            net = np.where(fails, 0.0, caps).cumsum()
-            through = bits == 0 or net[-1] >= bits
-            if through or taken >= max_slots:
-                break
-            count = min(2 * count, 65536)
-        last = int(net.searchsorted(bits)) if through else len(net) - 1
-        clean = min(int(caps.cumsum().searchsorted(bits)), last)
-        last_slot = int(grants.slot_of(last))
-        grants.commit(last)
-        done_s = (last_slot + 1) * slot_s
-        lost = not through
-        failed = fails[: last + 1].nonzero()[0]
-        if failed.size:  # (a draw of none takes nothing from the stream)
-            retx = gen.geometric(1.0 - cfg.target_bler, failed.size)
-            done_s = max(done_s, float(((grants.slot_of(failed) + 1) * slot_s + retx * cfg.harq_rtt_ms * 1e-3).max()))
-            lost = lost or int(retx.max()) > cfg.max_harq
-        return last_slot, (int(grants.slot_of(clean)) + 1) * slot_s, done_s, bool(lost), last + 1
 
 
 def validate(config: ChannelConfig) -> None:

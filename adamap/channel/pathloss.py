@@ -3,17 +3,13 @@
 Frequencies in Hz, distances in metres, heights in metres, losses in dB. The model is valid for
 10 m <= d2D <= 5 km; closer UEs get the 10 m value.
 
-The array functions take numpy arrays (curves, plots); `UmiLink` holds the distance-free terms
-for one carrier and pair of heights and evaluates the same formulas for one distance with the
-math module, for the per-message path of the channel model (a tested equality keeps them one).
+The functions take numpy arrays (or scalars): curves for plots, and a batch of UEs times base
+stations for the channel model.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import lru_cache
-
 import numpy as np
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
@@ -70,49 +66,3 @@ def path_loss_db(d2d_m, los, *, carrier_hz: float, bs_height_m: float, ue_height
     d2d, log_d3d = _distances(d2d_m, bs_height_m, ue_height_m)
     los_db = _los(d2d, log_d3d, carrier_hz, bs_height_m, ue_height_m)
     return np.where(los, los_db, np.maximum(los_db, _nlos_prime(log_d3d, carrier_hz, ue_height_m)))
-
-
-def los_probability_at(d2d_m: float) -> float:
-    """`los_probability` for one distance (a float), without numpy."""
-    d = max(d2d_m, 18.0)
-    ratio = 18.0 / d
-    return ratio + math.exp(-d / 36.0) * (1.0 - ratio)
-
-
-@dataclass(frozen=True)
-class UmiLink:
-    """The distance-free terms of the UMi path loss for one carrier and pair of heights."""
-
-    frequency_db: float
-    """32.4 + 20 log10(fc / GHz)."""
-    breakpoint_m: float
-    """d'BP."""
-    far_offset_db: float
-    """9.5 log10(d'BP^2 + (hBS - hUT)^2), the LOS term beyond the breakpoint."""
-    nlos_offset_db: float
-    """22.4 + 21.3 log10(fc / GHz) - 0.3 (hUT - 1.5), the constant of PL'_NLOS."""
-    height_diff_sq_m2: float
-    """(hBS - hUT)^2."""
-
-    def path_loss_db(self, d2d_m: float, los: bool) -> float:
-        """`path_loss_db` for one distance (a float) and LOS state."""
-        d2d = max(d2d_m, MIN_DISTANCE_M)
-        log_d3d = 0.5 * math.log10(d2d * d2d + self.height_diff_sq_m2)
-        if d2d <= self.breakpoint_m:
-            los_db = self.frequency_db + 21.0 * log_d3d
-        else:
-            los_db = self.frequency_db + 40.0 * log_d3d - self.far_offset_db
-        return los_db if los else max(los_db, 35.3 * log_d3d + self.nlos_offset_db)
-
-
-@lru_cache(maxsize=16)
-def umi_link(*, carrier_hz: float, bs_height_m: float, ue_height_m: float) -> UmiLink:
-    """The `UmiLink` of a carrier and heights (cached)."""
-    d_bp = breakpoint_distance_m(carrier_hz=carrier_hz, bs_height_m=bs_height_m, ue_height_m=ue_height_m)
-    return UmiLink(
-        frequency_db=32.4 + 20.0 * math.log10(carrier_hz / 1e9),
-        breakpoint_m=d_bp,
-        far_offset_db=9.5 * math.log10(d_bp**2 + (bs_height_m - ue_height_m) ** 2),
-        nlos_offset_db=22.4 + 21.3 * math.log10(carrier_hz / 1e9) - 0.3 * (ue_height_m - 1.5),
-        height_diff_sq_m2=(bs_height_m - ue_height_m) ** 2,
-    )
