@@ -14,12 +14,13 @@ logged: vehicle, frame, bytes, SINR, rate, delay parts, lost or not.
 from __future__ import annotations
 
 import collections
+import gc
 import json
 import logging
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from adamap import keys
@@ -27,13 +28,21 @@ from adamap.channel.model import ChannelModel, Delivery, Message
 from adamap.channel.delayline import DelayLine
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
-from channel_emulator.routing import routing_fields
+from adamap.schema import DeliveredReport, SchemaError, Tick
+from channel_emulator.routing import RoutingFields, routing_fields
 
 log = logging.getLogger(__name__)
 
 REALTIME_SUMMARY = "emulator-realtime.json"
 """File in the run folder where a real-time emulator writes `RealTime.lateness()` when it stops."""
+IDLE_BATCH = 16
+"""Held reports encoded (or logged) per round of the real-time loop while it is idle."""
+GC_YOUNG_OBJECTS = 20_000
+"""A real-time emulator collects its young garbage when this many objects accumulated (and it is idle)."""
+GC_FULL_INTERVAL_S = 30.0
+"""... and everything it allocated since it started serving, at most this often (it is idle then too)."""
+GC_LEAD_S = 5e-3
+"""Garbage is collected only when no report is due within this."""
 REALTIME_SWITCH_INTERVAL_S = 2e-4
 """The GIL switch interval of a real-time emulator process (Python's default is 5 ms): Zenoh's
 callback thread, which stamps each arrival, gets the interpreter within this while the loop works."""
@@ -52,10 +61,10 @@ class Routed:
     """When it reaches the edge, on the clock of `sent_s`."""
     key: str
     """The delivered key it goes out on."""
-    raw_key: str
-    """The key it came on."""
     vehicle_id: int
     """The sending vehicle."""
+    frame: int
+    """The report's frame."""
     payload: bytes
     """The report's bytes, forwarded untouched."""
     delivery: Delivery
@@ -63,18 +72,20 @@ class Routed:
     sent_s: float
     """When it entered the radio."""
     wire: bytes | None = None
-    """The encoded DeliveredReport, once `Emulator.finish` made it (b"" when the header was refused)."""
+    """The encoded DeliveredReport, once `Emulator.finish` made it."""
+    logged: bool = False
+    """Whether `Emulator.log` wrote its line."""
 
 
 @dataclass
 class Emulator:
     """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
 
-    `admit_batch` does what the delivery times of reports that arrived together depend on (their
-    routing fields, see `routing`, and one channel-model call); `finish` validates the whole
-    header (refusing a bad one: the report took its slots but is not delivered), encodes the
-    DeliveredReport and logs the message, which the real-time loop does while the report is
-    held. `admit` is `admit_batch` of one report; `route` is admit and finish at once.
+    `admit_batch` does what the delivery times of reports that arrived together depend on: their
+    routing fields (see `routing`; the edge validates the rest) and one channel-model call.
+    `finish` encodes a report's DeliveredReport and `log` writes its line, which the real-time
+    loop does while the report is held, or after it went out. `admit` is `admit_batch` of one
+    report; `route` is admit, finish and log at once.
     """
 
     model: ChannelModel
@@ -82,6 +93,8 @@ class Emulator:
     messages: JsonLines | None = None
     delivered: int = 0
     lost: int = 0
+    _keys: dict = field(default_factory=dict, repr=False)
+    """Raw and delivered keys by vehicle and cell, spelled once (`keys` validates each segment)."""
 
     def route(self, key: str, payload: bytes, *, sent_s: float | None = None) -> tuple[float, str, bytes] | None:
         """(deliver_at_s, delivered key, delivered bytes) for one raw report, or None if refused.
@@ -90,8 +103,11 @@ class Emulator:
         done, at its sensing stamp plus its measured compute time.
         """
         routed = self.admit(key, payload, sent_s=sent_s)
-        wire = None if routed is None else self.finish(routed)
-        return (routed.deliver_at_s, routed.key, wire) if wire else None
+        if routed is None:
+            return None
+        wire = self.finish(routed)
+        self.log(routed)
+        return routed.deliver_at_s, routed.key, wire
 
     def admit(self, key: str, payload: bytes, *, sent_s: float | None = None) -> Routed | None:
         """Read the routing fields and run the channel model; None (refused and counted) if bad."""
@@ -102,58 +118,60 @@ class Emulator:
 
         The result is what admitting them one by one in this order gives (see `ChannelModel.deliver_batch`).
         """
-        messages = [self._message(key, payload, sent_s) for key, payload, sent_s in items]
-        valid = [i for i, message in enumerate(messages) if message is not None]
-        deliveries = self.model.deliver_batch([messages[i] for i in valid], 0.0) if valid else []
+        fields = [self._fields(key, payload) for key, payload, _ in items]
+        valid = [i for i, f in enumerate(fields) if f is not None]
+        messages = []
+        for i in valid:
+            f, sent_s = fields[i], items[i][2]
+            messages.append(Message(ue_id=f.vehicle_id, size_bytes=len(items[i][1]), position_m=f.position_m, speed_mps=f.speed_mps,
+                                    sent_s=sent_time_s(f.stamp_ns, f.compute_ms) if sent_s is None else sent_s))
         routed: list[Routed | None] = [None] * len(items)
-        for i, delivery in zip(valid, deliveries):
+        for i, message, delivery in zip(valid, messages, self.model.deliver_batch(messages, 0.0) if messages else []):
             self.lost += delivery.lost
             self.delivered += not delivery.lost
-            key, payload, _ = items[i]
-            routed[i] = Routed(delivery.deliver_at_s, keys.delivered_uplink(delivery.cell_id, delivery.ue_id), key,
-                               delivery.ue_id, payload, delivery, messages[i].sent_s)
+            routed[i] = Routed(delivery.deliver_at_s, self._key(keys.delivered_uplink, delivery.cell_id, delivery.ue_id),
+                               delivery.ue_id, fields[i].frame, items[i][1], delivery, message.sent_s)
         return routed
 
-    def _message(self, key: str, payload: bytes, sent_s: float | None) -> Message | None:
-        """The report's channel-model message, or None (refused and counted)."""
+    def _fields(self, key: str, payload: bytes) -> RoutingFields | None:
+        """The report's routing fields, or None (refused and counted)."""
         try:
             fields = routing_fields(payload)
         except SchemaError as error:
             self.refusals.refuse(key, str(error), size_bytes=len(payload))
             return None
-        if keys.vehicle_descriptors(fields.vehicle_id) != key:
+        if self._key(keys.vehicle_descriptors, fields.vehicle_id) != key:
             self.refusals.refuse(key, f"report of vehicle {fields.vehicle_id} on another vehicle's key", size_bytes=len(payload))
             return None
-        if sent_s is None:
-            sent_s = sent_time_s(fields.stamp_ns, fields.compute_ms)
-        return Message(ue_id=fields.vehicle_id, size_bytes=len(payload), position_m=fields.position_m,
-                       speed_mps=fields.speed_mps, sent_s=sent_s)
+        return fields
+
+    def _key(self, spell, *segments) -> str:
+        key = self._keys.get((spell, *segments))
+        if key is None:
+            key = self._keys[(spell, *segments)] = spell(*segments)
+        return key
 
     def finish(self, routed: Routed) -> bytes:
-        """The DeliveredReport bytes of `routed` (made and logged once); b"" if its header is refused."""
+        """The DeliveredReport bytes of `routed` (made once)."""
         if routed.wire is None:
-            report = self.refusals.decode(VehicleReport, routed.raw_key, routed.payload, header_only=True)  # the edge reads the rest
-            if report is None:
-                self.lost -= routed.delivery.lost
-                self.delivered -= not routed.delivery.lost
-                routed.wire = b""
-                return routed.wire
             delivery = routed.delivery
             routed.wire = DeliveredReport(
-                vehicle_id=report.vehicle_id, frame=report.frame, size_bytes=len(routed.payload),
+                vehicle_id=routed.vehicle_id, frame=routed.frame, size_bytes=len(routed.payload),
                 delay_ms=delivery.delay_ms, delay_parts_ms=_parts(delivery), sinr_db=float(delivery.sinr_db),
                 rate_bps=float(min(delivery.rate_bps, 1e12)), lost=delivery.lost,
                 report=b"" if delivery.lost else routed.payload, cell_id=delivery.cell_id,
             ).encode()
-            self._log(report, len(routed.payload), delivery, routed.sent_s)
         return routed.wire
 
-    def _log(self, report: VehicleReport, size_bytes: int, delivery: Delivery, sent_s: float) -> None:
-        if self.messages is None:
+    def log(self, routed: Routed) -> None:
+        """Write the message's line to the message log (once)."""
+        if self.messages is None or routed.logged:
             return
+        routed.logged = True
+        delivery = routed.delivery
         self.messages.write({
-            "vehicle_id": report.vehicle_id, "frame": report.frame, "size_bytes": size_bytes,
-            "sent_s": sent_s, "sinr_db": delivery.sinr_db, "rate_bps": min(delivery.rate_bps, 1e12),
+            "vehicle_id": routed.vehicle_id, "frame": routed.frame, "size_bytes": len(routed.payload),
+            "sent_s": routed.sent_s, "sinr_db": delivery.sinr_db, "rate_bps": min(delivery.rate_bps, 1e12),
             "delay_ms": delivery.delay_ms, **_parts(delivery), "lost": delivery.lost,
             "cell_id": delivery.cell_id, "los": delivery.los,
         })
@@ -183,8 +201,9 @@ def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> dict | 
         loop = RealTime(bus, emulator)
         loop.serve(raw, ticks, poll_s=poll_s)
         lateness = loop.lateness()
-        log.info("real time: %d reports put out, late by p50 %.3f ms, p99 %.3f ms, max %.3f ms", lateness["reports"],
-                 lateness["late_ms"]["p50"], lateness["late_ms"]["p99"], lateness["late_ms"]["max"])
+        log.info("real time: %d reports put out, late by p50 %.3f ms, p99 %.3f ms, max %.3f ms; %d admissions of %.1f reports",
+                 lateness["reports"], lateness["late_ms"]["p50"], lateness["late_ms"]["p99"], lateness["late_ms"]["max"],
+                 lateness["admissions"], lateness["reports_per_admission"])
     log.info("emulator stops: %d delivered, %d lost, %d refused", emulator.delivered, emulator.lost, emulator.refusals.total)
     return lateness
 
@@ -195,9 +214,9 @@ def _serve_lockstep(bus, emulator: Emulator, raw, ticks, *, poll_s: float) -> No
         sample = raw.get(timeout_s=poll_s)
         items = ([sample] if sample else []) + raw.drain()
         for routed in emulator.admit_batch([(item.key, item.payload, None) for item in items]):
-            wire = None if routed is None else emulator.finish(routed)
-            if wire:
-                bus.put(routed.key, wire)
+            if routed is not None:
+                bus.put(routed.key, emulator.finish(routed))
+                emulator.log(routed)
 
 
 class RealTime:
@@ -210,9 +229,10 @@ class RealTime:
     (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
     admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
     Then they are admitted in one batch (routing fields and one channel-model call, which fix
-    their delivery times). Reports due are put out first; validating, encoding and logging a held
-    report wait until nothing is pending or due within `lead_s` (a report due before that is
-    finished as it goes out). Between events the loop sleeps on the inbox.
+    their delivery times). Reports due are put out first; encoding a held report (earliest due
+    first) waits until nothing is pending or due within `lead_s`, and a report due before that is
+    encoded as it goes out; its log line is written after it went out, when the loop is idle.
+    Between events the loop sleeps on the inbox.
     """
 
     def __init__(self, bus, emulator: Emulator, *, lead_s: float = 0.5e-3, quiet_s: float = 0.5e-3, guard_s: float = 2e-3,
@@ -222,10 +242,18 @@ class RealTime:
         self.line = DelayLine()
         self.pending: list = []
         """Samples arrived and not admitted yet, oldest first."""
-        self.unfinished: collections.deque[Routed] = collections.deque()
+        self.unfinished: list[Routed] = []
+        """Held reports not encoded yet, by delivery time (latest first: the next is popped)."""
+        self.unlogged: collections.deque[Routed] = collections.deque()
+        """Reports out (or dropped at the stop) whose log line is not written yet."""
         self.late_s: collections.deque[float] = collections.deque(maxlen=100_000)
         """How late the latest reports went out against their delivery times (this process's clock)."""
+        self.admissions = 0
+        """Batches admitted so far."""
+        self.admitted = 0
+        """Samples admitted so far (refused ones included)."""
         self._earliest_due_s = math.inf
+        self._full_gc_s = clock_s()
         self._admit_s_per_report = 1e-4
         """Running estimate of the admission time of one report in a batch."""
 
@@ -234,20 +262,51 @@ class RealTime:
         while not _stopped(ticks, self.emulator.refusals):
             self.put_due()
             self.hold(raw.drain())
-            now_s, due_s = self.clock_s(), self.line.next_due_s()
-            if self.pending and now_s >= self.admit_by_s():
-                self.admit()
+            if not self.pending or self.clock_s() < self.admit_by_s():
+                if self.idle_work(raw):
+                    continue
+                now_s, due_s = self.clock_s(), self.line.next_due_s()
+                wake_s = min(now_s + poll_s, math.inf if due_s is None else due_s, self.admit_by_s() if self.pending else math.inf)
+                item = raw.get(timeout_s=max(0.0, wake_s - now_s))
+                if item is not None:
+                    self.hold([item])
                 continue
-            if not self.pending and self.unfinished and (due_s is None or due_s - now_s > self.lead_s):
-                self.emulator.finish(self.unfinished.popleft())
-                continue
-            wake_s = min(now_s + poll_s, math.inf if due_s is None else due_s, self.admit_by_s() if self.pending else math.inf)
-            item = raw.get(timeout_s=max(0.0, wake_s - now_s))
-            if item is not None:
-                self.hold([item])
+            self.admit()
         self.admit()
-        for routed in self.unfinished:
+        for routed in [*self.unfinished, *self.line.pop_due(math.inf)]:
             self.emulator.finish(routed)
+            self.emulator.log(routed)
+        while self.unlogged:
+            self.emulator.log(self.unlogged.popleft())
+
+    def idle_work(self, raw) -> bool:
+        """Encode held reports (earliest due first), or else log ones that went out, or else collect
+        garbage, while nothing is pending, arriving or due within `lead_s` (at most IDLE_BATCH
+        reports a call); False when there was nothing to do now."""
+        done = False
+        for _ in range(IDLE_BATCH):
+            now_s, due_s = self.clock_s(), self.line.next_due_s()
+            if self.pending or len(raw) or (due_s is not None and due_s - now_s <= self.lead_s):
+                return done
+            if self.unfinished:
+                self.emulator.finish(self.unfinished.pop())
+            elif self.unlogged:
+                self.emulator.log(self.unlogged.popleft())
+            else:
+                return done or ((due_s is None or due_s - now_s > GC_LEAD_S) and self._collect_garbage(now_s))
+            done = True
+        return done
+
+    def _collect_garbage(self, now_s: float) -> bool:
+        """Collect the young generations, or everything allocated since serving began (see `main`)."""
+        if now_s - self._full_gc_s > GC_FULL_INTERVAL_S:
+            self._full_gc_s = now_s
+            gc.collect()
+            return True
+        if gc.get_count()[0] >= GC_YOUNG_OBJECTS:
+            gc.collect(1)
+            return True
+        return False
 
     def hold(self, items: list) -> None:
         """Keep arrived samples for the next admission."""
@@ -271,23 +330,25 @@ class RealTime:
             if routed is not None:
                 routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
                 self.unfinished.append(routed)
+        self.unfinished.sort(key=lambda routed: -routed.deliver_at_s)
+        self.admissions, self.admitted = self.admissions + 1, self.admitted + len(items)
         per_report_s = (self.clock_s() - start_s) / len(items)
         self._admit_s_per_report = 0.8 * self._admit_s_per_report + 0.2 * per_report_s
 
     def lateness(self) -> dict:
-        """How late the reports went out against their delivery times: count and p50, p99, max in ms."""
+        """How late the reports went out against their delivery times (count, p50, p99, max in ms),
+        and the admissions: batches and reports per batch."""
         late_ms = sorted(x * 1e3 for x in self.late_s)
         at = (lambda q: late_ms[min(len(late_ms) - 1, int(q * len(late_ms)))]) if late_ms else (lambda q: float("nan"))
-        return {"reports": len(late_ms), "late_ms": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)}}
+        return {"reports": len(late_ms), "late_ms": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)},
+                "admissions": self.admissions, "reports_per_admission": self.admitted / max(1, self.admissions)}
 
     def put_due(self) -> None:
         """Put out every held report whose delivery time has come."""
-        now_s = self.clock_s()
-        for routed in self.line.pop_due(now_s):
-            wire = self.emulator.finish(routed)
-            if wire:
-                self.bus.put(routed.key, wire)
-                self.late_s.append(self.clock_s() - routed.deliver_at_s)
+        for routed in self.line.pop_due(self.clock_s()):
+            self.bus.put(routed.key, self.emulator.finish(routed))
+            self.late_s.append(self.clock_s() - routed.deliver_at_s)
+            self.unlogged.append(routed)
 
 
 def _stopped(ticks, refusals: Refusals) -> bool:
@@ -298,6 +359,21 @@ def _stopped(ticks, refusals: Refusals) -> bool:
     return False
 
 
+def _realtime_process() -> None:
+    """Interpreter settings of a real-time emulator process.
+
+    Zenoh's callback thread, which stamps each arrival, gets the interpreter within
+    REALTIME_SWITCH_INTERVAL_S; and the cyclic garbage collector, whose full collections of a
+    process with numpy, scipy and Zenoh loaded stopped it for 100-300 ms here, runs only when the
+    loop is idle (`RealTime.idle_work`), over what was allocated since it started (the rest is
+    frozen). Reference counting frees the per-report objects, which hold no cycles.
+    """
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+
+
 def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
     """Open the transport (router or client) and serve; `config` is the resolved AdaMapConfig."""
     from adamap.transport import Bus
@@ -306,7 +382,7 @@ def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
     messages = JsonLines(f"{run_dir}/emulator-messages.jsonl") if run_dir else None
     emulator = Emulator(ChannelModel(config.channel), refusals, messages)
     if clock != "lockstep":
-        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        _realtime_process()
     with Bus(transport) as bus:
         bus.declare_token(keys.records("emulator"))
         lateness = run(bus, emulator, clock=clock)

@@ -46,7 +46,9 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
                 proc.terminate()
                 proc.wait(timeout=30)
         summary = Path(folder, REALTIME_SUMMARY)
-        result["emulator_late_ms"] = json.loads(summary.read_text())["late_ms"] if summary.exists() else None
+        lateness = json.loads(summary.read_text()) if summary.exists() else {}
+        result["emulator_late_ms"] = lateness.get("late_ms")
+        result["emulator_reports_per_admission"] = lateness.get("reports_per_admission")
         return result
 
 

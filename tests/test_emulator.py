@@ -3,6 +3,7 @@
 import threading
 import time
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -113,13 +114,12 @@ def test_routing_fields_agree_with_the_header_and_refuse_what_it_refuses():
             report.ego_pose = report.ego_pose.astype(np.float32)
         header = VehicleReport.decode_header(report.encode())
         fields = routing_fields(report.encode())
-        assert fields.vehicle_id == vehicle_id and fields.stamp_ns == header.stamp_ns
+        assert fields.vehicle_id == vehicle_id and fields.stamp_ns == header.stamp_ns and fields.frame == header.frame
         assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1]))
         assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float)))
         assert fields.compute_ms == header.timings_ms["compute_ms"]
-    bad = []
     for change in ({"ego_pose": np.array([np.nan, 0, 0, 0, 0, 0])}, {"ego_pose": np.zeros(5)}, {"vehicle_id": -1},
-                   {"ego_velocity_mps": np.array([500.0, 0, 0])}, {"timings_ms": {"compute_ms": -2.0}}):
+                   {"ego_velocity_mps": np.array([500.0, 0, 0])}, {"timings_ms": {"compute_ms": -2.0}}, {"frame": True}):
         report = sample_report(rng, objects=1)
         for name, value in change.items():
             setattr(report, name, value)
@@ -128,22 +128,23 @@ def test_routing_fields_agree_with_the_header_and_refuse_what_it_refuses():
             VehicleReport.decode_header(payload)
         with pytest.raises(SchemaError):
             routing_fields(payload)
-        bad.append(payload)
-    for payload in (b"", b"\x93garbage", DeliveredReport(vehicle_id=1, frame=0, size_bytes=0, delay_ms=0.0, delay_parts_ms={},
+    wire = msgpack.unpackb(sample_report(rng, objects=1).encode())
+    wire["objects"] = [[1, 2]]
+    for payload in (b"", b"\x93garbage", msgpack.packb(wire), DeliveredReport(vehicle_id=1, frame=0, size_bytes=0, delay_ms=0.0, delay_parts_ms={},
                     sinr_db=0.0, rate_bps=0.0, lost=True, report=b"").encode()):
         with pytest.raises(SchemaError):
             routing_fields(payload)
 
 
-def test_a_report_with_a_bad_header_is_refused_before_it_goes_out(tmp_path):
-    emulator = _emulator(tmp_path)
+def test_fields_the_emulator_does_not_read_travel_untouched_to_the_edge_which_refuses_them():
+    emulator = _emulator()
     report = sample_report(np.random.default_rng(7), vehicle_id=2)
-    report.compute_clock = "sundial"  # the routing fields are fine, the header is not
-    routed = emulator.admit(keys.vehicle_descriptors(2), report.encode())
-    assert routed is not None and emulator.delivered + emulator.lost == 1
-    assert emulator.finish(routed) == b"" and emulator.refusals.total == 1
-    assert emulator.delivered + emulator.lost == 0
-    assert emulator.route(keys.vehicle_descriptors(2), report.encode()) is None and emulator.refusals.total == 2
+    report.compute_clock = "sundial"  # the routing fields are fine, the rest of the header is not
+    payload = report.encode()
+    delivered = DeliveredReport.decode(emulator.route(keys.vehicle_descriptors(2), payload)[2])
+    assert delivered.report == payload and emulator.refusals.total == 0
+    with pytest.raises(SchemaError, match="compute_clock"):
+        VehicleReport.decode_columns(delivered.report)
 
 
 def test_realtime_holds_a_burst_and_accounts_for_its_lateness():

@@ -28,6 +28,7 @@ CLOSED_FORM_MAX_SLOTS = 64
 CLOSED_FORM_MIN_RHO = 0.5
 _STEPS = np.arange(CLOSED_FORM_MAX_SLOTS, dtype=float)
 _SQRT_HALF = math.sqrt(0.5)
+ONE_DRAW_WIDTH = 256
 
 
 def doppler_hz(*, speed_mps: float, carrier_hz: float) -> float:
@@ -48,14 +49,25 @@ def complex_normal(rng: np.random.Generator, size) -> np.ndarray:
 
 
 def complex_normal_rows(gens, counts: np.ndarray, width: int) -> np.ndarray:
-    """(len(gens), width): row i holds `complex_normal(gens[i], counts[i])`, zeros after it."""
-    draws = np.zeros((len(counts), 2 * width))
-    for row, (gen, count) in enumerate(zip(gens, counts.tolist())):
-        gen.standard_normal(out=draws[row, : 2 * count])  # the same draws as a (2, count) call
-    cols = np.arange(width)
-    inside = cols[None, :] < counts[:, None]
-    real = np.where(inside, draws[:, :width], 0.0)
-    imag = np.where(inside, draws[np.arange(len(counts))[:, None], counts[:, None] + cols[None, :]], 0.0)
+    """(len(gens), width): row i holds `complex_normal(gens[i], counts[i])`, zeros after it.
+
+    Up to `ONE_DRAW_WIDTH` slots a row's real and imaginary parts come from one call and are
+    gathered into place; longer rows draw them in two calls (the same values either way).
+    """
+    n = len(counts)
+    if width <= ONE_DRAW_WIDTH:
+        draws = np.zeros((n, 2 * width))
+        for row, (gen, count) in enumerate(zip(gens, counts.tolist())):
+            gen.standard_normal(out=draws[row, : 2 * count])
+        cols = np.arange(width)[None, :]
+        inside = cols < counts[:, None]
+        real = np.where(inside, draws[:, :width], 0.0)
+        imag = np.where(inside, draws[np.arange(n)[:, None], np.minimum(counts[:, None] + cols, 2 * width - 1)], 0.0)
+    else:
+        real, imag = np.zeros((n, width)), np.zeros((n, width))
+        for row, (gen, count) in enumerate(zip(gens, counts.tolist())):
+            gen.standard_normal(out=real[row, :count])  # the two calls draw what one (2, count) call does
+            gen.standard_normal(out=imag[row, :count])
     return (real + 1j * imag) * _SQRT_HALF
 
 

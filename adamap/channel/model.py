@@ -24,7 +24,7 @@ a message-by-message loop makes them, so a batch and a loop give the same delays
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -97,6 +97,16 @@ class Delivery:
     """Line of sight to the serving base station."""
     slots: int
     """Slots the UE transmitted in for this message."""
+
+
+_DELIVERY_FIELDS = tuple(field.name for field in fields(Delivery))
+
+
+def _delivery(values) -> Delivery:
+    """`Delivery(*values)` without the frozen dataclass's per-field __setattr__ (a batch makes many)."""
+    delivery = object.__new__(Delivery)
+    delivery.__dict__.update(zip(_DELIVERY_FIELDS, values))
+    return delivery
 
 
 @dataclass
@@ -248,7 +258,7 @@ class ChannelModel:
             (tx_s * 1e3).tolist(), ((air.done_s - air.clean_end_s) * 1e3).tolist(), [cfg.backhaul_delay_ms] * len(rows),
             radio.sinr_db.tolist(), rate_bps.tolist(), cell_ids.tolist(), los.tolist(), air.slots.tolist(),
         )
-        return [Delivery(*values) for values in zip(*columns)]
+        return [_delivery(values) for values in zip(*columns)]
 
     def _update(self, rows: np.ndarray, new: np.ndarray, position_m: np.ndarray, speed_mps: np.ndarray, gens: list):
         """Move the UEs (rows distinct) and return their serving cells, LOS states and radio states."""

@@ -20,6 +20,8 @@ from adamap.config import ChannelConfig
 MAX_TRANSMISSION_S = 10.0
 """A message still not through after this long on the air is lost (radio link failure)."""
 MIN_CHUNK_SLOTS, MAX_FIRST_CHUNK_SLOTS, MAX_CHUNK_SLOTS = 8, 4096, 65536
+SHORT_CHUNK_SLOTS = 256
+"""First chunks up to this many slots go in one group (padding them costs less than a group)."""
 
 
 @dataclass
@@ -46,11 +48,25 @@ def first_chunk_slots(bits: np.ndarray, per_slot: np.ndarray) -> np.ndarray:
 
 
 def transmit(source, *, bits: np.ndarray, per_slot: np.ndarray, gens: list, config: ChannelConfig) -> Transmitted:
-    """Send messages of `bits` (n,) through `source`; `per_slot` (n,) is each one's mean net bits per slot."""
+    """Send messages of `bits` (n,) through `source`; `per_slot` (n,) is each one's mean net bits per slot.
+
+    Messages whose first chunk is longer than `SHORT_CHUNK_SLOTS` go in groups of similar length
+    (the rows of a group are padded to its longest), which changes nothing but the cost.
+    """
     n = len(bits)
     out = Transmitted(np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, bool), np.zeros(n, np.int64))
+    count = first_chunk_slots(bits, per_slot)
+    group = np.where(count <= SHORT_CHUNK_SLOTS, 0, np.ceil(np.log2(np.maximum(count, 1))).astype(np.int64))
+    for key in np.unique(group).tolist():
+        rows = np.flatnonzero(group == key)
+        _transmit_rows(out, source, rows, count[rows], bits=bits, gens=gens, config=config)
+    return out
+
+
+def _transmit_rows(out: Transmitted, source, pending: np.ndarray, count: np.ndarray, *, bits, gens, config) -> None:
+    """`transmit` of the messages `pending`, first chunks of `count` slots."""
     max_slots = int(MAX_TRANSMISSION_S / (config.slot_ms * 1e-3))
-    pending, count = np.arange(n), first_chunk_slots(bits, per_slot)
+    n = len(pending)
     caps, fails, taken = np.zeros((n, 0)), np.zeros((n, 0), bool), np.zeros(n, np.int64)
     while pending.size:
         new_caps = source.more(pending, count)
@@ -67,7 +83,6 @@ def transmit(source, *, bits: np.ndarray, per_slot: np.ndarray, gens: list, conf
         keep = ~done
         pending, caps, fails, taken = pending[keep], caps[keep], fails[keep], taken[keep]
         count = np.minimum(2 * count[keep], MAX_CHUNK_SLOTS)
-    return out
 
 
 def _block_errors(gens: list, rows: np.ndarray, counts: np.ndarray, width: int, bler: float) -> np.ndarray:
