@@ -5,10 +5,12 @@ Ports:
                 adamap/clock                      Tick (stop)
     puts        adamap/cell/{cell}/uplink/{vid}   DeliveredReport (the same bytes + the delay)
 
-Each report's delivery comes from the seeded channel model. In lock-step the emulator forwards at
-once with the emulated delay attached; in real time it holds each message until its delivery
-time (per-UE order kept), counted from the report's arrival on the monotonic clock (see `RealTime`). It can be the Zenoh router itself (`--listen`). Every message is
-logged: vehicle, frame, bytes, SINR, rate, delay parts, lost or not.
+Each report's delivery comes from the seeded channel model; reports that arrive together go
+through it in one batch. In lock-step the emulator forwards at once with the emulated delay
+attached; in real time it holds each message until its delivery time (per-UE order kept), counted
+from the report's arrival on the monotonic clock (see `RealTime`). It can be the Zenoh router
+itself (`--listen`). Every message is logged: vehicle, frame, bytes, SINR, rate, delay parts,
+lost or not.
 """
 
 from __future__ import annotations
@@ -82,7 +84,8 @@ class Emulator:
     """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
 
     `admit_batch` does what the delivery times of reports that arrived together depend on: their
-    routing fields (see `routing`; the edge validates the rest) and one channel-model call.
+    headers, checked as `VehicleReport.decode_header` checks them (see `routing`; the edge reads
+    the descriptors), and one channel-model call.
     `finish` encodes a report's DeliveredReport and `log` writes its line, which the real-time
     loop does while the report is held, or after it went out. `admit` is `admit_batch` of one
     report; `route` is admit, finish and log at once.
@@ -110,7 +113,7 @@ class Emulator:
         return routed.deliver_at_s, routed.key, wire
 
     def admit(self, key: str, payload: bytes, *, sent_s: float | None = None) -> Routed | None:
-        """Read the routing fields and run the channel model; None (refused and counted) if bad."""
+        """Check the header and run the channel model; None (refused and counted) if bad."""
         return self.admit_batch([(key, payload, sent_s)])[0]
 
     def admit_batch(self, items: list[tuple[str, bytes, float | None]]) -> list[Routed | None]:
@@ -228,8 +231,8 @@ class RealTime:
     loop leaves it free: arrivals wait in `pending` until the inbox has been quiet for `quiet_s`
     (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
     admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
-    Then they are admitted in one batch (routing fields and one channel-model call, which fix
-    their delivery times). Reports due are put out first; encoding a held report (earliest due
+    Then they are admitted in one batch (headers and one channel-model call, which fix their
+    delivery times). Reports due are put out first; encoding a held report (earliest due
     first) waits until nothing is pending or due within `lead_s`, and a report due before that is
     encoded as it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.

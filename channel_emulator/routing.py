@@ -1,12 +1,13 @@
-"""The fields of a raw VehicleReport that the channel emulator reads, decoded and validated.
+"""The header of a raw VehicleReport, checked as `VehicleReport.decode_header` checks it, in a few
+microseconds: what the channel emulator routes a report by.
 
-The emulator routes a report by its vehicle, position and speed (and, in lock-step, its sensing
-stamp and compute time) and labels what it delivers with the vehicle and frame; it forwards the
-bytes untouched, and the edge decodes and validates the whole report. So only these fields are
-decoded here, each checked against the bounds of `VehicleReport.SPEC`, with the envelope
-(version, type) and the shape of the object list, as `VehicleReport.decode_header` checks them:
-a few microseconds where decoding the whole header costs several times more, on the path that
-fixes each report's delivery time.
+The emulator needs a report's vehicle, position and speed (and, in lock-step, its sensing stamp
+and compute time) the moment it arrives, and labels what it delivers with the vehicle and frame;
+it forwards the bytes untouched and the edge decodes the descriptors. `routing_fields` refuses
+exactly what `decode_header` refuses (the envelope, unknown or missing fields, every header
+field against its `VehicleReport.SPEC` entry, the object list's shape), with checks built once
+from that table, and returns only the fields the emulator uses instead of a `VehicleReport`:
+about a third of the cost, on the path that fixes each report's delivery time.
 """
 
 from __future__ import annotations
@@ -17,17 +18,28 @@ from typing import NamedTuple
 
 import msgpack
 
-from adamap.schema import MAX_MESSAGE_BYTES, MAX_OBJECTS, SCHEMA_VERSION, SchemaError, VehicleReport
+from adamap.schema import (
+    MAX_MESSAGE_BYTES,
+    MAX_OBJECTS,
+    SCHEMA_VERSION,
+    Arr,
+    Descriptors,
+    Num,
+    NumMap,
+    SchemaError,
+    Text,
+    VehicleReport,
+)
 
 _WHERE = "VehicleReport"
-_SPEC = VehicleReport.SPEC
-_UNPACKERS = {(dtype, length): struct.Struct(f"<{length}{code}") for dtype, code in (("float32", "f"), ("float64", "d"))
-              for length in (3, 6)}
+_ENVELOPE = frozenset({"v", "type"})
+_KNOWN = frozenset(VehicleReport.SPEC) | _ENVELOPE
+_FORMATS = {"float16": "e", "float32": "f", "float64": "d", "int8": "b", "int16": "h", "int32": "i", "int64": "q", "uint8": "B"}
 _ONLY_LISTS, _ONLY_NINE = {list}, {9}
 
 
 class RoutingFields(NamedTuple):
-    """What the channel model needs of a report."""
+    """What the channel emulator reads of a report."""
 
     vehicle_id: int
     """The sending vehicle."""
@@ -44,53 +56,91 @@ class RoutingFields(NamedTuple):
 
 
 def routing_fields(payload: bytes) -> RoutingFields:
-    """Read and check the routing fields of an encoded VehicleReport; SchemaError if malformed."""
+    """Check the header of an encoded VehicleReport and read its routing fields; SchemaError if malformed."""
     if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) > MAX_MESSAGE_BYTES:
         raise SchemaError(f"{_WHERE}: payload must be bytes of at most {MAX_MESSAGE_BYTES}")
     try:
         data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as error:  # msgpack raises several types for malformed input
         raise SchemaError(f"{_WHERE}: not valid msgpack ({type(error).__name__}: {str(error)[:80]})") from None
-    if not isinstance(data, dict) or data.get("v") != SCHEMA_VERSION or data.get("type") != _WHERE:
+    if type(data) is not dict or data.get("v") != SCHEMA_VERSION or data.get("type") != _WHERE:
         raise SchemaError(f"{_WHERE}: not a version {SCHEMA_VERSION} VehicleReport map")
-    objects = data.get("objects")
-    if not (type(objects) is list and len(objects) <= MAX_OBJECTS and set(map(type, objects)) <= _ONLY_LISTS
-            and set(map(len, objects)) <= _ONLY_NINE):
-        raise SchemaError(f"{_WHERE}.objects: expected a list of at most {MAX_OBJECTS} descriptor arrays")
-    pose = _vector(data.get("ego_pose"), "ego_pose")
-    velocity = _vector(data.get("ego_velocity_mps"), "ego_velocity_mps")
-    timings = data.get("timings_ms")
-    compute_ms = timings.get("compute_ms", 0.0) if type(timings) is dict else None
-    return RoutingFields(
-        _integer(data.get("vehicle_id"), "vehicle_id"), _integer(data.get("frame"), "frame"), (pose[0], pose[1]),
-        math.hypot(velocity[0], velocity[1]), _integer(data.get("stamp_ns"), "stamp_ns"), _compute_ms(compute_ms),
-    )
+    if not data.keys() <= _KNOWN:
+        raise SchemaError(f"{_WHERE}: unknown field {str(sorted(map(str, data.keys() - _KNOWN))[0])[:40]!r}")
+    values = {name: check(data[name] if name in data else _missing(name)) for name, check in _CHECKS}
+    pose, velocity = values["ego_pose"], values["ego_velocity_mps"]
+    return RoutingFields(values["vehicle_id"], values["frame"], (pose[0], pose[1]), math.hypot(velocity[0], velocity[1]),
+                         values["stamp_ns"], values["timings_ms"].get("compute_ms", 0.0))
 
 
-def _integer(value, name: str) -> int:
-    spec = _SPEC[name]
-    if type(value) is not int or not spec.lo <= value <= spec.hi:
-        raise SchemaError(f"{_WHERE}.{name}: expected an integer in [{spec.lo}, {spec.hi}], got {str(value)[:40]}")
-    return value
+def _missing(name: str):
+    raise SchemaError(f"{_WHERE}: missing field {name!r}")
 
 
-def _compute_ms(value) -> float:
-    spec = _SPEC["timings_ms"]
-    if type(value) not in (int, float) or not spec.lo <= value <= spec.hi:  # NaN fails too
-        raise SchemaError(f"{_WHERE}.timings_ms.compute_ms: expected a number in [{spec.lo}, {spec.hi}], got {str(value)[:40]}")
-    return float(value)
+def _fail(name: str, what: str) -> SchemaError:
+    return SchemaError(f"{_WHERE}.{name}: {what}")
 
 
-def _vector(value, name: str) -> tuple[float, ...]:
-    """The values of the 1-D array map `name` (dtype, length, finite, bounds of its spec)."""
-    spec = _SPEC[name]
+def _number_check(name: str, spec: Num):
+    lo, hi, kinds = spec.lo, spec.hi, ((int,) if spec.integer else (int, float))
+
+    def check(value):
+        if type(value) not in kinds or not lo <= value <= hi:  # NaN fails too; bool is not int here
+            raise _fail(name, f"expected {'an integer' if spec.integer else 'a number'} in [{lo}, {hi}], got {str(value)[:40]}")
+        return value
+    return check
+
+
+def _text_check(name: str, spec: Text):
+    def check(value):
+        if type(value) is not str or len(value) > spec.max_len or (spec.choices and value not in spec.choices):
+            raise _fail(name, f"expected a string of at most {spec.max_len}{' in ' + ', '.join(spec.choices) if spec.choices else ''}")
+        return value
+    return check
+
+
+def _map_check(name: str, spec: NumMap):
+    lo, hi = spec.lo, spec.hi
+
+    def check(value):
+        if not (type(value) is dict and len(value) <= spec.max_len and all(type(key) is str and len(key) <= 32 for key in value)
+                and all(type(number) in (int, float) and lo <= number <= hi for number in value.values())):  # NaN fails too
+            raise _fail(name, f"expected a map of at most {spec.max_len} numbers in [{lo}, {hi}]")
+        return {key: float(number) for key, number in value.items()}
+    return check
+
+
+def _vector_check(name: str, spec: Arr):
+    """A 1-D array map of `spec` (dtype, length, finite values within its bounds)."""
+    if len(spec.shape) != 1 or spec.shape[0] is None:
+        raise TypeError(f"routing: {name} is not a fixed-length vector")
     length = spec.shape[0]
-    if type(value) is not dict or value.get("dtype") not in spec.dtypes or value.get("shape") != [length]:
-        raise SchemaError(f"{_WHERE}.{name}: expected a ({length},) array of {' or '.join(spec.dtypes)}")
-    data, unpacker = value.get("data"), _UNPACKERS[value["dtype"], length]
-    if type(data) is not bytes or len(data) != unpacker.size:
-        raise SchemaError(f"{_WHERE}.{name}: {len(data) if isinstance(data, bytes) else 'no'} data bytes for ({length},)")
-    values = unpacker.unpack(data)
-    if not (all(map(math.isfinite, values)) and spec.lo <= min(values) and max(values) <= spec.hi):
-        raise SchemaError(f"{_WHERE}.{name}: values not finite or out of [{spec.lo}, {spec.hi}]")
-    return values
+    unpackers = {dtype: struct.Struct(f"<{length}{_FORMATS[dtype]}") for dtype in spec.dtypes}
+
+    def check(value):
+        unpacker = unpackers.get(value.get("dtype")) if type(value) is dict and len(value) == 3 else None
+        shape = value.get("shape") if unpacker else None
+        if unpacker is None or type(shape) is not list or len(shape) != 1 or type(shape[0]) is not int or shape[0] != length \
+                or type(value.get("data")) is not bytes:
+            raise _fail(name, f"expected a ({length},) array map of {' or '.join(spec.dtypes)}")
+        if len(value["data"]) != unpacker.size:
+            raise _fail(name, f"{len(value['data'])} data bytes for ({length},)")
+        values = unpacker.unpack(value["data"])
+        if not (all(map(math.isfinite, values)) and spec.lo <= min(values) and max(values) <= spec.hi):
+            raise _fail(name, f"values not finite or out of [{spec.lo}, {spec.hi}]")
+        return values
+    return check
+
+
+def _objects_check(name: str, spec: Descriptors):
+    def check(value):
+        if not (type(value) is list and len(value) <= MAX_OBJECTS and set(map(type, value)) <= _ONLY_LISTS
+                and set(map(len, value)) <= _ONLY_NINE):
+            raise _fail(name, f"expected a list of at most {MAX_OBJECTS} descriptor arrays")
+        return value
+    return check
+
+
+_CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Descriptors: _objects_check}
+_CHECKS = tuple((name, _CHECKERS[type(spec)](name, spec)) for name, spec in VehicleReport.SPEC.items())
+"""One check per header field, from `VehicleReport.SPEC` (a spec kind this module does not know fails here, at import)."""

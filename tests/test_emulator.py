@@ -1,7 +1,9 @@
 """The channel-emulator process logic: routing, refusals, lock-step and real-time forwarding."""
 
+import importlib.util
 import threading
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -106,45 +108,50 @@ def test_a_batch_is_routed_like_reports_one_by_one():
     assert [batched.finish(r) for r in together if r] == [single.finish(r) for r in alone if r]
 
 
-def test_routing_fields_agree_with_the_header_and_refuse_what_it_refuses():
+def _fault_corpus():
+    """The fleet fault tests' malformed reports (tests/fault/corpus.py)."""
+    spec = importlib.util.spec_from_file_location("fault_corpus", Path(__file__).parent / "fault" / "corpus.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.vehicle_report_corpus(3, 2, oversize=True)
+
+
+def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
     rng = np.random.default_rng(6)
-    for vehicle_id in range(5):
-        report = sample_report(rng, objects=2, vehicle_id=vehicle_id)
-        if vehicle_id % 2:
-            report.ego_pose = report.ego_pose.astype(np.float32)
-        header = VehicleReport.decode_header(report.encode())
-        fields = routing_fields(report.encode())
-        assert fields.vehicle_id == vehicle_id and fields.stamp_ns == header.stamp_ns and fields.frame == header.frame
-        assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1]))
-        assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float)))
-        assert fields.compute_ms == header.timings_ms["compute_ms"]
-    for change in ({"ego_pose": np.array([np.nan, 0, 0, 0, 0, 0])}, {"ego_pose": np.zeros(5)}, {"vehicle_id": -1},
-                   {"ego_velocity_mps": np.array([500.0, 0, 0])}, {"timings_ms": {"compute_ms": -2.0}}, {"frame": True}):
-        report = sample_report(rng, objects=1)
-        for name, value in change.items():
-            setattr(report, name, value)
-        payload = report.encode()
-        with pytest.raises(SchemaError):
-            VehicleReport.decode_header(payload)
-        with pytest.raises(SchemaError):
-            routing_fields(payload)
-    wire = msgpack.unpackb(sample_report(rng, objects=1).encode())
-    wire["objects"] = [[1, 2]]
-    for payload in (b"", b"\x93garbage", msgpack.packb(wire), DeliveredReport(vehicle_id=1, frame=0, size_bytes=0, delay_ms=0.0, delay_parts_ms={},
-                    sinr_db=0.0, rate_bps=0.0, lost=True, report=b"").encode()):
-        with pytest.raises(SchemaError):
-            routing_fields(payload)
+    wire = msgpack.unpackb(sample_report(rng, objects=2, vehicle_id=3).encode(), raw=False)
 
+    def vector(values, dtype="<f8"):
+        return {"dtype": np.dtype(dtype).name, "shape": [len(values)], "data": np.asarray(values, dtype).tobytes()}
 
-def test_fields_the_emulator_does_not_read_travel_untouched_to_the_edge_which_refuses_them():
-    emulator = _emulator()
-    report = sample_report(np.random.default_rng(7), vehicle_id=2)
-    report.compute_clock = "sundial"  # the routing fields are fine, the rest of the header is not
-    payload = report.encode()
-    delivered = DeliveredReport.decode(emulator.route(keys.vehicle_descriptors(2), payload)[2])
-    assert delivered.report == payload and emulator.refusals.total == 0
-    with pytest.raises(SchemaError, match="compute_clock"):
-        VehicleReport.decode_columns(delivered.report)
+    changes = {
+        "pose shape of a float": {"ego_pose": {**wire["ego_pose"], "shape": [6.0]}},
+        "velocity shape of a bool": {"ego_velocity_mps": {**wire["ego_velocity_mps"], "shape": [True]}},
+        "pose float16": {"ego_pose": vector([1, 2, 3, 0, 0, 0], "<f2")},
+        "pose with an extra key": {"ego_pose": {**wire["ego_pose"], "x": 1}},
+        "velocity out of range": {"ego_velocity_mps": vector([0, 300.0, 0])},
+        "long policy": {"policy": "x" * 40}, "unknown compute clock": {"compute_clock": "sundial"},
+        "float cell id": {"cell_id": 1.0}, "bool timing": {"timings_ms": {"a": True}},
+        "long timing name": {"timings_ms": {"a" * 40: 1.0}}, "negative stamp": {"stamp_ns": -1},
+        "short descriptor": {"objects": [[0] * 8]}, "no compute time": {"timings_ms": {}}, "valid": {},
+    }
+    cases = [(msgpack.packb({**wire, **change}, use_bin_type=True), why) for why, change in changes.items()]
+    cases.append((msgpack.packb({k: v for k, v in wire.items() if k != "cell_id"}, use_bin_type=True), "no cell id"))
+    cases += _fault_corpus()
+    accepted = []
+    for payload, why in cases:
+        try:
+            header = VehicleReport.decode_header(payload)
+        except SchemaError:
+            with pytest.raises(SchemaError):
+                routing_fields(payload)
+            continue
+        fields = routing_fields(payload)
+        accepted.append(why)
+        assert (fields.vehicle_id, fields.frame, fields.stamp_ns) == (header.vehicle_id, header.frame, header.stamp_ns), why
+        assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1])), why
+        assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float))), why
+        assert fields.compute_ms == header.timings_ms.get("compute_ms", 0.0), why
+    assert sorted(accepted) == ["no compute time", "valid"]
 
 
 def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
