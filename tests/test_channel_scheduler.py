@@ -1,7 +1,6 @@
 """Shared cell: round robin divides slots equally; proportional fair rides the fading peaks."""
 
 import numpy as np
-import pytest
 
 from adamap.channel.model import ChannelModel
 from adamap.config import ChannelConfig

@@ -16,7 +16,7 @@ from adamap.refusals import Refusals
 from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
 from adamap.testing import MemoryBus
 from adamap.testing.messages import sample_report
-from channel_emulator.main import Emulator, RealTime, run
+from channel_emulator.main import Emulator, RealTime, run, stopped
 from channel_emulator.routing import routing_fields
 
 
@@ -161,7 +161,7 @@ def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
         out = bus.subscribe(keys.cell_delivered_uplink(0))
         raw, ticks = bus.subscribe(keys.all_vehicle_descriptors()), bus.subscribe(keys.clock())
         loop = RealTime(bus, _emulator())
-        thread = threading.Thread(target=loop.serve, args=(raw, ticks), kwargs={"poll_s": 0.01}, daemon=True)
+        thread = threading.Thread(target=loop.serve, args=(raw, ticks), kwargs={"poll_s": 0.01, "stopped": stopped}, daemon=True)
         thread.start()
         sent = {}
         for v, payload in enumerate(payloads):

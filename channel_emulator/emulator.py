@@ -1,0 +1,150 @@
+"""The channel emulator's routing logic, apart from the transport: report bytes in, DeliveredReport bytes out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from adamap import keys
+from adamap.channel.model import ChannelModel, Delivery, Message
+from adamap.records import JsonLines
+from adamap.refusals import Refusals
+from adamap.schema import DeliveredReport, SchemaError
+from channel_emulator.routing import RoutingFields, routing_fields
+
+
+@dataclass
+class Routed:
+    """One admitted report between the channel model and its delivered key."""
+
+    deliver_at_s: float
+    """When it reaches the edge, on the clock of `sent_s`."""
+    key: str
+    """The delivered key it goes out on."""
+    vehicle_id: int
+    """The sending vehicle."""
+    frame: int
+    """The report's frame."""
+    payload: bytes
+    """The report's bytes, forwarded untouched."""
+    delivery: Delivery
+    """What the channel model did to it."""
+    sent_s: float
+    """When it entered the radio."""
+    wire: bytes | None = None
+    """The encoded DeliveredReport, once `Emulator.finish` made it."""
+    logged: bool = False
+    """Whether `Emulator.log` wrote its line."""
+
+
+@dataclass
+class Emulator:
+    """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
+
+    `admit_batch` does what the delivery times of reports that arrived together depend on: their
+    headers, checked as `VehicleReport.decode_header` checks them (see `routing`; the edge reads
+    the descriptors), and one channel-model call.
+    `finish` encodes a report's DeliveredReport and `log` writes its line, which the real-time
+    loop does while the report is held, or after it went out. `admit` is `admit_batch` of one
+    report; `route` is admit, finish and log at once.
+    """
+
+    model: ChannelModel
+    refusals: Refusals
+    messages: JsonLines | None = None
+    delivered: int = 0
+    lost: int = 0
+    _keys: dict = field(default_factory=dict, repr=False)
+    """Raw and delivered keys by vehicle and cell, spelled once (`keys` validates each segment)."""
+
+    def route(self, key: str, payload: bytes, *, sent_s: float | None = None) -> tuple[float, str, bytes] | None:
+        """(deliver_at_s, delivered key, delivered bytes) for one raw report, or None if refused.
+
+        `sent_s` None (lock-step): the report enters the radio when its vehicle's compute is
+        done, at its sensing stamp plus its measured compute time.
+        """
+        routed = self.admit(key, payload, sent_s=sent_s)
+        if routed is None:
+            return None
+        wire = self.finish(routed)
+        self.log(routed)
+        return routed.deliver_at_s, routed.key, wire
+
+    def admit(self, key: str, payload: bytes, *, sent_s: float | None = None) -> Routed | None:
+        """Check the header and run the channel model; None (refused and counted) if bad."""
+        return self.admit_batch([(key, payload, sent_s)])[0]
+
+    def admit_batch(self, items: list[tuple[str, bytes, float | None]]) -> list[Routed | None]:
+        """`admit` for reports (key, payload, sent_s) that arrived together: one channel-model call.
+
+        The result is what admitting them one by one in this order gives (see `ChannelModel.deliver_batch`).
+        """
+        fields = [self._fields(key, payload) for key, payload, _ in items]
+        valid = [i for i, f in enumerate(fields) if f is not None]
+        messages = []
+        for i in valid:
+            f, sent_s = fields[i], items[i][2]
+            messages.append(Message(ue_id=f.vehicle_id, size_bytes=len(items[i][1]), position_m=f.position_m, speed_mps=f.speed_mps,
+                                    sent_s=sent_time_s(f.stamp_ns, f.compute_ms) if sent_s is None else sent_s))
+        routed: list[Routed | None] = [None] * len(items)
+        for i, message, delivery in zip(valid, messages, self.model.deliver_batch(messages, 0.0) if messages else []):
+            self.lost += delivery.lost
+            self.delivered += not delivery.lost
+            routed[i] = Routed(delivery.deliver_at_s, self._key(keys.delivered_uplink, delivery.cell_id, delivery.ue_id),
+                               delivery.ue_id, fields[i].frame, items[i][1], delivery, message.sent_s)
+        return routed
+
+    def _fields(self, key: str, payload: bytes) -> RoutingFields | None:
+        """The report's routing fields, or None (refused and counted)."""
+        try:
+            fields = routing_fields(payload)
+        except SchemaError as error:
+            self.refusals.refuse(key, str(error), size_bytes=len(payload))
+            return None
+        if self._key(keys.vehicle_descriptors, fields.vehicle_id) != key:
+            self.refusals.refuse(key, f"report of vehicle {fields.vehicle_id} on another vehicle's key", size_bytes=len(payload))
+            return None
+        return fields
+
+    def _key(self, spell, *segments) -> str:
+        key = self._keys.get((spell, *segments))
+        if key is None:
+            key = self._keys[(spell, *segments)] = spell(*segments)
+        return key
+
+    def finish(self, routed: Routed) -> bytes:
+        """The DeliveredReport bytes of `routed` (made once)."""
+        if routed.wire is None:
+            delivery = routed.delivery
+            routed.wire = DeliveredReport(
+                vehicle_id=routed.vehicle_id, frame=routed.frame, size_bytes=len(routed.payload),
+                delay_ms=delivery.delay_ms, delay_parts_ms=_parts(delivery), sinr_db=float(delivery.sinr_db),
+                rate_bps=float(min(delivery.rate_bps, 1e12)), lost=delivery.lost,
+                report=b"" if delivery.lost else routed.payload, cell_id=delivery.cell_id,
+            ).encode()
+        return routed.wire
+
+    def log(self, routed: Routed) -> None:
+        """Write the message's line to the message log (once)."""
+        if self.messages is None or routed.logged:
+            return
+        routed.logged = True
+        delivery = routed.delivery
+        self.messages.write({
+            "vehicle_id": routed.vehicle_id, "frame": routed.frame, "size_bytes": len(routed.payload),
+            "sent_s": routed.sent_s, "sinr_db": delivery.sinr_db, "rate_bps": min(delivery.rate_bps, 1e12),
+            "delay_ms": delivery.delay_ms, **_parts(delivery), "lost": delivery.lost,
+            "cell_id": delivery.cell_id, "los": delivery.los,
+        })
+
+
+def _parts(delivery: Delivery) -> dict[str, float]:
+    return {
+        "access_ms": float(delivery.access_ms), "queue_ms": float(delivery.queue_ms),
+        "transmission_ms": float(delivery.transmission_ms), "harq_ms": float(delivery.harq_ms),
+        "backhaul_ms": float(delivery.backhaul_ms),
+    }
+
+
+def sent_time_s(report_stamp_ns: int, compute_ms: float) -> float:
+    """Lock-step: a report enters the radio when its vehicle's compute is done."""
+    return report_stamp_ns * 1e-9 + compute_ms * 1e-3

@@ -1,0 +1,152 @@
+"""The real-time loop of the channel emulator: reports held until their delivery times."""
+
+from __future__ import annotations
+
+import collections
+import gc
+import math
+import time
+
+from adamap.channel.delayline import DelayLine
+from channel_emulator.emulator import Emulator, Routed
+
+IDLE_BATCH = 16
+"""Held reports encoded (or logged) per round of the real-time loop while it is idle."""
+GC_YOUNG_OBJECTS = 20_000
+"""A real-time emulator collects its young garbage when this many objects accumulated (and it is idle)."""
+GC_FULL_INTERVAL_S = 30.0
+"""... and everything it allocated since it started serving, at most this often (it is idle then too)."""
+GC_LEAD_S = 5e-3
+"""Garbage is collected only when no report is due within this."""
+
+
+class RealTime:
+    """The real-time loop: one thread holds the reports in a heap and puts each out when due.
+
+    A report enters the radio when its sample arrived (the transport's monotonic stamp, taken on
+    Zenoh's callback thread), so the time spent decoding and modelling it is inside its emulated
+    delay, not added to it. That stamp needs the interpreter, so while reports are arriving the
+    loop leaves it free: arrivals wait in `pending` until the inbox has been quiet for `quiet_s`
+    (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
+    admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
+    Then they are admitted in one batch (headers and one channel-model call, which fix their
+    delivery times). Reports due are put out first; encoding a held report (earliest due
+    first) waits until nothing is pending or due within `lead_s`, and a report due before that is
+    encoded as it goes out; its log line is written after it went out, when the loop is idle.
+    Between events the loop sleeps on the inbox.
+    """
+
+    def __init__(self, bus, emulator: Emulator, *, lead_s: float = 0.5e-3, quiet_s: float = 0.5e-3, guard_s: float = 2e-3,
+                 clock_s=time.monotonic):
+        self.bus, self.emulator, self.clock_s = bus, emulator, clock_s
+        self.lead_s, self.quiet_s, self.guard_s = lead_s, quiet_s, guard_s
+        self.line = DelayLine()
+        self.pending: list = []
+        """Samples arrived and not admitted yet, oldest first."""
+        self.unfinished: list[Routed] = []
+        """Held reports not encoded yet, by delivery time (latest first: the next is popped)."""
+        self.unlogged: collections.deque[Routed] = collections.deque()
+        """Reports out (or dropped at the stop) whose log line is not written yet."""
+        self.late_s: collections.deque[float] = collections.deque(maxlen=100_000)
+        """How late the latest reports went out against their delivery times (this process's clock)."""
+        self.admissions = 0
+        """Batches admitted so far."""
+        self.admitted = 0
+        """Samples admitted so far (refused ones included)."""
+        self._earliest_due_s = math.inf
+        self._full_gc_s = clock_s()
+        self._admit_s_per_report = 1e-4
+        """Running estimate of the admission time of one report in a batch."""
+
+    def serve(self, raw, ticks, *, poll_s: float, stopped) -> None:
+        """Serve until `stopped(ticks, refusals)`; reports still pending or held then are logged, not delivered."""
+        while not stopped(ticks, self.emulator.refusals):
+            self.put_due()
+            self.hold(raw.drain())
+            if not self.pending or self.clock_s() < self.admit_by_s():
+                if self.idle_work(raw):
+                    continue
+                now_s, due_s = self.clock_s(), self.line.next_due_s()
+                wake_s = min(now_s + poll_s, math.inf if due_s is None else due_s, self.admit_by_s() if self.pending else math.inf)
+                item = raw.get(timeout_s=max(0.0, wake_s - now_s))
+                if item is not None:
+                    self.hold([item])
+                continue
+            self.admit()
+        self.admit()
+        for routed in [*self.unfinished, *self.line.pop_due(math.inf)]:
+            self.emulator.finish(routed)
+            self.emulator.log(routed)
+        while self.unlogged:
+            self.emulator.log(self.unlogged.popleft())
+
+    def idle_work(self, raw) -> bool:
+        """Encode held reports (earliest due first), or else log ones that went out, or else collect
+        garbage, while nothing is pending, arriving or due within `lead_s` (at most IDLE_BATCH
+        reports a call); False when there was nothing to do now."""
+        done = False
+        for _ in range(IDLE_BATCH):
+            now_s, due_s = self.clock_s(), self.line.next_due_s()
+            if self.pending or len(raw) or (due_s is not None and due_s - now_s <= self.lead_s):
+                return done
+            if self.unfinished:
+                self.emulator.finish(self.unfinished.pop())
+            elif self.unlogged:
+                self.emulator.log(self.unlogged.popleft())
+            else:
+                return done or ((due_s is None or due_s - now_s > GC_LEAD_S) and self._collect_garbage(now_s))
+            done = True
+        return done
+
+    def _collect_garbage(self, now_s: float) -> bool:
+        """Collect the young generations, or everything allocated since serving began (see `main`)."""
+        if now_s - self._full_gc_s > GC_FULL_INTERVAL_S:
+            self._full_gc_s = now_s
+            gc.collect()
+            return True
+        if gc.get_count()[0] >= GC_YOUNG_OBJECTS:
+            gc.collect(1)
+            return True
+        return False
+
+    def hold(self, items: list) -> None:
+        """Keep arrived samples for the next admission."""
+        for item in items:
+            self.pending.append(item)
+            bound_s = self.emulator.model.min_delay_ms(len(item.payload)) * 1e-3
+            self._earliest_due_s = min(self._earliest_due_s, item.received_ns * 1e-9 + bound_s)
+
+    def admit_by_s(self) -> float:
+        """When the pending samples must be admitted: the inbox quiet, or in time for the earliest due."""
+        in_time_s = self._earliest_due_s - self.guard_s - len(self.pending) * self._admit_s_per_report
+        return min(self.pending[-1].received_ns * 1e-9 + self.quiet_s, in_time_s)
+
+    def admit(self) -> None:
+        """Route the pending samples (one batch) and hold each report until its delivery time."""
+        if not self.pending:
+            return
+        items, self.pending, self._earliest_due_s = self.pending, [], math.inf
+        start_s = self.clock_s()
+        for routed in self.emulator.admit_batch([(item.key, item.payload, item.received_ns * 1e-9) for item in items]):
+            if routed is not None:
+                routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
+                self.unfinished.append(routed)
+        self.unfinished.sort(key=lambda routed: -routed.deliver_at_s)
+        self.admissions, self.admitted = self.admissions + 1, self.admitted + len(items)
+        per_report_s = (self.clock_s() - start_s) / len(items)
+        self._admit_s_per_report = 0.8 * self._admit_s_per_report + 0.2 * per_report_s
+
+    def lateness(self) -> dict:
+        """How late the reports went out against their delivery times (count, p50, p99, max in ms),
+        and the admissions: batches and reports per batch."""
+        late_ms = sorted(x * 1e3 for x in self.late_s)
+        at = (lambda q: late_ms[min(len(late_ms) - 1, int(q * len(late_ms)))]) if late_ms else (lambda q: float("nan"))
+        return {"reports": len(late_ms), "late_ms": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)},
+                "admissions": self.admissions, "reports_per_admission": self.admitted / max(1, self.admissions)}
+
+    def put_due(self) -> None:
+        """Put out every held report whose delivery time has come."""
+        for routed in self.line.pop_due(self.clock_s()):
+            self.bus.put(routed.key, self.emulator.finish(routed))
+            self.late_s.append(self.clock_s() - routed.deliver_at_s)
+            self.unlogged.append(routed)
