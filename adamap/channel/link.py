@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.special import erfc
@@ -74,16 +75,24 @@ def link_budgets(position_m: np.ndarray, latents: np.ndarray, *, config: Channel
     `position_m` (n, 2), `latents` (n, 3, num_bs). Per base station: in LOS when Phi(los_z) <
     P_LOS(d2D); the shadowing is sigma z of that state.
     """
-    bs = np.asarray(config.bs_positions, dtype=float)
-    delta = bs[None, :, :] - position_m[:, None, :]
-    d2d = np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1])
+    bs = _bs_positions(tuple(map(tuple, config.bs_positions)))
+    dx, dy = bs[None, :, 0] - position_m[:, 0:1], bs[None, :, 1] - position_m[:, 1:2]
+    d2d = np.sqrt(dx * dx + dy * dy)
     los = 0.5 * erfc(-latents[:, 0] * _INV_SQRT2) < pathloss.los_probability(d2d)
     pl = pathloss.path_loss_db(d2d, los, carrier_hz=config.carrier_hz, bs_height_m=config.bs_height_m, ue_height_m=config.ue_height_m)
     sf = np.where(los, pathloss.SIGMA_SF_LOS_DB * latents[:, 1], pathloss.SIGMA_SF_NLOS_DB * latents[:, 2])
     rx = (config.ue_power_dbm + config.bs_gain_dbi) - pl - sf
+    if bs.shape[0] == 1:
+        return LinkBudgets(np.zeros(len(rx), np.int64), los[:, 0], d2d[:, 0], pl[:, 0], sf[:, 0], rx[:, 0])
     best = rx.argmax(axis=1)  # the first of equals, like a scan keeping the strict maximum
     rows = np.arange(len(best))
     return LinkBudgets(best, los[rows, best], d2d[rows, best], pl[rows, best], sf[rows, best], rx[rows, best])
+
+
+@lru_cache(maxsize=8)
+def _bs_positions(bs_positions: tuple) -> np.ndarray:
+    """The base stations' (x, y), shape (num_bs, 2) (cached per config's tuple)."""
+    return np.asarray(bs_positions, dtype=float).reshape(-1, 2)
 
 
 def mean_sinr_db(rx_power_dbm, *, bandwidth_hz: float, config: ChannelConfig):

@@ -56,6 +56,9 @@ def transmit(source, *, bits: np.ndarray, per_slot: np.ndarray, gens: list, conf
     n = len(bits)
     out = Transmitted(np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n, bool), np.zeros(n, np.int64))
     count = first_chunk_slots(bits, per_slot)
+    if count.max() <= SHORT_CHUNK_SLOTS:
+        _transmit_rows(out, source, np.arange(n), count, bits=bits, gens=gens, config=config)
+        return out
     group = np.where(count <= SHORT_CHUNK_SLOTS, 0, np.ceil(np.log2(np.maximum(count, 1))).astype(np.int64))
     for key in np.unique(group).tolist():
         rows = np.flatnonzero(group == key)
@@ -77,6 +80,10 @@ def _transmit_rows(out: Transmitted, source, pending: np.ndarray, count: np.ndar
         wanted = bits[pending]
         through = (wanted == 0) | (net[np.arange(len(pending)), taken - 1] >= wanted)
         done = through | (taken >= max_slots)
+        if done.all():  # (the common case: every message through in its first chunk)
+            _finish(out, source, pending, caps=caps, fails=fails, net=net, through=through, taken=taken, bits=wanted,
+                    gens=gens, config=config)
+            return
         if done.any():
             _finish(out, source, pending[done], caps=caps[done], fails=fails[done], net=net[done], through=through[done],
                     taken=taken[done], bits=wanted[done], gens=gens, config=config)
