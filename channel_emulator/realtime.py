@@ -29,6 +29,7 @@ class RealTime:
     loop leaves it free: arrivals wait in `pending` until the inbox has been quiet for `quiet_s`
     (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
     admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
+    (While samples are pending the loop sleeps in steps of `quiet_s` instead of waking on each.)
     Then they are admitted in one batch (headers and one channel-model call, which fix their
     delivery times). Reports due are put out first; encoding a held report (earliest due
     first) waits until nothing is pending or due within `lead_s`, and a report due before that is
@@ -37,8 +38,8 @@ class RealTime:
     """
 
     def __init__(self, bus, emulator: Emulator, *, lead_s: float = 0.5e-3, quiet_s: float = 0.5e-3, guard_s: float = 2e-3,
-                 clock_s=time.monotonic):
-        self.bus, self.emulator, self.clock_s = bus, emulator, clock_s
+                 clock_s=time.monotonic, sleep_s=time.sleep):
+        self.bus, self.emulator, self.clock_s, self.sleep_s = bus, emulator, clock_s, sleep_s
         self.lead_s, self.quiet_s, self.guard_s = lead_s, quiet_s, guard_s
         self.line = DelayLine()
         self.pending: list = []
@@ -68,6 +69,9 @@ class RealTime:
                     continue
                 now_s, due_s = self.clock_s(), self.line.next_due_s()
                 wake_s = min(now_s + poll_s, math.inf if due_s is None else due_s, self.admit_by_s() if self.pending else math.inf)
+                if self.pending:  # a burst is arriving: sleep through it rather than wake (and take the GIL) per sample
+                    self.sleep_s(max(0.0, min(wake_s - now_s, self.quiet_s)))
+                    continue
                 item = raw.get(timeout_s=max(0.0, wake_s - now_s))
                 if item is not None:
                     self.hold([item])

@@ -65,9 +65,9 @@ def bench_channel(
         typer.echo("  real-time emulator overhead ({messages_delivered} of {messages_sent} messages, {bytes_per_message} B): ".format(**emulator)
                    + "p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
                    + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator))
-        if emulator["emulator_late_ms"]:
-            typer.echo("  of which the emulator put reports out late by p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {max:.2f} ms"
-                       .format(**emulator["emulator_late_ms"]))
+        for name, what in (("uplink_hop_ms", "the hop to the emulator took"), ("emulator_late_ms", "the emulator put reports out late by")):
+            if emulator.get(name):
+                typer.echo(f"  of which {what} " + "p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {max:.2f} ms".format(**emulator[name]))
 
 
 def register(app: typer.Typer, bench: typer.Typer, channel: typer.Typer) -> None:

@@ -6,8 +6,9 @@ the intended delivery is its send time plus the emulated delay the emulator atta
 overhead is what arrives later than that (two local Zenoh hops, the wait for Zenoh's callback
 thread, and how late the emulator puts the report out).
 The CPU time each process spent per message is reported beside it, since on a shared machine
-the overhead mostly says whether the emulator got the CPU it needs, and so is the emulator's own
-account of how late it put the reports out (`RealTime.lateness`, its share of the overhead).
+the overhead mostly says whether the emulator got the CPU it needs, and so are two of its parts:
+the hop to the emulator (its arrival stamps, from its message log) and how late the emulator put
+the reports out (`RealTime.lateness`); the rest is the hop back.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 
 from adamap import keys
 from adamap.config import TransportConfig
+from adamap.records import read_jsonl
 from adamap.schema import DeliveredReport, Tick
 from adamap.testing.messages import sample_report
 from adamap.testing.ports import loopback_endpoint
@@ -39,7 +41,7 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
                                  "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
-            result = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid)
+            result, sent_ns = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid)
             proc.wait(timeout=30)  # _drive sent the stop tick
         finally:
             if proc.poll() is None:
@@ -49,7 +51,24 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
         lateness = json.loads(summary.read_text()) if summary.exists() else {}
         result["emulator_late_ms"] = lateness.get("late_ms")
         result["emulator_reports_per_admission"] = lateness.get("reports_per_admission")
+        result["uplink_hop_ms"] = _uplink_hop_ms(Path(folder, "emulator-messages.jsonl"), sent_ns)
         return result
+
+
+def _uplink_hop_ms(messages_log: Path, sent_ns: dict) -> dict | None:
+    """From this process's put to the emulator's arrival stamp (its log's `sent_s`), p50, p99, max in ms.
+
+    Both are CLOCK_MONOTONIC of one machine. The rest of the overhead is the emulator's lateness
+    and the hop back.
+    """
+    hops = [row["sent_s"] * 1e3 - sent_ns[(row["vehicle_id"], row["frame"])] / 1e6
+            for row in read_jsonl(messages_log) if (row["vehicle_id"], row["frame"]) in sent_ns]
+    return _percentiles_ms(hops)
+
+
+def _percentiles_ms(values) -> dict | None:
+    values = np.asarray(values, dtype=float)
+    return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)), "max": float(values.max())} if len(values) else None
 
 
 def _process_cpu_s(pid: int) -> float:
@@ -59,7 +78,8 @@ def _process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator_pid: int) -> dict:
+def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator_pid: int) -> tuple[dict, dict]:
+    """Publish the reports at `rate_hz` and receive what is delivered; (figures, send stamps by (vehicle, frame))."""
     rng = np.random.default_rng(0)
     frames = int(seconds * rate_hz)
     payloads = {(vid, frame): sample_report(rng, objects=objects, vehicle_id=vid, frame=frame).encode()
@@ -90,13 +110,11 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
                     overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
         emulator_cpu_s = _process_cpu_s(emulator_pid) - emulator_cpu_s
         bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
-    values = np.array(overheads)
     return {
-        "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": int(len(values)),
+        "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(overheads),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
-        "overhead_ms": {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
-                        "max": float(values.max())} if len(values) else None,
+        "overhead_ms": _percentiles_ms(overheads),
         "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
         "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
         "load_average_1min": load_average,
-    }
+    }, sent_ns
