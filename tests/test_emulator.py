@@ -1,18 +1,23 @@
 """The channel-emulator process logic: routing, refusals, lock-step and real-time forwarding."""
 
+import importlib.util
 import threading
 import time
+from pathlib import Path
 
+import msgpack
 import numpy as np
+import pytest
 
 from adamap import keys
 from adamap.channel.model import ChannelModel
 from adamap.config import ChannelConfig
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, Tick
+from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
 from adamap.testing import MemoryBus
 from adamap.testing.messages import sample_report
-from channel_emulator.main import Emulator, run
+from channel_emulator.main import Emulator, RealTime, run, stopped
+from channel_emulator.routing import routing_fields
 
 
 def _emulator(tmp_path=None, **changes):
@@ -87,3 +92,88 @@ def test_lockstep_forwards_at_once_and_realtime_holds():
                 assert held_ms >= delay_ms * 0.9
             else:
                 assert held_ms < delay_ms  # forwarded at once: the delay only travels with it
+
+
+def test_a_batch_is_routed_like_reports_one_by_one():
+    rng = np.random.default_rng(5)
+    items = [(keys.vehicle_descriptors(v), sample_report(rng, objects=3, vehicle_id=v, frame=f).encode(), 0.1 * f + 0.001 * v)
+             for f in range(2) for v in (4, 9, 2)]
+    items.append((keys.vehicle_descriptors(9), items[1][1], 0.15))  # vehicle 9 twice in the batch: it queues
+    items.insert(2, (keys.vehicle_descriptors(3), b"not msgpack", 0.0))
+    batched, single = _emulator(), _emulator()
+    together = batched.admit_batch(items)
+    alone = [single.admit(key, payload, sent_s=sent_s) for key, payload, sent_s in items]
+    assert together[2] is None and alone[2] is None and batched.refusals.total == 1
+    assert [r and (r.key, r.delivery) for r in together] == [r and (r.key, r.delivery) for r in alone]
+    assert [batched.finish(r) for r in together if r] == [single.finish(r) for r in alone if r]
+
+
+def _fault_corpus():
+    """The fleet fault tests' malformed reports (tests/fault/corpus.py)."""
+    spec = importlib.util.spec_from_file_location("fault_corpus", Path(__file__).parent / "fault" / "corpus.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.vehicle_report_corpus(3, 2, oversize=True)
+
+
+def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
+    rng = np.random.default_rng(6)
+    wire = msgpack.unpackb(sample_report(rng, objects=2, vehicle_id=3).encode(), raw=False)
+
+    def vector(values, dtype="<f8"):
+        return {"dtype": np.dtype(dtype).name, "shape": [len(values)], "data": np.asarray(values, dtype).tobytes()}
+
+    changes = {
+        "pose shape of a float": {"ego_pose": {**wire["ego_pose"], "shape": [6.0]}},
+        "velocity shape of a bool": {"ego_velocity_mps": {**wire["ego_velocity_mps"], "shape": [True]}},
+        "pose float16": {"ego_pose": vector([1, 2, 3, 0, 0, 0], "<f2")},
+        "pose with an extra key": {"ego_pose": {**wire["ego_pose"], "x": 1}},
+        "velocity out of range": {"ego_velocity_mps": vector([0, 300.0, 0])},
+        "long policy": {"policy": "x" * 40}, "unknown compute clock": {"compute_clock": "sundial"},
+        "float cell id": {"cell_id": 1.0}, "bool timing": {"timings_ms": {"a": True}},
+        "long timing name": {"timings_ms": {"a" * 40: 1.0}}, "negative stamp": {"stamp_ns": -1},
+        "short descriptor": {"objects": [[0] * 8]}, "no compute time": {"timings_ms": {}}, "valid": {},
+    }
+    cases = [(msgpack.packb({**wire, **change}, use_bin_type=True), why) for why, change in changes.items()]
+    cases.append((msgpack.packb({k: v for k, v in wire.items() if k != "cell_id"}, use_bin_type=True), "no cell id"))
+    cases += _fault_corpus()
+    accepted = []
+    for payload, why in cases:
+        try:
+            header = VehicleReport.decode_header(payload)
+        except SchemaError:
+            with pytest.raises(SchemaError):
+                routing_fields(payload)
+            continue
+        fields = routing_fields(payload)
+        accepted.append(why)
+        assert (fields.vehicle_id, fields.frame, fields.stamp_ns) == (header.vehicle_id, header.frame, header.stamp_ns), why
+        assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1])), why
+        assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float))), why
+        assert fields.compute_ms == header.timings_ms.get("compute_ms", 0.0), why
+    assert sorted(accepted) == ["no compute time", "valid"]
+
+
+def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
+    rng = np.random.default_rng(8)
+    payloads = [sample_report(rng, objects=4, vehicle_id=v).encode() for v in range(30)]
+    with MemoryBus() as bus:
+        out = bus.subscribe(keys.cell_delivered_uplink(0))
+        raw, ticks = bus.subscribe(keys.all_vehicle_descriptors()), bus.subscribe(keys.clock())
+        loop = RealTime(bus, _emulator())
+        thread = threading.Thread(target=loop.serve, args=(raw, ticks), kwargs={"poll_s": 0.01, "stopped": stopped}, daemon=True)
+        thread.start()
+        sent = {}
+        for v, payload in enumerate(payloads):
+            sent[v] = time.monotonic_ns()
+            bus.put(keys.vehicle_descriptors(v), payload)
+        got = [out.get(timeout_s=5) for _ in payloads]
+        bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="t", stop=True).encode())
+        thread.join(5)
+    assert not thread.is_alive() and all(got)
+    for sample in got:
+        message = DeliveredReport.decode(sample.payload)
+        assert (sample.received_ns - sent[message.vehicle_id]) / 1e6 >= message.delay_ms * 0.9
+        assert message.delay_ms >= loop.emulator.model.min_delay_ms(message.size_bytes) - 1e-9
+    lateness = loop.lateness()
+    assert lateness["reports"] == 30 and 0 <= lateness["late_ms"]["p50"] <= lateness["late_ms"]["max"]
