@@ -23,6 +23,7 @@ and sends a snapshot with its first update, so that every local map is put right
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import time
@@ -101,6 +102,8 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
     presence = bus.watch_presence(keys.all_vehicle_presence())
     latest_snapshot = {"bytes": runtime.snapshot(frame=max(0, runtime.map.published.frame), stamp_ns=runtime.map.published.stamp_ns).encode()}
     bus.serve(keys.map_snapshot(runtime.cell_id), lambda: latest_snapshot["bytes"])
+    gc.collect()
+    gc.freeze()  # the weights and the warmed-up state: full collections no longer walk them
     bus.declare_token(keys.edge_presence(runtime.cell_id))
     book = FrameBook()
     stopping = False

@@ -24,6 +24,7 @@ counts).
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 
@@ -75,6 +76,8 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     for runtime in runtimes.values():
         runtime.warm_up()
     catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
+    gc.collect()
+    gc.freeze()  # the replayed scans, weights and scenes: full collections no longer walk them (pauses of 100 ms and more)
     newest_update = -1  # an edge answers with a snapshot of frame 0 before any frame is done: no frame counts as had
     for vehicle_id in runtimes:
         bus.declare_token(keys.vehicle_presence(vehicle_id))
