@@ -235,6 +235,10 @@ class ControlConfig:
     """Where2comm: an object is a neighbour's blind spot when it would see fewer points than this."""
     precisions: tuple[str, ...] = ("float16", "int8")
     """Latent precisions the optimiser may choose from (levels are RF x precision)."""
+    level_min_gain: float = 0.01
+    """A level is on the optimiser's ladder only if its mean loss in D is more than this share
+    below that of every cheaper level: smaller gains (RF 4 in float16 against int8, about 0.01 %,
+    for twice the bytes) are below what D's 64 held-out objects resolve, and not worth the bytes."""
     samples: int = 16
     """Perturbed samples per gradient step (sample average approximation)."""
     latency_samples: int = 256

@@ -31,6 +31,21 @@ def test_the_ladder_orders_levels_by_bytes_and_drops_beaten_ones():
     assert only_float.rfs.tolist() == [4, 8, 16, 32, 64] and only_float.highest == 6.0
 
 
+def test_a_level_must_buy_more_than_min_gain_of_loss_over_every_cheaper_one():
+    full = compile_profile(PROFILE)
+    means = full.loss.mean(axis=1)
+    gains = means[1:] / means[:-1] - 1.0  # how much worse each next, cheaper level is
+    threshold = float(np.median(gains))
+    pruned = compile_profile(PROFILE, min_gain=threshold)
+    assert 0 < len(pruned.rfs) < len(full.rfs)
+    kept = [(rf, p) for rf, p in zip(pruned.rfs.tolist(), pruned.precisions)]
+    kept_means = pruned.loss.mean(axis=1)
+    for i in range(len(kept) - 1):  # every kept level is more than the threshold better than all cheaper kept ones
+        assert np.all(kept_means[i + 1 :] > kept_means[i] * (1 + threshold))
+    assert kept[-1] == (int(full.rfs[-1]), full.precisions[-1])  # the cheapest level always stays
+    assert set(kept) <= set(zip(full.rfs.tolist(), full.precisions))
+
+
 def test_the_fidelity_model_samples_from_the_point_count_bin():
     model = compile_profile(PROFILE)
     rng = np.random.default_rng(0)

@@ -99,7 +99,8 @@ def optimise_rf(
     initial_lambda: float = 0.0,
 ) -> RfDecision:
     """Algorithm 1 for objects with raw point counts `num_points` (K,)."""
-    model = profile if isinstance(profile, ProfileModel) else cached_profile_model(profile, precisions=config.precisions)
+    model = profile if isinstance(profile, ProfileModel) else cached_profile_model(
+        profile, precisions=config.precisions, min_gain=config.level_min_gain)
     num_points = np.asarray(num_points, dtype=np.float64)
     if isinstance(rates, RatePredictor):
         rates = rates.sample(config.latency_samples, rng)

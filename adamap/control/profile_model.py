@@ -113,8 +113,10 @@ def effective_log2_rf(latent_bytes: int) -> float:
     return float(np.log2(REFERENCE_LATENT_BYTES / latent_bytes))
 
 
-def compile_profile(profile: ProfileLike, *, precisions: Sequence[str] = ("float16", "int8"), num_bins: int = 8) -> ProfileModel:
-    """Build the ladder and the fidelity bins of D, keeping only levels of `precisions`."""
+def compile_profile(profile: ProfileLike, *, precisions: Sequence[str] = ("float16", "int8"), num_bins: int = 8,
+                    min_gain: float = 0.0) -> ProfileModel:
+    """Build the ladder and the fidelity bins of D, keeping only levels of `precisions` (and of
+    those, only levels whose mean loss is more than `min_gain`, relative, below every cheaper one's)."""
     levels = [level for level in profile.levels if level.precision in precisions]
     if not levels:
         raise ValueError(f"the profile has no level of precision {list(precisions)}")
@@ -122,7 +124,7 @@ def compile_profile(profile: ProfileLike, *, precisions: Sequence[str] = ("float
     for level in levels:
         if len(level.loss) != len(num_points):
             raise ValueError("every profile level must hold the same held-out objects")
-    ladder = _pareto_ladder(levels)
+    ladder = _pareto_ladder(levels, min_gain=min_gain)
     loss = np.stack([np.asarray(level.loss, dtype=np.float64) for level in ladder])
     edges, members, start, count = _bins(num_points, num_bins)
     bin_of = np.searchsorted(edges, np.log(np.maximum(num_points, 1.0)), side="right")
@@ -143,14 +145,15 @@ def compile_profile(profile: ProfileLike, *, precisions: Sequence[str] = ("float
     )
 
 
-def _pareto_ladder(levels: list) -> list:
-    """Levels by latent bytes, most first, without those beaten on both bytes and mean loss."""
+def _pareto_ladder(levels: list, *, min_gain: float = 0.0) -> list:
+    """Levels by latent bytes, most first, without those beaten on both bytes and mean loss: a
+    level is beaten by a cheaper one whose mean loss is at most (1 + `min_gain`) times its own."""
     ordered = sorted(levels, key=lambda level: (-level.latent_bytes, float(np.mean(level.loss))))
     kept = []
     for index, level in enumerate(ordered):
         mean_loss = float(np.mean(level.loss))
         cheaper = ordered[index + 1 :]
-        beaten = any(float(np.mean(other.loss)) <= mean_loss for other in cheaper)
+        beaten = any(float(np.mean(other.loss)) <= mean_loss * (1.0 + min_gain) for other in cheaper)
         same_position = kept and kept[-1].latent_bytes == level.latent_bytes
         if not beaten and not same_position:
             kept.append(level)
@@ -177,14 +180,14 @@ def _bins(num_points: np.ndarray, num_bins: int):
 _CACHE: dict = {}
 
 
-def cached_profile_model(profile: ProfileLike, *, precisions: Sequence[str]) -> ProfileModel:
-    """`compile_profile` once per profile object and precision set (a profile is read-only)."""
-    key = (id(profile), tuple(precisions))
+def cached_profile_model(profile: ProfileLike, *, precisions: Sequence[str], min_gain: float = 0.0) -> ProfileModel:
+    """`compile_profile` once per profile object, precision set and `min_gain` (a profile is read-only)."""
+    key = (id(profile), tuple(precisions), float(min_gain))
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is profile:
         return hit[1]
     if len(_CACHE) >= 8:
         _CACHE.clear()
-    model = compile_profile(profile, precisions=precisions)
+    model = compile_profile(profile, precisions=precisions, min_gain=min_gain)
     _CACHE[key] = (profile, model)
     return model
