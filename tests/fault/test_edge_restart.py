@@ -19,13 +19,16 @@ pytestmark = pytest.mark.slow
 
 KILL_AT = 3
 """The edge is killed after the map update of frame KILL_AT - 1."""
+FRAMES = 120
+"""Frames of the fleet: room for the frames run while the edge is down and four after its return."""
 
 
 @pytest.fixture(scope="module")
 def restarted(tmp_path_factory, weights):
-    # Objects are kept 5 s unseen, so that the map from before the kill outlives the restart
-    # (about 15 frames here) and the restored objects meet their next reports.
-    config = fault_config(tmp_path_factory.mktemp("edge"), weights, frames=40, mapping__remove_after_s=5.0)
+    # Objects are kept 10 s unseen, so that the map from before the kill outlives the restart
+    # (the vehicles run on meanwhile, as fast as they compute: 15 to 40 frames here) and the
+    # restored objects meet their next reports.
+    config = fault_config(tmp_path_factory.mktemp("edge"), weights, frames=FRAMES, mapping__remove_after_s=10.0)
     with running_fleet(config, label="edge-restart") as (fleet, bus, clock):
         before = drive(clock, range(KILL_AT))
         fleet.kill("edge", sig=signal.SIGKILL)
@@ -38,8 +41,10 @@ def restarted(tmp_path_factory, weights):
                 back_at = frame
             seen = drive(clock, [frame])
             during[frame] = seen.updated[frame]
+            if back_at is None and during[frame]:
+                back_at = frame  # the edge came up while this frame ran
             frame += 1
-            assert frame < 38 and time.monotonic() - killed_s < 180, "the edge did not come back"
+            assert frame < FRAMES - 2 and time.monotonic() - killed_s < 180, "the edge did not come back"
     return fleet, before, during, back_at
 
 
