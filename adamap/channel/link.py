@@ -110,21 +110,6 @@ class LinkState:
     latents: np.ndarray
     """(3, num_bs): the LOS-state latent, the LOS and the NLOS shadowing per base station."""
 
-    @property
-    def los_z(self) -> np.ndarray:
-        """Latent of the LOS state per base station."""
-        return self.latents[0]
-
-    @property
-    def sf_los_z(self) -> np.ndarray:
-        """Standard-normal LOS shadowing per base station."""
-        return self.latents[1]
-
-    @property
-    def sf_nlos_z(self) -> np.ndarray:
-        """Standard-normal NLOS shadowing per base station."""
-        return self.latents[2]
-
 
 @dataclass(frozen=True)
 class LinkBudget:
