@@ -80,3 +80,7 @@ app.add_typer(config_app, name="config")
 for group, name in ((bench, "bench"), (scenario, "scenario"), (train, "train"), (channel, "channel"), (fleet, "fleet")):
     if group.registered_commands or group.registered_groups:
         app.add_typer(group, name=name)
+
+
+if __name__ == "__main__":  # `python -m launch.cli` as well as `python -m launch` and `adamap`
+    app()
