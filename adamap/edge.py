@@ -13,7 +13,7 @@ total = vehicle compute + transmission + edge queue + edge compute.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -21,12 +21,12 @@ from adamap import keys
 from adamap.config import AdaMapConfig
 from adamap.mapping.global_map import GlobalMap
 from adamap.mapping.local_map import LocalMap
+from adamap.mapping.synthetic import descriptor_at
 from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.representation.codec import latent_size_bytes
-from adamap.schema import (LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, ObjectDescriptor, VehicleReport,
-                           VehicleState)
+from adamap.schema import LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, VehicleReport, VehicleState
 from adamap.shapes import ShapeDecoder
 
 
@@ -286,15 +286,14 @@ def restore_map(global_map: GlobalMap, state: LocalMap) -> int:
 def _warm_up_report(vehicle_id: int, frame: int, stamp_ns: int) -> DeliveredReport:
     """A made-up delivered report for `EdgeRuntime.warm_up`: `vehicle_id` sees ten sedans in a
     row, moving at 10 m/s along x, their shapes at every RF and precision (zero latents)."""
-    objects = []
-    for k, (rf, precision) in enumerate((rf, p) for rf in (4, 8, 16, 32, 64) for p in ("float16", "int8")):
-        objects.append(ObjectDescriptor(
-            track_id=k, center_m=np.array([10.0 * k + 1.0 * frame + 0.1 * vehicle_id, 5.0, 0.8]), yaw_rad=0.0,
-            size_m=np.array([4.5, 1.8, 1.5]), label="sedan", label_probability=0.9, existence_probability=0.9,
-            velocity_mps=np.array([10.0, 0.0, 0.0]), kalman_covariance=np.diag([0.04, 0.04, 0.25, 0.25]),
-            shape_codec=f"vae-{precision}", rf=rf, shape=bytes(latent_size_bytes(rf, precision)), num_points=300,
-            stamp_ns=stamp_ns,
-        ))
+    levels = [(rf, precision) for rf in (4, 8, 16, 32, 64) for precision in ("float16", "int8")]
+    objects = [
+        replace(
+            descriptor_at(10.0 * k + 1.0 * frame + 0.1 * vehicle_id, 5.0, vx=10.0, stamp_ns=stamp_ns, track_id=k),
+            shape_codec=f"vae-{precision}", rf=rf, shape=bytes(latent_size_bytes(rf, precision)),
+        )
+        for k, (rf, precision) in enumerate(levels)
+    ]
     report = VehicleReport(
         vehicle_id=vehicle_id, frame=frame, stamp_ns=stamp_ns, ego_pose=np.array([0.0, 20.0 * vehicle_id, 1.8, 0.0, 0.0, 0.0]),
         ego_velocity_mps=np.zeros(3), timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap",

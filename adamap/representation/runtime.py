@@ -19,11 +19,9 @@ from adamap.representation.model import ModelShape, TunnelVAE
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vae.npz"
-ENCODER_CHUNK = 8
-"""Objects per base-encoder call: 8 x 1024 points of 256 features fit the cache (about 2x faster than 64)."""
-POINT_CHUNK = ENCODER_CHUNK * 1024
-"""Points per per-point-layer call of `encode_points` (the same cache budget)."""
-
+POINT_CHUNK = 8 * 1024
+"""Points per call of the encoder's per-point layers: 8192 points of 256 features fit the cache
+(about 2x faster than 64 clouds of 1024 at once)."""
 
 def save_weights(model: TunnelVAE, path: str | Path, *, dtype=np.float16) -> Path:
     """Write `model`'s state (floating tensors as `dtype`) and shape to an .npz."""
@@ -87,21 +85,14 @@ class Representation:
             raise ValueError(f"got {len(rfs)} RFs for {count} objects")
         return np.array([self.model.tunnel_of(int(rf)) for rf in rfs], dtype=np.int64)
 
-    def _features(self, clouds: torch.Tensor) -> torch.Tensor:
-        """Base-encoder features (B, F), computed in chunks that keep the per-point activations in cache."""
-        chunks = [self.model.encoder(clouds[i : i + ENCODER_CHUNK]) for i in range(0, len(clouds), ENCODER_CHUNK)]
-        return torch.cat(chunks)
-
-    def _ragged_features(self, clouds: Sequence[np.ndarray]) -> torch.Tensor:
+    def _features(self, clouds: Sequence[np.ndarray]) -> torch.Tensor:
         """Base-encoder features (B, F) of clouds with any number of points each: the per-point
         layers over all points at once, then the max over each cloud's own rows."""
-        counts = np.array([len(c) for c in clouds], dtype=np.int64)
+        counts = [len(c) for c in clouds]
         points = torch.from_numpy(np.concatenate(clouds).astype(np.float32, copy=False))
         chunks = [self.model.encoder.point_features(points[i : i + POINT_CHUNK]) for i in range(0, len(points), POINT_CHUNK)]
-        features = torch.cat(chunks)
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).tolist()
         # one amax per cloud: faster here than np.maximum.reduceat (13x), torch.segment_reduce (9x) or index_reduce (3x)
-        return torch.stack([features[s : s + n].amax(dim=0) for s, n in zip(starts, counts.tolist())])
+        return torch.stack([part.amax(dim=0) for part in torch.cat(chunks).split(counts)])
 
     @torch.inference_mode()
     def encode(self, clouds: np.ndarray, rfs: Sequence[int]) -> list[np.ndarray]:
@@ -112,7 +103,7 @@ class Representation:
         tunnels = self._tunnels(rfs, len(clouds))
         if len(clouds) == 0:
             return []
-        return self._tails(self._features(torch.from_numpy(clouds)), tunnels)
+        return self._tails(self._features(list(clouds)), tunnels)
 
     @torch.inference_mode()
     def encode_points(self, clouds: Sequence[np.ndarray], rfs: Sequence[int]) -> list[np.ndarray]:
@@ -131,7 +122,7 @@ class Representation:
         counts = [len(c) for c in clouds]
         if min(counts) < 1 or max(counts) > self.num_points:
             raise ValueError(f"each cloud needs 1 to {self.num_points} points, got {min(counts)} to {max(counts)}")
-        return self._tails(self._ragged_features(clouds), tunnels)
+        return self._tails(self._features(clouds), tunnels)
 
     def _tails(self, current: torch.Tensor, tunnels: np.ndarray) -> list[np.ndarray]:
         """Each object's latent mean after the tails up to its tunnel, from features (B, F)."""
