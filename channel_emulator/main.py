@@ -26,10 +26,10 @@ from adamap.channel.model import ChannelModel
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
 from adamap.schema import Tick
-from channel_emulator.emulator import Emulator, Routed, sent_time_s
+from channel_emulator.emulator import Emulator
 from channel_emulator.realtime import RealTime
 
-__all__ = ["PORTS", "REALTIME_SUMMARY", "Emulator", "RealTime", "Routed", "main", "run", "sent_time_s"]
+__all__ = ["PORTS", "REALTIME_SUMMARY", "Emulator", "RealTime", "main", "run"]
 
 log = logging.getLogger(__name__)
 

@@ -97,8 +97,9 @@ def test_rician_fades_less_than_rayleigh():
 
 def test_the_closed_form_fading_path_equals_the_filter():
     for rho in (0.999, 0.9, 0.6):
-        short = fading.ar1_path(0.3 - 0.2j, rho_first=0.5, rho=rho, count=fading.CLOSED_FORM_MAX_SLOTS, rng=np.random.default_rng(7))
-        w = fading.complex_normal(np.random.default_rng(7), fading.CLOSED_FORM_MAX_SLOTS)
+        count = 3 * fading.CLOSED_FORM_MAX_SLOTS + 5  # several blocks: the carry from block to block counts too
+        short = fading.ar1_path(0.3 - 0.2j, rho_first=0.5, rho=rho, count=count, rng=np.random.default_rng(7))
+        w = fading.complex_normal(np.random.default_rng(7), count)
         h = [0.5 * (0.3 - 0.2j) + np.sqrt(1 - 0.25) * w[0]]
         for x in w[1:]:
             h.append(rho * h[-1] + np.sqrt(1 - rho**2) * x)

@@ -7,7 +7,7 @@ import pytest
 from scipy import ndimage
 
 from adamap.perception import boxfit
-from adamap.perception.boxfit import axis_ranges, coarse_closeness, fit_box, fit_box_in_range, lshape_yaw
+from adamap.perception.boxfit import axis_ranges, coarse_closeness, lshape_yaw
 from adamap.perception.clustering import cluster_bev, cluster_order
 from adamap.perception.detection import (
     JOIN_GAP_M,
@@ -97,15 +97,11 @@ def test_one_column_is_summed_point_after_point():
     assert np.array_equal(boxfit._sum_inverse(two, 0.02)[:1], expected)
 
 
-def test_axis_ranges_and_the_known_z_range_change_nothing():
+def test_axis_ranges_are_the_column_minima_and_maxima():
     rng = np.random.default_rng(5)
     projected = rng.normal(size=(5000, 2)) * 4
     lo, hi = axis_ranges(projected)
     assert np.array_equal(lo, projected.min(axis=0)) and np.array_equal(hi, projected.max(axis=0))
-    points = visible_faces([9.0, 4.0], 4.6, 1.8, 1.5, 0.4).astype(np.float32)
-    z_range = (float(points[:, 2].min()), float(points[:, 2].max()))
-    a, b = fit_box(points, ground_z=0.0), fit_box_in_range(points, ground_z=0.0, z_range=z_range)
-    assert np.array_equal(a.center_m, b.center_m) and np.array_equal(a.size_m, b.size_m) and a.yaw_rad == b.yaw_rad
 
 
 def _reference_cluster_bev(xy, *, cell_m):

@@ -28,7 +28,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from adamap.channel.fading import gain_quantiles_db
+from adamap.channel.fading import doppler_hz, gain_quantiles_db
 from adamap.channel.grants import DedicatedSlots, RadioStates, SharedSlots, slot_bits
 from adamap.channel.link import (
     LinkState,
@@ -39,7 +39,6 @@ from adamap.channel.link import (
     predicted_state,
     step_latents,
 )
-from adamap.channel.pathloss import SPEED_OF_LIGHT_MPS
 from adamap.channel.scheduler import SharedCell
 from adamap.channel.transmit import MAX_TRANSMISSION_S, transmit
 from adamap.channel.ues import UeTable
@@ -193,7 +192,7 @@ class ChannelModel:
             link = LinkState(tuple(self._ues.position_m[row].tolist()), self._ues.latents[row].copy())
         budget = link_budget(predicted_state(link, position_m=position_m, config=self.config), config=self.config)
         sinr = float(mean_sinr_db(budget.rx_power_dbm, bandwidth_hz=self.config.bandwidth_hz, config=self.config))
-        k_linear = 10.0 ** (self.config.rician_k_db / 10.0) if budget.los else 0.0
+        k_linear = self._k_los if budget.los else 0.0
         bits = float(np.mean(slot_bits(sinr + gain_quantiles_db(k_linear), config=self.config)))
         rate = bits / self._slot_s * (1.0 - self.config.target_bler)
         if self.config.mode == "shared":
@@ -276,7 +275,7 @@ class ChannelModel:
         radio = RadioStates(
             sinr_db=mean_sinr_db(budget.rx_power_dbm, bandwidth_hz=cfg.bandwidth_hz, config=cfg),
             k_linear=np.where(budget.los, self._k_los, 0.0),
-            doppler_hz=speed * cfg.carrier_hz / SPEED_OF_LIGHT_MPS,  # fading.doppler_hz
+            doppler_hz=doppler_hz(speed_mps=speed, carrier_hz=cfg.carrier_hz),
         )
         return budget.cell_id, budget.los, radio
 

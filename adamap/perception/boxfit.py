@@ -185,7 +185,7 @@ def _angle_grid(steps: int) -> _AngleGrid:
 
 def coarse_closeness(xy: np.ndarray, *, steps: int = 90, floor_m: float = 0.02) -> np.ndarray:
     """(steps,) the closeness of points (n, 2) at every candidate angle k * (pi / 2) / steps,
-    exactly as `_closeness` scores it, or -inf where the angle cannot be the best: the same
+    exactly as scoring every angle would (sum of 1 / distance to the L), or -inf where the angle cannot be the best: the same
     argmax (the first best angle) with about a third of the work.
 
     The sampled angles (`_AngleGrid`) are scored first. A point's distance to a side of the
@@ -232,8 +232,8 @@ def _turn_margin(x: np.ndarray, y: np.ndarray, step: float) -> float:
 def _fine_closeness(
     x: np.ndarray, y: np.ndarray, fine: np.ndarray, grid: _AngleGrid, index: int, best: float, floor_m: float
 ) -> np.ndarray:
-    """The closeness of points x, y (n,) at the refined angles `fine` (11,), as `_closeness`
-    scores them; the middle one is the coarse best (`grid` angle `index`, closeness `best`),
+    """The closeness of points x, y (n,) at the refined angles `fine` (11,), as scoring every
+    angle would; the middle one is the coarse best (`grid` angle `index`, closeness `best`),
     not scored again where its cosine and sine are the same."""
     cos, sin = np.cos(fine), np.sin(fine)
     middle = len(fine) // 2
@@ -244,12 +244,6 @@ def _fine_closeness(
     closeness[others[:, 0]] = _sum_inverse(_distances(x, y, cos[others], sin[others]), floor_m)
     closeness[middle] = best
     return closeness
-
-
-def _closeness(xy: np.ndarray, angles: np.ndarray, floor_m: float) -> np.ndarray:
-    """The closeness criterion of every candidate angle (A,): sum of 1 / distance to the L."""
-    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    return _sum_inverse(_distances(x, y, np.cos(angles)[:, None], np.sin(angles)[:, None]), floor_m)
 
 
 def _distances(x: np.ndarray, y: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
@@ -302,6 +296,8 @@ def classify(length_m: float, width_m: float, height_m: float) -> str:
 
 
 _LIMITS = np.array([SIZE_LIMITS_M[label] for label in VEHICLE_TYPES])
+LARGEST_M = _LIMITS.max(axis=0)
+"""(3,) the largest length, width and height of any vehicle type."""
 _PRIORS = np.array([SIZE_PRIORS_M[label] for label in VEHICLE_TYPES])
 _TRUCK = VEHICLE_TYPES.index("truck")
 
@@ -346,22 +342,16 @@ def complete_extent(
     return middle - prior / 2, middle + prior / 2
 
 
-def length_axis_first(
-    extents: np.ndarray, axes: np.ndarray, centroid_xy: np.ndarray, *, height_m: float = np.inf
-) -> bool:
+def _length_axis_first(extents: np.ndarray, axes: np.ndarray, centroid_of, *, height_m: float) -> bool:
     """Whether the first of two box axes (rows of `axes` (2, 2)) is the vehicle's length axis.
 
     A visible side longer than any vehicle's width is the length, and so is a side wider than
     any truck on a vehicle seen lower (`height_m`) than a bus. Otherwise (a vehicle seen
     end-on) the vehicle extends away from the sensor: the axis nearer the viewing ray is the
     length, unless the view is diagonal, where the longer visible side is taken.
+    The centroid comes from `centroid_of()`, called only when the viewing ray decides (the
+    mean of a large cluster costs more than the rest of the fit).
     """
-    return _length_axis_first(extents, axes, lambda: centroid_xy, height_m=height_m)
-
-
-def _length_axis_first(extents: np.ndarray, axes: np.ndarray, centroid_of, *, height_m: float) -> bool:
-    """`length_axis_first` with the centroid from `centroid_of()`, called only when the viewing
-    ray decides (the mean of a large cluster costs more than the rest of the fit)."""
     if extents.max() >= MAX_WIDTH_M:
         return bool(extents[0] >= extents[1])
     if height_m < BUS_MIN_HEIGHT_M and extents.max() > NON_BUS_WIDTH_M:

@@ -30,7 +30,7 @@ import numpy as np
 
 from adamap.config import PerceptionConfig
 from adamap.geometry import invert, wrap_angle
-from adamap.perception.boxfit import FIT_POINTS, MAX_WIDTH_M, SIZE_LIMITS_M, axis_ranges, fit_box_in_range, lshape_yaw
+from adamap.perception.boxfit import FIT_POINTS, LARGEST_M, MAX_WIDTH_M, axis_ranges, fit_box_in_range, lshape_yaw
 from adamap.perception.clustering import cluster_order, local_ground_z
 from adamap.world.source import SensorFrame, StaticBackground
 
@@ -336,7 +336,6 @@ JOIN_GAP_M = 0.8
 together still have a vehicle's width and length: the hood, windscreen and roof of one vehicle
 often come apart on the grid where the LiDAR's rings lie far apart, metres."""
 
-LARGEST_M = np.max(np.array(list(SIZE_LIMITS_M.values())), axis=0)
 """(3,) the largest length, width and height of any body type, metres."""
 
 

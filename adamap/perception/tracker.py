@@ -20,7 +20,7 @@ from adamap.geometry import transform_boxes, wrap_angle
 from adamap.perception import kalman
 from adamap.perception.association import Association, associate
 from adamap.perception.boxfit import (
-    BUS_MIN_HEIGHT_M, COMPLETE_SHARE, MAX_WIDTH_M, NON_BUS_WIDTH_M, SIZE_LIMITS_M, classify_many, typical_size, typical_sizes,
+    BUS_MIN_HEIGHT_M, COMPLETE_SHARE, LARGEST_M, MAX_WIDTH_M, NON_BUS_WIDTH_M, SIZE_LIMITS_M, classify_many, typical_size, typical_sizes,
 )
 from adamap.world.source import VEHICLE_TYPES
 from adamap.perception.detection import Detection
@@ -289,6 +289,5 @@ def plausible_extents(extents: np.ndarray) -> np.ndarray:
     but lower than a bus (BUS_MIN_HEIGHT_M): it must teach its track no size, or the track
     would take a bus's size for good."""
     extents = np.asarray(extents, dtype=np.float64).reshape(-1, 3)
-    largest = np.max(np.array(list(SIZE_LIMITS_M.values())), axis=0)
     low_and_wide = (extents[:, 2] < BUS_MIN_HEIGHT_M) & (extents[:, 1] > NON_BUS_WIDTH_M)
-    return ~np.any(extents > largest, axis=1) & ~low_and_wide
+    return ~np.any(extents > LARGEST_M, axis=1) & ~low_and_wide
