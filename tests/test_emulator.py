@@ -176,4 +176,5 @@ def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
         assert (sample.received_ns - sent[message.vehicle_id]) / 1e6 >= message.delay_ms * 0.9
         assert message.delay_ms >= loop.emulator.model.min_delay_ms(message.size_bytes) - 1e-9
     lateness = loop.lateness()
-    assert lateness["reports"] == 30 and 0 <= lateness["late_ms"]["p50"] <= lateness["late_ms"]["max"]
+    assert lateness["reports"] == 30 and lateness["admissions"] >= 1
+    assert lateness["reports_per_admission"] * lateness["admissions"] == pytest.approx(30)  # every report admitted once
