@@ -233,6 +233,8 @@ class ControlConfig:
     """Rays per side-face cell of a sub-space used to predict points and occlusion."""
     blind_spot_points: int = 50
     """Where2comm: an object is a neighbour's blind spot when it would see fewer points than this."""
+    blind_spot_cell_m: float = 2.0
+    """Where2comm: side of the bird's-eye-view cells whose scan points are sent when they are a neighbour's blind spot."""
     precisions: tuple[str, ...] = ("float16", "int8")
     """Latent precisions the optimiser may choose from (levels are RF x precision)."""
     level_min_gain: float = 0.01

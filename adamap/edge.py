@@ -27,7 +27,7 @@ from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.representation.codec import latent_size_bytes
 from adamap.schema import LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, VehicleReport, VehicleState
-from adamap.shapes import ShapeDecoder
+from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
 
 
 @dataclass
@@ -40,6 +40,8 @@ class Arrival:
     decode_ms: float = 0.0
     columns: DescriptorColumns | None = None
     """The report's descriptors (the report's own `objects` stays empty at the edge)."""
+    area_points: int = 0
+    """Points of the report's `area_points` (Where2comm's blind-spot areas; 0 when absent or refused)."""
 
 
 @dataclass
@@ -95,8 +97,18 @@ class EdgeRuntime:
             if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
                 self.refusals.refuse(key, "delivered envelope and inner report disagree on vehicle or frame")
                 return None
+        area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
-        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns)
+        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns, area_points)
+
+    def _area_points(self, report: VehicleReport, key: str) -> int:
+        """Decode a report's area points (Where2comm's blind-spot areas) and count them; the
+        object map does not take them. Refused (counted, the report kept) when malformed."""
+        try:
+            return len(decode_raw(report.area_points, center=np.zeros(3), codec="zstd-float32", max_points=MAX_AREA_POINTS))
+        except ShapeError as error:
+            self.refusals.refuse(key, f"area points: {error}")
+            return 0
 
     def arrivals(self, delivered: list) -> list[Arrival]:
         """Arrivals of delivered reports (or arrivals already made), in emulated arrival order."""
@@ -178,7 +190,7 @@ class EdgeRuntime:
             edge_queue_ms=queue_ms, edge_ms=edge_ms,
             total_ms=vehicle_ms + message.delay_ms + queue_ms + edge_ms, lost=message.lost,
             objects_detected=detected, objects_sent=len(columns),
-            objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts,
+            objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts, area_points=arrival.area_points,
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},
             transmission_parts_ms=dict(message.delay_parts_ms),
             compute_clock=report.compute_clock if report else "thread_cpu",

@@ -46,6 +46,8 @@ class LatencyRecord:
     objects_sent: int
     objects_with_latent: int
     rf_counts: dict = field(default_factory=dict)
+    area_points: int = 0
+    """Scan points sent outside the objects (Where2comm's blind-spot areas)."""
     vehicle_parts_ms: dict = field(default_factory=dict)
     transmission_parts_ms: dict = field(default_factory=dict)
     cd_m_mean: float | None = None

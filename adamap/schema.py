@@ -602,6 +602,8 @@ class VehicleReport(Envelope):
     `ego_pose` (6,) is [x, y, z, roll, pitch, yaw] of the LiDAR in the world frame;
     `timings_ms` holds each measured compute stage (e.g. localize_ms, select_ms, optimise_ms,
     encode_ms, compute_ms = their sum) and `compute_clock` says how they were measured.
+    `area_points` (absent for most systems) holds scan points outside the objects in the LiDAR
+    frame (`ego_pose` places them), zstd-compressed float32 (N, 3): Where2comm's blind-spot areas.
     """
 
     vehicle_id: int
@@ -614,6 +616,7 @@ class VehicleReport(Envelope):
     policy: str
     objects: list
     cell_id: int = 0
+    area_points: bytes | None = None
 
     SPEC: ClassVar = {
         "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
@@ -626,7 +629,9 @@ class VehicleReport(Envelope):
         "policy": Text(max_len=32),
         "objects": Descriptors(),
         "cell_id": Num(0, 65535, integer=True),
+        "area_points": Blob(),
     }
+    OPTIONAL: ClassVar = frozenset({"area_points"})
 
     def _to_wire(self) -> dict:
         wire = super()._to_wire()

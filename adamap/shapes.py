@@ -26,6 +26,9 @@ INT16_STEP_M = 0.01
 _compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
 _decompressor = zstandard.ZstdDecompressor()
 MAX_RAW_POINTS = 65536
+"""Points of one object's raw-point shape at most."""
+MAX_AREA_POINTS = 1 << 20
+"""Points of a report's `area_points` at most."""
 
 
 class ShapeError(ValueError):
@@ -43,11 +46,11 @@ def encode_raw(points_world: np.ndarray, *, center: np.ndarray, codec: str) -> b
     raise ValueError(f"not a raw-point codec: {codec!r}")
 
 
-def decode_raw(data: bytes, *, center: np.ndarray, codec: str) -> np.ndarray:
-    """(N, 3) world points of a raw-point shape; raises ShapeError when malformed."""
+def decode_raw(data: bytes, *, center: np.ndarray, codec: str, max_points: int = MAX_RAW_POINTS) -> np.ndarray:
+    """(N, 3) world points of a raw-point shape (at most `max_points`); raises ShapeError when malformed."""
     itemsize = 4 if codec == "zstd-float32" else 2
     try:
-        raw = _decompressor.decompress(data, max_output_size=MAX_RAW_POINTS * 3 * itemsize)
+        raw = _decompressor.decompress(data, max_output_size=max_points * 3 * itemsize)
     except zstandard.ZstdError as error:
         raise ShapeError(f"{codec} shape does not decompress: {error}") from None
     if len(raw) % (3 * itemsize):

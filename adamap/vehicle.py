@@ -21,7 +21,7 @@ from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
 from adamap.schema import LABELS, ObjectDescriptor, VehicleReport
-from adamap.shapes import ShapeEncoder, ShapeRequest
+from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
 
 
@@ -99,10 +99,11 @@ class VehicleRuntime:
         localized = self.localizer.localize(frame, background=self.background)
         localize_cpu_ms = self._localize_cpu_ms = _ms(start)
         start = time.thread_time()
-        decision = self._decide(localized, frame, local_map, stamp_ns)
+        decision, scan_lidar = self._decide(localized, frame, local_map, stamp_ns)
         control_ms = _ms(start)
         start = time.thread_time()
         descriptors = self._describe(localized, frame, decision, stamp_ns)
+        area_points = _encode_areas(scan_lidar, decision.send_scan)
         encode_ms = _ms(start)
         timings = {
             "localize_ms": localized.latency_ms,
@@ -121,7 +122,7 @@ class VehicleRuntime:
             vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=ego_pose(frame),
             ego_velocity_mps=np.asarray(frame.ego_velocity, dtype=np.float64),
             timings_ms={name: timings[name] for name in REPORTED_TIMINGS},
-            compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors,
+            compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors, area_points=area_points,
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
                       "objects_sent": len(descriptors), "predicted_p": decision.predicted_p,
@@ -165,8 +166,12 @@ class VehicleRuntime:
             self.rates.observe(rate_bps=state.rate_bps, size_bytes=state.size_bytes,
                                transmission_ms=state.transmission_ms, edge_ms=state.edge_ms)
 
-    def _decide(self, localized: LocalizationResult, frame: SensorFrame, local_map: LocalMap, stamp_ns: int) -> Decision:
+    def _decide(self, localized: LocalizationResult, frame: SensorFrame, local_map: LocalMap,
+                stamp_ns: int) -> tuple[Decision, np.ndarray | None]:
+        """The policy's decision, and the scan's points outside the objects (LiDAR frame) when
+        the policy reads them (None otherwise)."""
         objects = localized.objects
+        scan_lidar, scan_xy = _scan_outside_objects(frame, objects) if self.policy.wants_scan else (None, None)
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]
         context = DecisionContext(
@@ -182,11 +187,12 @@ class VehicleRuntime:
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
             previous_lambda=self._previous_lambda,
             rng=self._rng,
+            scan_xy_m=scan_xy,
         )
         decision = self.policy.decide(context)
         self._previous = {t: float(x) for t, x in zip(track_ids, decision.log2_rf) if np.isfinite(x)}
         self._previous_lambda = float(decision.final_lambda) if np.isfinite(decision.final_lambda) else 0.0
-        return decision
+        return decision, scan_lidar
 
     def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision, stamp_ns: int) -> list[ObjectDescriptor]:
         chosen = [i for i, send in enumerate(decision.send) if send]
@@ -237,6 +243,24 @@ class VehicleRuntime:
             cds.append(cd_l1(to_metric_box_frame(original, size=obj.size_m),
                                      to_metric_box_frame(cloud, size=obj.size_m)))
         return {"cd_m_mean": float(np.mean(cds)), "cd_m": [float(c) for c in cds], "rfs": [d.rf for d in vae]}
+
+
+def _scan_outside_objects(frame: SensorFrame, objects) -> tuple[np.ndarray, np.ndarray]:
+    """The scan's points that belong to none of the detected objects: (N, 3) in the LiDAR
+    frame and (N, 2) their world x, y (float32)."""
+    outside = np.ones(len(frame.points_in_lidar), dtype=bool)
+    for obj in objects:
+        outside[obj.point_indices] = False
+    points = np.ascontiguousarray(frame.points_in_lidar[outside, :3], dtype=np.float32)
+    world_from_lidar = frame.world_from_lidar.astype(np.float32)
+    return points, points @ world_from_lidar[:2, :3].T + world_from_lidar[:2, 3]
+
+
+def _encode_areas(scan_lidar: np.ndarray | None, send: np.ndarray | None) -> bytes | None:
+    """The report's `area_points`: the chosen scan points (LiDAR frame), zstd float32; None when none."""
+    if scan_lidar is None or send is None or not np.any(send):
+        return None
+    return encode_raw(scan_lidar[send], center=np.zeros(3), codec="zstd-float32")
 
 
 def _viewers(local_map: LocalMap, *, exclude: int) -> dict[int, np.ndarray]:

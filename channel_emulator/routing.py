@@ -23,6 +23,7 @@ from adamap.schema import (
     MAX_OBJECTS,
     SCHEMA_VERSION,
     Arr,
+    Blob,
     Descriptors,
     Num,
     NumMap,
@@ -67,13 +68,15 @@ def routing_fields(payload: bytes) -> RoutingFields:
         raise SchemaError(f"{_WHERE}: not a version {SCHEMA_VERSION} VehicleReport map")
     if not data.keys() <= _KNOWN:
         raise SchemaError(f"{_WHERE}: unknown field {str(sorted(map(str, data.keys() - _KNOWN))[0])[:40]!r}")
-    values = {name: check(data[name] if name in data else _missing(name)) for name, check in _CHECKS}
+    values = {name: check(data[name]) if name in data else _missing(name) for name, check in _CHECKS}
     pose, velocity = values["ego_pose"], values["ego_velocity_mps"]
     return RoutingFields(values["vehicle_id"], values["frame"], (pose[0], pose[1]), math.hypot(velocity[0], velocity[1]),
                          values["stamp_ns"], values["timings_ms"].get("compute_ms", 0.0))
 
 
 def _missing(name: str):
+    if name in VehicleReport.OPTIONAL:
+        return None
     raise SchemaError(f"{_WHERE}: missing field {name!r}")
 
 
@@ -141,6 +144,15 @@ def _objects_check(name: str, spec: Descriptors):
     return check
 
 
-_CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Descriptors: _objects_check}
+def _blob_check(name: str, spec: Blob):
+    def check(value):
+        if type(value) is not bytes or len(value) > spec.max_len:
+            raise _fail(name, f"expected bytes, at most {spec.max_len}")
+        return value
+    return check
+
+
+_CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Descriptors: _objects_check,
+             Blob: _blob_check}
 _CHECKS = tuple((name, _CHECKERS[type(spec)](name, spec)) for name, spec in VehicleReport.SPEC.items())
 """One check per header field, from `VehicleReport.SPEC` (a spec kind this module does not know fails here, at import)."""

@@ -6,7 +6,7 @@
 | adamap-lite | all | VAE latents at RF 64 |
 | adamap-reuse | selection | as adamap; box only where the map has a good shape |
 | vips | all | raw points, zstd |
-| where2comm | neighbours' blind spots | raw points, zstd |
+| where2comm | neighbours' blind spots (areas and objects) | raw points, zstd |
 | no-select | all | as adamap |
 | no-adapt | selection | VAE latents at RF 4 |
 | no-represent | selection | raw points, zstd |

@@ -30,7 +30,8 @@ class DecisionContext:
     the dataset D (default: the policy's own, else the shipped one); budget: the RF-independent
     parts of the latency, to which localize_ms (this frame's localization) is added;
     previous_log2_rf (K,) / previous_lambda: the last frame's optimiser state for these objects
-    (NaN where new), a warm start.
+    (NaN where new), a warm start; scan_xy_m (N, 2) the world x, y of the scan's points outside
+    the detected objects, given only to a policy whose `wants_scan` is True.
     """
 
     vehicle_id: int
@@ -50,6 +51,7 @@ class DecisionContext:
     previous_log2_rf: np.ndarray | None = None
     previous_lambda: float = 0.0
     rng: np.random.Generator | None = None
+    scan_xy_m: np.ndarray | None = None
 
     def __post_init__(self):
         self.num_points = np.asarray(self.num_points, dtype=np.int64).reshape(-1)
@@ -80,7 +82,8 @@ class Decision:
 
     log2_rf (K,) relaxed RFs (NaN where not optimised) and final_lambda are the warm start of
     the next frame; predicted_p the sampled Prob(L <= H) (NaN when not optimised); select_ms and
-    optimise_ms the time each step took (wall clock, milliseconds).
+    optimise_ms the time each step took (wall clock, milliseconds); send_scan (N,) which of the
+    context's scan points to send besides the objects (None: none; Where2comm's blind-spot areas).
     """
 
     send: np.ndarray
@@ -91,6 +94,7 @@ class Decision:
     predicted_p: float = float("nan")
     select_ms: float = 0.0
     optimise_ms: float = 0.0
+    send_scan: np.ndarray | None = None
 
 
 class Policy(Protocol):
@@ -123,6 +127,8 @@ class PolicyBase:
 
     name = ""
     localization = "hybrid"
+    wants_scan = False
+    """Whether `decide` reads the context's `scan_xy_m`."""
 
     def __init__(self, *, config=None, control: ControlConfig | None = None, lidar: LidarConfig | None = None, profile=None):
         self.control = control or (config.control if config is not None else None)

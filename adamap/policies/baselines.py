@@ -1,9 +1,14 @@
 """The evaluation's baselines that are pure decisions: VIPS and Where2comm.
 
 VIPS sends every detected object with its raw points (zstd-compressed float32). Where2comm sends
-raw points only of what its neighbours cannot see: an object is sent when some other CAV whose
-LiDAR is within range of the object is predicted (`adamap.control.visibility`) to see fewer
-than `ControlConfig.blind_spot_points` points of it; with no such neighbour nothing is sent.
+the raw points of what its neighbours cannot see:
+- the areas: every point of the scan outside the detected objects that lies in a cell of
+  `ControlConfig.blind_spot_cell_m` which some neighbour has within its LiDAR range but behind an
+  occluder (`adamap.control.areas`), in one zstd-compressed float32 block of the report;
+- the objects: an object is sent, with its raw points, when some other CAV whose LiDAR is within
+  range of the object is predicted (`adamap.control.visibility`) to see fewer than
+  `ControlConfig.blind_spot_points` points of it.
+With no neighbour nothing is sent.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import time
 import numpy as np
 
 from adamap.config import ControlConfig, LidarConfig
+from adamap.control.areas import points_in_blind_cells
 from adamap.control.visibility import predict_points
 from adamap.policies.base import Decision, DecisionContext, PolicyBase, defaults, uniform_decision
 
@@ -27,17 +33,33 @@ class Vips(PolicyBase):
 
 
 class Where2comm(PolicyBase):
-    """Raw points of the objects that lie in a neighbour's blind spot."""
+    """Raw points of the areas and objects that lie in a neighbour's blind spot."""
 
     name = "where2comm"
+    wants_scan = True
 
     def decide(self, context: DecisionContext) -> Decision:
         control, lidar, _ = defaults(context, self.control, self.lidar)
         started = time.perf_counter()
         send = blind_spots(context, control=control, lidar=lidar)
         decision = uniform_decision(len(send), send=send, codec="zstd-float32")
+        if context.scan_xy_m is not None:
+            decision.send_scan = blind_areas(context, control=control, lidar=lidar)
         decision.select_ms = (time.perf_counter() - started) * 1e3
         return decision
+
+
+def blind_areas(context: DecisionContext, *, control: ControlConfig, lidar: LidarConfig) -> np.ndarray:
+    """(N,) which of the context's scan points (`scan_xy_m`) lie in a blind-spot cell of some neighbour whose
+    LiDAR range reaches the ego's."""
+    scan_xy = np.asarray(context.scan_xy_m).reshape(-1, 2)
+    ego = context.viewers.get(context.vehicle_id)
+    neighbours = [np.asarray(position, dtype=np.float64)[:2] for vehicle_id, position in sorted(context.viewers.items())
+                  if vehicle_id != context.vehicle_id]
+    if ego is not None:
+        neighbours = [n for n in neighbours if np.hypot(*(n - np.asarray(ego)[:2])) <= 2 * lidar.range_m]
+    return points_in_blind_cells(scan_xy, viewers_xy=np.array(neighbours).reshape(-1, 2), occluders=context.occluders,
+                             range_m=lidar.range_m, cell_m=control.blind_spot_cell_m)
 
 
 def blind_spots(context: DecisionContext, *, control: ControlConfig, lidar: LidarConfig) -> np.ndarray:
