@@ -18,9 +18,6 @@ GC_FULL_INTERVAL_S = 30.0
 """... and everything it allocated since it started serving, at most this often (it is idle then too)."""
 GC_LEAD_S = 5e-3
 """Garbage is collected only when no report is due within this."""
-ADMIT_CHUNK = 16
-"""Reports admitted per channel-model call; the reports due are put out between two calls, so a
-long burst's admission does not hold back the deliveries of reports admitted before."""
 
 
 class RealTime:
@@ -33,8 +30,8 @@ class RealTime:
     (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
     admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
     (While samples are pending the loop sleeps in steps of `quiet_s` instead of waking on each.)
-    Then they are admitted together (headers and a channel-model call per ADMIT_CHUNK, which
-    fix their delivery times; reports due are put out between two calls). Reports due are put out first; encoding a held report (earliest due
+    Then they are admitted in one batch (headers and one channel-model call, which fix their
+    delivery times). Reports due are put out first; encoding a held report (earliest due
     first) waits until nothing is pending or due within `lead_s`, and a report due before that is
     encoded as it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.
@@ -129,20 +126,15 @@ class RealTime:
         return min(self.pending[-1].received_ns * 1e-9 + self.quiet_s, in_time_s)
 
     def admit(self) -> None:
-        """Route the pending samples (in chunks of ADMIT_CHUNK, oldest first, putting out what
-        fell due between two) and hold each report until its delivery time."""
+        """Route the pending samples (one batch) and hold each report until its delivery time."""
         if not self.pending:
             return
         items, self.pending, self._earliest_due_s = self.pending, [], math.inf
         start_s = self.clock_s()
-        for first in range(0, len(items), ADMIT_CHUNK):
-            if first:
-                self.put_due()
-            chunk = items[first:first + ADMIT_CHUNK]
-            for routed in self.emulator.admit_batch([(item.key, item.payload, item.received_ns * 1e-9) for item in chunk]):
-                if routed is not None:
-                    routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
-                    self.unfinished.append(routed)
+        for routed in self.emulator.admit_batch([(item.key, item.payload, item.received_ns * 1e-9) for item in items]):
+            if routed is not None:
+                routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
+                self.unfinished.append(routed)
         self.unfinished.sort(key=lambda routed: -routed.deliver_at_s)
         self.admissions, self.admitted = self.admissions + 1, self.admitted + len(items)
         per_report_s = (self.clock_s() - start_s) / len(items)
@@ -159,6 +151,6 @@ class RealTime:
     def put_due(self) -> None:
         """Put out every held report whose delivery time has come."""
         for routed in self.line.pop_due(self.clock_s()):
-            self.bus.put(routed.key, self.emulator.finish(routed), express=True)
+            self.bus.put(routed.key, self.emulator.finish(routed))
             self.late_s.append(self.clock_s() - routed.deliver_at_s)
             self.unlogged.append(routed)

@@ -94,7 +94,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
             time.sleep(max(0.0, start + frame / rate_hz - time.monotonic()))
             for vid in range(ues):
                 sent_ns[(vid, frame)] = time.monotonic_ns()
-                bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)], express=True)  # as real-time vehicle agents put
+                bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
         driver_cpu_s = time.process_time() - driver_cpu_s  # sending (and receiving, on Zenoh's thread)
         load_average = os.getloadavg()[0]
         overheads: list[float] = []

@@ -113,7 +113,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
                 continue
             report, diagnostic = runtime.step(tick.frame, stamp_ns=tick.stamp_ns, local_map=local_map, finish=False)
             payload = report.encode()
-            bus.put(keys.vehicle_descriptors(vehicle_id), payload, express=clock == "realtime")  # real time: not batched
+            bus.put(keys.vehicle_descriptors(vehicle_id), payload)
             rows.append((runtime, {**diagnostic, "size_bytes": len(payload)}))
         for runtime, row in rows:  # every report is out: the tracking frames' detectors run now
             row["parts_ms"].update(runtime.finish_frame())
