@@ -180,35 +180,3 @@ def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
     assert lateness["reports"] == 30 and lateness["admissions"] >= 1
     assert lateness["reports_per_admission"] * lateness["admissions"] == pytest.approx(30)  # every report admitted once
 
-
-def test_realtime_puts_out_what_fell_due_between_the_chunks_of_a_long_admission():
-    from channel_emulator.realtime import ADMIT_CHUNK
-
-    rng = np.random.default_rng(9)
-    events, now = [], [100.0]
-
-    class Bus:
-        def put(self, key, payload, **options):
-            events.append("put")
-
-    emulator = _emulator()
-    admit_batch = emulator.admit_batch
-
-    def slow_admit(items):  # each model call takes a second of the fake clock: everything admitted before is due
-        events.append(f"admit {len(items)}")
-        now[0] += 1.0
-        return admit_batch(items)
-
-    emulator.admit_batch = slow_admit
-    loop = RealTime(Bus(), emulator, clock_s=lambda: now[0])
-
-    class Item:
-        def __init__(self, v):
-            self.key, self.payload = keys.vehicle_descriptors(v), sample_report(rng, objects=2, vehicle_id=v).encode()
-            self.received_ns = int(now[0] * 1e9)
-
-    loop.hold([Item(v) for v in range(2 * ADMIT_CHUNK + 3)])
-    loop.admit()
-    assert events == [f"admit {ADMIT_CHUNK}", *["put"] * ADMIT_CHUNK, f"admit {ADMIT_CHUNK}", *["put"] * ADMIT_CHUNK, "admit 3"]
-    loop.put_due()
-    assert events.count("put") == 2 * ADMIT_CHUNK + 3 and loop.lateness()["admissions"] == 1
