@@ -148,6 +148,15 @@ def percentile(values, q: float) -> float | None:
     return float(np.percentile(values, q)) if values.size else None
 
 
+def percentiles(values, qs=(50, 99)) -> dict | None:
+    """{"p50": ..., "p99": ..., "max": ...} of `values` for the percentiles `qs` (linear
+    interpolation, as `percentile`), or None when there are none."""
+    values = np.asarray(list(values), dtype=float)
+    if not values.size:
+        return None
+    return {**{f"p{q:g}": float(np.percentile(values, q)) for q in qs}, "max": float(values.max())}
+
+
 def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality: list[dict] | None = None) -> dict:
     """The figures of a run, computed from its records (and quality rows, when given)."""
     if not records:

@@ -56,9 +56,9 @@ def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> dict | 
         loop = RealTime(bus, emulator)
         loop.serve(raw, ticks, poll_s=poll_s, stopped=stopped)
         lateness = loop.lateness()
+        late = lateness["late_ms"] or {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
         log.info("real time: %d reports put out, late by p50 %.3f ms, p99 %.3f ms, max %.3f ms; %d admissions of %.1f reports",
-                 lateness["reports"], lateness["late_ms"]["p50"], lateness["late_ms"]["p99"], lateness["late_ms"]["max"],
-                 lateness["admissions"], lateness["reports_per_admission"])
+                 lateness["reports"], late["p50"], late["p99"], late["max"], lateness["admissions"], lateness["reports_per_admission"])
     log.info("emulator stops: %d delivered, %d lost, %d refused", emulator.delivered, emulator.lost, emulator.refusals.total)
     return lateness
 

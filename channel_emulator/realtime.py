@@ -8,6 +8,7 @@ import math
 import time
 
 from adamap.channel.delayline import DelayLine
+from adamap.records import percentiles
 from channel_emulator.emulator import Emulator, Routed
 
 IDLE_BATCH = 16
@@ -141,11 +142,10 @@ class RealTime:
         self._admit_s_per_report = 0.8 * self._admit_s_per_report + 0.2 * per_report_s
 
     def lateness(self) -> dict:
-        """How late the reports went out against their delivery times (count, p50, p99, max in ms),
+        """How late the reports went out against their delivery times (count; p50, p99, max in ms, None before any),
         and the admissions: batches and reports per batch."""
-        late_ms = sorted(x * 1e3 for x in self.late_s)
-        at = (lambda q: late_ms[min(len(late_ms) - 1, int(q * len(late_ms)))]) if late_ms else (lambda q: float("nan"))
-        return {"reports": len(late_ms), "late_ms": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)},
+        late_ms = [x * 1e3 for x in self.late_s]
+        return {"reports": len(late_ms), "late_ms": percentiles(late_ms),
                 "admissions": self.admissions, "reports_per_admission": self.admitted / max(1, self.admissions)}
 
     def put_due(self) -> None:

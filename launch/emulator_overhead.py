@@ -25,7 +25,7 @@ import numpy as np
 
 from adamap import keys
 from adamap.config import TransportConfig
-from adamap.records import read_jsonl
+from adamap.records import percentiles, read_jsonl
 from adamap.schema import DeliveredReport, Tick
 from adamap.testing.messages import sample_report
 from adamap.testing.ports import loopback_endpoint
@@ -63,12 +63,7 @@ def _uplink_hop_ms(messages_log: Path, sent_ns: dict) -> dict | None:
     """
     hops = [row["sent_s"] * 1e3 - sent_ns[(row["vehicle_id"], row["frame"])] / 1e6
             for row in read_jsonl(messages_log) if (row["vehicle_id"], row["frame"]) in sent_ns]
-    return _percentiles_ms(hops)
-
-
-def _percentiles_ms(values) -> dict | None:
-    values = np.asarray(values, dtype=float)
-    return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)), "max": float(values.max())} if len(values) else None
+    return percentiles(hops)
 
 
 def _process_cpu_s(pid: int) -> float:
@@ -113,7 +108,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     return {
         "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(overheads),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
-        "overhead_ms": _percentiles_ms(overheads),
+        "overhead_ms": percentiles(overheads),
         "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
         "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
         "load_average_1min": load_average,
