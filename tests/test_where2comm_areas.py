@@ -45,6 +45,8 @@ def test_a_shadow_behind_the_viewer_wraps_around_the_azimuth():
 def test_the_viewers_own_body_casts_no_shadow_and_the_nearer_occluder_wins():
     own = ObjectBoxes([[0.5, 0.0, 0.75]], [CAR], [0.0])
     assert not _blind([[20.3, 0.2]], viewers_xy=[[0.0, 0.0]], boxes=own).any()
+    beside = ObjectBoxes([[0.5, 1.6, 0.75]], [CAR], [0.0])  # a car alongside, its centre nearer than its half-diagonal
+    assert _blind([[4.8, 15.3]], viewers_xy=[[0.0, 0.0]], boxes=beside).tolist() == [True]
     two = ObjectBoxes([[10.0, 0.0, 0.75], [30.0, 0.0, 0.75]], [CAR, CAR], [0.0, 0.0])
     shadow = shadow_profiles(np.zeros((1, 2)), two, range_m=50.0, bins=360)[0]
     assert shadow[0] == pytest.approx(np.hypot(8.0, 1.0))

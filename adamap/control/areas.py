@@ -26,8 +26,8 @@ _CORNERS = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=np.float64)
 
 def shadow_profiles(viewers_xy: np.ndarray, occluders: ObjectBoxes, *, range_m: float, bins: int = AZIMUTH_BINS) -> np.ndarray:
     """(V, bins) per neighbour and azimuth bin, the distance (m) from which an occluder hides
-    the ground (inf where nothing does). A box holding the neighbour (its own body) casts no
-    shadow; nor does one beyond `range_m`."""
+    the ground (inf where nothing does). A box whose footprint holds the neighbour (its own
+    body) casts no shadow; nor does one beyond `range_m`."""
     viewers_xy = np.asarray(viewers_xy, dtype=np.float64).reshape(-1, 2)
     shadow = np.full((len(viewers_xy), bins), np.inf)
     if len(viewers_xy) == 0 or len(occluders) == 0:
@@ -39,11 +39,12 @@ def shadow_profiles(viewers_xy: np.ndarray, occluders: ObjectBoxes, *, range_m: 
         [local[..., 0] * cos[:, None] - local[..., 1] * sin[:, None], local[..., 0] * sin[:, None] + local[..., 1] * cos[:, None]],
         axis=-1)
     to_center = occluders.centers_m[None, :, :2] - viewers_xy[:, None, :]  # (V, M, 2)
-    center_distance = np.linalg.norm(to_center, axis=-1)
-    radius = np.linalg.norm(half, axis=1)
+    along = -(to_center[..., 0] * cos + to_center[..., 1] * sin)  # the viewer in each box's frame
+    across = -(-to_center[..., 0] * sin + to_center[..., 1] * cos)
+    inside = (np.abs(along) <= half[:, 0]) & (np.abs(across) <= half[:, 1])
     to_corners = corners[None] - viewers_xy[:, None, None, :]  # (V, M, 4, 2)
     near = np.linalg.norm(to_corners, axis=-1).min(axis=2)
-    casts = (center_distance > radius[None]) & (near < range_m)
+    casts = ~inside & (near < range_m)
     viewer, box = np.nonzero(casts)
     if len(viewer) == 0:
         return shadow
@@ -54,16 +55,15 @@ def shadow_profiles(viewers_xy: np.ndarray, occluders: ObjectBoxes, *, range_m: 
     first = np.floor((bearing + relative.min(axis=1)) / width).astype(np.int64)
     last = np.floor((bearing + relative.max(axis=1)) / width).astype(np.int64)
     counts = last - first + 1
-    order = np.argsort(-near[viewer, box], kind="stable")  # farthest first: the nearest is written last and wins
-    viewer, first, counts, distance = viewer[order], first[order], counts[order], near[viewer, box][order]
+    distance = near[viewer, box]
     owner = np.repeat(np.arange(len(first)), counts)
     offset = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
-    shadow[viewer[owner], (first[owner] + offset) % bins] = distance[owner]
+    np.minimum.at(shadow, (viewer[owner], (first[owner] + offset) % bins), distance[owner])  # the nearest occluder wins
     return shadow
 
 
 def points_in_blind_cells(points_xy: np.ndarray, *, viewers_xy: np.ndarray, occluders: ObjectBoxes, range_m: float,
-                      cell_m: float, bins: int = AZIMUTH_BINS) -> np.ndarray:
+                          cell_m: float, bins: int = AZIMUTH_BINS) -> np.ndarray:
     """(N,) whether each of the ego's points lies in a cell that is a blind spot of some neighbour.
 
     points_xy (N, 2) world frame; viewers_xy (V, 2) the neighbours' LiDAR positions.
