@@ -52,14 +52,13 @@ class Where2comm(PolicyBase):
 def blind_areas(context: DecisionContext, *, control: ControlConfig, lidar: LidarConfig) -> np.ndarray:
     """(N,) which of the context's scan points (`scan_xy_m`) lie in a blind-spot cell of some neighbour whose
     LiDAR range reaches the ego's."""
-    scan_xy = np.asarray(context.scan_xy_m).reshape(-1, 2)
     ego = context.viewers.get(context.vehicle_id)
-    neighbours = [np.asarray(position, dtype=np.float64)[:2] for vehicle_id, position in sorted(context.viewers.items())
-                  if vehicle_id != context.vehicle_id]
+    neighbours = np.array([np.asarray(position, dtype=np.float64)[:2] for vehicle_id, position in sorted(context.viewers.items())
+                           if vehicle_id != context.vehicle_id]).reshape(-1, 2)
     if ego is not None:
-        neighbours = [n for n in neighbours if np.hypot(*(n - np.asarray(ego)[:2])) <= 2 * lidar.range_m]
-    return points_in_blind_cells(scan_xy, viewers_xy=np.array(neighbours).reshape(-1, 2), occluders=context.occluders,
-                             range_m=lidar.range_m, cell_m=control.blind_spot_cell_m)
+        neighbours = neighbours[np.hypot(*(neighbours - np.asarray(ego)[:2]).T) <= 2 * lidar.range_m]
+    return points_in_blind_cells(np.asarray(context.scan_xy_m).reshape(-1, 2), viewers_xy=neighbours,
+                                 occluders=context.occluders, range_m=lidar.range_m, cell_m=control.blind_spot_cell_m)
 
 
 def blind_spots(context: DecisionContext, *, control: ControlConfig, lidar: LidarConfig) -> np.ndarray:
