@@ -5,6 +5,11 @@ bytes on keys, and receives samples through an `Inbox`: the Zenoh callback only 
 sample's key and bytes to a thread-safe queue, so that no work runs on Zenoh's callback thread
 (a slow callback builds an unbounded backlog). An inbox is a FIFO or, where only the latest
 matters, a bounded latest-only ring. Liveliness tokens give presence.
+
+A process that must not share the interpreter with a callback thread (the real-time channel
+emulator) subscribes with `queued=True` instead: Zenoh keeps the samples in its own queue and the
+process takes them off when it chooses (`QueuedInbox`), each stamped with the time the Zenoh
+router took it in (its HLC timestamp) rather than with the time Python got round to it.
 """
 
 from __future__ import annotations
@@ -115,6 +120,73 @@ class Inbox:
             return len(self._items)
 
 
+QUEUED_CAPACITY = 65_536
+"""Samples a `QueuedInbox` holds before Zenoh waits for the process to take some."""
+QUEUED_POLL_S = 2e-4
+"""How often `QueuedInbox.get` looks at its queue while it waits (Zenoh's queue has no timed wait)."""
+
+
+def monotonic_ns_of(timestamp, offset_ns: int) -> int:
+    """The monotonic-clock ns of a Zenoh timestamp (an NTP64 time since the Unix epoch), given
+    `offset_ns` = realtime minus monotonic ns of this process now."""
+    return timestamp.get_time_as_ntp64().as_nanos() - offset_ns
+
+
+class QueuedInbox:
+    """Samples kept in Zenoh's own queue until taken: no Python runs when one arrives.
+
+    Each sample's `received_ns` (monotonic) is when the first Zenoh router on its way took it in,
+    from the timestamp that router attached (Zenoh routers timestamp every sample by default; in
+    the process that is the router, that is the moment the sample came off the socket), or, for a
+    sample with none, when it was taken off the queue. The interface is `Inbox`'s.
+    """
+
+    def __init__(self, handler, *, clock_ns=time.monotonic_ns, sleep_s=time.sleep, poll_s: float = QUEUED_POLL_S):
+        self._handler, self._clock_ns, self._sleep_s, self._poll_s = handler, clock_ns, sleep_s, poll_s
+        self._items: collections.deque[Received] = collections.deque()
+        self.dropped = 0
+        self.stamped = self.unstamped = 0
+        """Samples that carried a router timestamp, and those that did not."""
+
+    def _pull(self) -> None:
+        """Move every sample waiting in Zenoh's queue to `_items`."""
+        offset_ns = None
+        while (sample := self._handler.try_recv()) is not None:
+            if offset_ns is None:  # once per pull: follows a slewing system clock
+                offset_ns = time.time_ns() - time.monotonic_ns()
+            stamp = sample.timestamp
+            if stamp is None:
+                self.unstamped += 1
+                received_ns = self._clock_ns()
+            else:
+                self.stamped += 1
+                received_ns = monotonic_ns_of(stamp, offset_ns)
+            self._items.append(Received(str(sample.key_expr), sample.payload.to_bytes(), received_ns))
+
+    def get(self, timeout_s: float | None = None) -> Received | None:
+        """The next sample, looking every `poll_s` for up to `timeout_s` (None: forever); None on time-out."""
+        end_ns = None if timeout_s is None else self._clock_ns() + int(timeout_s * 1e9)
+        while True:
+            self._pull()
+            if self._items:
+                return self._items.popleft()
+            left_s = self._poll_s if end_ns is None else (end_ns - self._clock_ns()) * 1e-9
+            if left_s <= 0:
+                return None
+            self._sleep_s(min(self._poll_s, left_s))
+
+    def drain(self) -> list[Received]:
+        """Every sample waiting now, oldest first, without blocking."""
+        self._pull()
+        items = list(self._items)
+        self._items.clear()
+        return items
+
+    def __len__(self) -> int:
+        self._pull()
+        return len(self._items)
+
+
 class Bus:
     """One Zenoh session of a process, with the publishers, subscribers and tokens it declared.
 
@@ -145,8 +217,15 @@ class Bus:
             self._publishers[key] = publisher
         publisher.put(payload)
 
-    def subscribe(self, key: str, *, latest_only: int | None = None) -> Inbox:
-        """Subscribe to `key`; samples arrive in the returned inbox."""
+    def subscribe(self, key: str, *, latest_only: int | None = None, queued: bool = False) -> Inbox | QueuedInbox:
+        """Subscribe to `key`; samples arrive in the returned inbox (`queued`: a `QueuedInbox`)."""
+        if queued:
+            if latest_only is not None:
+                raise ValueError("subscribe: a queued inbox keeps every sample (latest_only must be None)")
+            handler = zenoh.handlers.FifoChannel(QUEUED_CAPACITY)
+            subscriber = self.session.declare_subscriber(key, handler)
+            self._declared.append(subscriber)
+            return QueuedInbox(subscriber.handler)
         inbox = Inbox(latest_only=latest_only)
 
         def on_sample(sample: zenoh.Sample) -> None:

@@ -8,7 +8,7 @@ Ports:
 Each report's delivery comes from the seeded channel model; reports that arrive together go
 through it in one batch. In lock-step the emulator forwards at once with the emulated delay
 attached; in real time it holds each message until its delivery time (per-UE order kept), counted
-from the report's arrival on the monotonic clock (see `RealTime`). It can be the Zenoh router
+from the report's arrival, the moment the Zenoh router took it in (see `RealTime`). It can be the Zenoh router
 itself (`--listen`). Every message is logged: vehicle, frame, bytes, SINR, rate, delay parts,
 lost or not.
 """
@@ -37,7 +37,7 @@ REALTIME_SUMMARY = "emulator-realtime.json"
 """File in the run folder where a real-time emulator writes `RealTime.lateness()` when it stops."""
 REALTIME_SWITCH_INTERVAL_S = 2e-4
 """The GIL switch interval of a real-time emulator process (Python's default is 5 ms): Zenoh's
-callback thread, which stamps each arrival, gets the interpreter within this while the loop works."""
+callback thread (the clock's ticks) gets the interpreter within this while the loop works."""
 
 PORTS = {
     "subscribes": {keys.all_vehicle_descriptors(): "VehicleReport", keys.clock(): "Tick"},
@@ -47,7 +47,7 @@ PORTS = {
 
 def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> dict | None:
     """Serve until a stop tick arrives; in real time, returns `RealTime.lateness()`."""
-    raw = bus.subscribe(keys.all_vehicle_descriptors())
+    raw = bus.subscribe(keys.all_vehicle_descriptors(), queued=clock != "lockstep")
     ticks = bus.subscribe(keys.clock())
     lateness = None
     if clock == "lockstep":
@@ -86,8 +86,8 @@ def stopped(ticks, refusals: Refusals) -> bool:
 def _realtime_process() -> None:
     """Interpreter settings of a real-time emulator process.
 
-    Zenoh's callback thread, which stamps each arrival, gets the interpreter within
-    REALTIME_SWITCH_INTERVAL_S; and the cyclic garbage collector, whose full collections of a
+    Zenoh's callback thread (ticks; the reports wait in Zenoh's own queue) gets the interpreter
+    within REALTIME_SWITCH_INTERVAL_S; and the cyclic garbage collector, whose full collections of a
     process with numpy, scipy and Zenoh loaded stopped it for 100-300 ms here, runs only when the
     loop is idle (`RealTime.idle_work`), over what was allocated since it started (the rest is
     frozen). Reference counting frees the per-report objects, which hold no cycles.

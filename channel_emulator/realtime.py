@@ -24,13 +24,13 @@ GC_LEAD_S = 5e-3
 class RealTime:
     """The real-time loop: one thread holds the reports in a heap and puts each out when due.
 
-    A report enters the radio when its sample arrived (the transport's monotonic stamp, taken on
-    Zenoh's callback thread), so the time spent decoding and modelling it is inside its emulated
-    delay, not added to it. That stamp needs the interpreter, so while reports are arriving the
-    loop leaves it free: arrivals wait in `pending` until the inbox has been quiet for `quiet_s`
-    (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated
-    admission time before the earliest of them could be delivered (`ChannelModel.min_delay_ms`).
-    (While samples are pending the loop sleeps in steps of `quiet_s` instead of waking on each.)
+    A report enters the radio when its sample arrived (the inbox's monotonic stamp: with the
+    transport's queued inbox, when the Zenoh router took it in, in Rust, however busy this loop
+    is), so the time spent decoding and modelling it is inside its emulated delay, not added to
+    it. Arrivals wait in `pending` until the inbox has been quiet for `quiet_s` (a frame's burst
+    is over) or until admitting them is due, `guard_s` plus their estimated admission time before
+    the earliest of them could be delivered (`ChannelModel.min_delay_ms`), so that a burst costs
+    one channel-model call. (While samples are pending the loop sleeps in steps of `quiet_s`.)
     Then they are admitted in one batch (headers and one channel-model call, which fix their
     delivery times). Reports due are put out first; encoding a held report (earliest due
     first) waits until nothing is pending or due within `lead_s`, and a report due before that is

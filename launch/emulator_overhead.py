@@ -108,7 +108,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     return {
         "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(overheads),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
-        "overhead_ms": percentiles(overheads),
+        "overhead_ms": percentiles(overheads) and {**percentiles(overheads), "min": min(overheads)},
         "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
         "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
         "load_average_1min": load_average,

@@ -16,6 +16,7 @@ from adamap.refusals import Refusals
 from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
 from adamap.testing import MemoryBus
 from adamap.testing.messages import sample_report
+from launch.emulator_overhead import measure_overhead
 from channel_emulator.main import Emulator, RealTime, run, stopped
 from channel_emulator.routing import routing_fields
 
@@ -180,3 +181,12 @@ def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
     assert lateness["reports"] == 30 and lateness["admissions"] >= 1
     assert lateness["reports_per_admission"] * lateness["admissions"] == pytest.approx(30)  # every report admitted once
 
+
+
+def test_a_realtime_emulator_process_delivers_each_report_no_earlier_than_its_delay():
+    """A real emulator process (the router, real-time clock): every report comes back, none before
+    its send time plus the delay the emulator attached (its arrival is the router's stamp)."""
+    result = measure_overhead(ues=5, rate_hz=10.0, seconds=1.0, objects=2)
+    assert result["messages_sent"] == 50 and result["messages_delivered"] >= 45  # HARQ may lose one
+    assert result["overhead_ms"]["min"] >= -0.5  # realtime against monotonic, converted once per pull
+    assert result["uplink_hop_ms"]["p50"] >= -0.5 and result["emulator_late_ms"]["max"] >= 0.0

@@ -60,7 +60,8 @@ class MemoryBus:
             if key_matches(pattern, key):
                 inbox.put(Received(key, bytes(payload), now))
 
-    def subscribe(self, key: str, *, latest_only: int | None = None) -> Inbox:
+    def subscribe(self, key: str, *, latest_only: int | None = None, queued: bool = False) -> Inbox:
+        """An inbox of `key`'s samples, stamped at `put` (so `queued`, whose stamps are the router's, changes nothing here)."""
         inbox = Inbox(latest_only=latest_only)
         self._subscribers.append((key, inbox))
         return inbox
