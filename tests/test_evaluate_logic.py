@@ -62,7 +62,7 @@ def _positions(frame):
 
 TINY = Preset(name="tiny", cavs=2, frames=3, cavs_fractions=(0.5, 1.0), cavs_systems=("adamap",),
               budgets_ms=(50.0,), bandwidth_factors=(1.0, 1.5), bandwidth_systems=("adamap", "vips"),
-              bs_offsets_m=((0.0, 0.0), (100.0, 0.0)), distance_systems=("adamap",))
+              bs_offsets_m=((0.0, 0.0), (100.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1))
 
 
 def test_metrics_of_a_run_folder(tmp_path):
@@ -100,11 +100,11 @@ def test_the_base_point_is_shared_by_every_sweep():
     assert [x for x, _ in plan.sweeps["bandwidth"]] == [200, 300]
     base = {p.system: p for p in plan.base}
     assert set(base) == set(ALL_SYSTEMS)
-    for sweep, x in (("cavs", 150), ("bandwidth", 200), ("budget", 100.0), ("distance", (0.0, 0.0))):
+    for sweep, x in (("cavs", 150), ("bandwidth", 200), ("budget", 100.0), ("distance", (0.0, 0.0)), ("seed", 0)):
         (points,) = [points for value, points in plan.sweeps[sweep] if value == x]
         assert all(point == base[point.system] for point in points)
     names = [p.name for p in plan.points()]
-    assert len(names) == len(set(names)) == 9 + 4 * 2 + 4 + 4 + 4 * 2
+    assert len(names) == len(set(names)) == 9 + 4 * 2 + 4 + 4 + 4 * 2 + 2
 
 
 def test_overrides_move_the_whole_plan():
@@ -114,7 +114,8 @@ def test_overrides_move_the_whole_plan():
     assert [x for x, _ in plan.sweeps["cavs"]] == [10, 20, 30]
     assert [x for x, _ in plan.sweeps["bandwidth"]] == [100, 150]
     assert {p.bs_position_m for _, pts in plan.sweeps["distance"] for p in pts} == {(50.0, 0.0), (150.0, 0.0), (250.0, 0.0)}
-    assert all(p.frames == 5 and p.seed == 3 for p in plan.points())
+    assert [x for x, _ in plan.sweeps["seed"]] == [3, 4, 5]
+    assert all(p.frames == 5 and (p.seed == 3 or p in plan.sweeps["seed"][1][1] + plan.sweeps["seed"][2][1]) for p in plan.points())
     config = plan.base[0].config(configs.AdaMapConfig(), out_dir="x")
     assert config.channel.bandwidth_hz == 100e3 and config.town.seed == 3 and config.fleet.cavs == 30
 
@@ -149,6 +150,15 @@ def test_checks_are_computed_not_asserted():
     verdicts = [c.passed for c in checks(systems, cavs=150, bandwidth_hz=200e3)]
     assert verdicts == [True, False, True, False, True]
     assert all(c.passed is None for c in checks({}, cavs=1, bandwidth_hz=1.0))
+    good, slow = {"within_h": 0.995, "latency_ms": {"mean": 60.0}}, {"within_h": 0.98, "latency_ms": {"mean": 60.0}}
+    sweeps = {"seed": [{"x": 0, "systems": {"adamap": slow}}, {"x": 3, "systems": {"adamap": slow}}],
+              "cavs": [{"x": 50, "systems": {"adamap": good}}, {"x": 150, "systems": {"adamap": slow}}],
+              "distance": [{"x": 10.0, "bs_offset_m": [0.0, 0.0], "systems": {"adamap": slow}}],
+              "bandwidth": [{"x": 300, "systems": {"adamap": slow}}]}
+    moved = checks(systems, cavs=150, bandwidth_hz=200e3, sweeps=sweeps, base_seed=0)[5:]  # not the base point again
+    assert [(c.name, c.passed) for c in moved] == [
+        ("AdaMap within H (50 CAVs)", True), ("AdaMap mean latency (50 CAVs)", True),
+        ("AdaMap within H (seed 3)", False), ("AdaMap mean latency (seed 3)", True)]
 
 
 def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
@@ -163,7 +173,7 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     assert sorted(result.failed) == sorted(p for p in result.failed if p.startswith("vips")) and len(result.failed) == 2
     results = json.loads(result.results_path.read_text())
     assert set(results["systems"]) == set(ALL_SYSTEMS) - {"vips"}
-    assert set(results["sweeps"]) == {"cavs", "budget", "bandwidth", "distance"}
+    assert set(results["sweeps"]) == {"cavs", "budget", "bandwidth", "distance", "seed"}
     for entries in results["sweeps"].values():
         for entry in entries:
             assert "x" in entry and entry["systems"]
@@ -176,10 +186,14 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     html = result.report_path.read_text()
     images = [part.split("'")[0] for part in html.split("<img src='")[1:]]
     assert len(images) >= 10 and all((tmp_path / name).is_file() for name in images)
-    assert "paper" in html and len(results["checks"]) == 5 and "failed" in html
-    assert len(fleet.calls) == len(result.computed) == 8 + 1 + 1 + 1 + 1
+    assert [e["x"] for e in results["sweeps"]["seed"]] == [0, 1]
+    # the five base checks, then AdaMap's two latency targets at 1 CAV, the moved BS and seed 1
+    assert "paper" in html and len(results["checks"]) == 5 + 3 * 2 and "failed" in html
+    assert [c["name"] for c in results["checks"][5::2]] == ["AdaMap within H (1 CAVs)", "AdaMap within H (BS moved (100, 0) m)",
+                                                           "AdaMap within H (seed 1)"]
+    assert len(fleet.calls) == len(result.computed) == 8 + 1 + 1 + 1 + 1 + 1
 
     again = evaluate(TINY, out_dir=tmp_path, runner=fleet, benches=False, positions=_positions)
     assert sorted(again.computed) == sorted(result.failed) and len(again.reused) == len(result.computed)
-    assert not again.failed and len(fleet.calls) == 14
+    assert not again.failed and len(fleet.calls) == 15
     assert set(json.loads(again.results_path.read_text())["systems"]) == set(ALL_SYSTEMS)

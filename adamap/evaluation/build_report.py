@@ -127,6 +127,11 @@ def sweep_sections(results: dict, *, scenario: Scenario, out_dir: Path) -> list[
                                 text="The base station is moved by the preset's offsets; x is the mean distance of the "
                                      "CAVs to it over the run, from the source's ground-truth poses.",
                                 figures=[f1.name, f2.name], tables=[("distance sweep", tables.sweep_table(distance, x_label="distance m"))]))
+    seeds = sweeps.get("seed", [])
+    if len(seeds) > 1:
+        sections.append(Section(title="Robustness: seed",
+                                text="The base point with other seeds: another town, other traffic, other channel draws.",
+                                tables=[("seed sweep", tables.sweep_table(seeds, x_label="seed"))]))
     return sections
 
 
@@ -190,7 +195,8 @@ def build_report(results: dict, *, plan: Plan, runs, preset: Preset, scenario: S
                  out_dir: Path, benches: bool, console: Console) -> Path:
     """Draw every figure and table into `out_dir`, add the checks to `results`, write report.html."""
     base_runs = _base_runs(plan, runs)
-    found = checks(results["systems"], cavs=scenario.cavs, bandwidth_hz=scenario.bandwidth_hz)
+    found = checks(results["systems"], cavs=scenario.cavs, bandwidth_hz=scenario.bandwidth_hz, sweeps=results["sweeps"],
+                   base_seed=scenario.seed)
     results["checks"] = as_dicts(found)
     sections = overall_sections(results, base_runs, scenario=scenario, out_dir=out_dir)
     sections += sweep_sections(results, scenario=scenario, out_dir=out_dir)

@@ -31,10 +31,8 @@ def ratio_check(systems: dict, *, big: str, small: str, factor: float) -> Check:
                  computed="-" if ratio is None else f"{ratio:.1f}x", passed=None if ratio is None else ratio >= factor)
 
 
-def checks(systems: dict, *, cavs: int, bandwidth_hz: float) -> list[Check]:
-    """The targets on the base point's systems (`cavs` and `bandwidth_hz` say where it was run)."""
-    where = f"{cavs} CAVs, {bandwidth_hz / 1e3:g} kHz"
-    adamap = systems.get("adamap") or {}
+def latency_checks(adamap: dict, where: str) -> list[Check]:
+    """AdaMap's two latency targets on its METRICS at one point (`where` names the point)."""
     within = adamap.get("within_h")
     mean = (adamap.get("latency_ms") or {}).get("mean")
     return [
@@ -42,9 +40,38 @@ def checks(systems: dict, *, cavs: int, bandwidth_hz: float) -> list[Check]:
               computed="-" if within is None else f"{100 * within:.1f} %", passed=None if within is None else within >= 0.99),
         Check(name=f"AdaMap mean latency ({where})", target="≤ 70 ms",
               computed="-" if mean is None else f"{mean:.1f} ms", passed=None if mean is None else mean <= 70.0),
+    ]
+
+
+SCENARIO_SWEEPS = {"cavs": "{x} CAVs", "distance": "BS moved {offset}", "seed": "seed {x}"}
+"""The sweeps that change the scenario rather than AdaMap's resources or budget: the latency
+targets must hold at each of their points, not at the base point only."""
+
+
+def scenario_checks(sweeps: dict, *, base_cavs: int, base_seed: int) -> list[Check]:
+    """`latency_checks` at every point of the scenario sweeps but the base point itself."""
+    found = []
+    for sweep, label in SCENARIO_SWEEPS.items():
+        for row in sweeps.get(sweep, []):
+            offset = row.get("bs_offset_m")
+            base = {"cavs": row["x"] == base_cavs, "seed": row["x"] == base_seed, "distance": offset is None or not any(offset)}
+            if "adamap" not in row["systems"] or base[sweep]:
+                continue
+            where = label.format(x=row["x"], offset="({:g}, {:g}) m".format(*offset) if offset else "")
+            found += latency_checks(row["systems"]["adamap"], where)
+    return found
+
+
+def checks(systems: dict, *, cavs: int, bandwidth_hz: float, sweeps: dict | None = None, base_seed: int = 0) -> list[Check]:
+    """The targets on the base point's systems (`cavs` and `bandwidth_hz` say where it was run),
+    then AdaMap's latency targets at the other points of the scenario sweeps (`scenario_checks`)."""
+    where = f"{cavs} CAVs, {bandwidth_hz / 1e3:g} kHz"
+    return [
+        *latency_checks(systems.get("adamap") or {}, where),
         ratio_check(systems, big="vips", small="adamap", factor=10.0),
         ratio_check(systems, big="where2comm", small="adamap", factor=50.0),
         ratio_check(systems, big="adamap", small="adamap-reuse", factor=20.0),
+        *scenario_checks(sweeps or {}, base_cavs=cavs, base_seed=base_seed),
     ]
 
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from adamap import config as configs
 from adamap.evaluation.presets import Preset, Scenario
 
-SWEEPS = ("cavs", "budget", "bandwidth", "distance")
-"""The sweeps of results.json: CAV count, H (the Pareto boundary), bandwidth (kHz), vehicle-to-BS distance."""
+SWEEPS = ("cavs", "budget", "bandwidth", "distance", "seed")
+"""The sweeps of results.json: CAV count, H (the Pareto boundary), bandwidth (kHz), vehicle-to-BS distance, seed."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ def cavs_values(preset: Preset, scenario: Scenario) -> list[int]:
 
 
 def make_plan(preset: Preset, scenario: Scenario) -> Plan:
-    """The base systems and the four sweeps of `preset` around `scenario`."""
+    """The base systems and the sweeps (`SWEEPS`) of `preset` around `scenario`."""
     base = tuple(_point(scenario, preset, s) for s in preset.systems)
     sweeps = {
         "cavs": [(n, [_point(scenario, preset, s, cavs=n) for s in preset.cavs_systems]) for n in cavs_values(preset, scenario)],
@@ -90,6 +90,8 @@ def make_plan(preset: Preset, scenario: Scenario) -> Plan:
                       for f in preset.bandwidth_factors],
         "distance": [(offset, [_point(scenario, preset, s, bs_position_m=_moved(scenario.bs_position_m, offset))
                                for s in preset.distance_systems]) for offset in preset.bs_offsets_m],
+        "seed": [(scenario.seed + k, [_point(scenario, preset, s, seed=scenario.seed + k) for s in preset.seed_systems])
+                 for k in preset.seed_offsets],
     }
     return Plan(base=base, sweeps=sweeps)
 

@@ -4,7 +4,8 @@ The base point is the paper's scenario (150 CAVs, 100 frames, 200 kHz, base stat
 centre, H = 100 ms). Sweeps are given relative to the base, so that `--cavs`, `--bandwidth-khz`
 and `--bs-position` move the whole evaluation: the CAV sweep is a fraction of the base CAVs
 (50, 100, 150 of 150), the bandwidth sweep a factor of the base bandwidth (200, 300 kHz), the
-distance sweep offsets of the base station from the base position.
+distance sweep offsets of the base station from the base position, the seed sweep offsets of the
+base seed.
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ class Preset:
     bs_offsets_m: tuple[tuple[float, float], ...] = ((0.0, 0.0), (100.0, 0.0), (200.0, 0.0))
     """Base-station offsets from the base position for the vehicle-to-BS distance sweep."""
     distance_systems: tuple[str, ...] = BASELINES
+    seed_offsets: tuple[int, ...] = (0, 1, 2)
+    """Seeds of the seed sweep, as offsets from the base seed (town, traffic and channel all change)."""
+    seed_systems: tuple[str, ...] = ("adamap",)
     localization_cavs: int = 10
     """CAVs x frames of scans the localization bench (Table 1, localization-error CDF) runs."""
     localization_frames: int = 30
@@ -72,7 +76,7 @@ PRESETS: dict[str, Preset] = {
         cavs_fractions=(0.5, 1.0), cavs_systems=("adamap",),
         budgets_ms=(50.0, 100.0), budget_systems=("adamap",),
         bandwidth_factors=(1.0, 1.5), bandwidth_systems=("adamap",),
-        bs_offsets_m=((0.0, 0.0), (150.0, 0.0)), distance_systems=("adamap",),
+        bs_offsets_m=((0.0, 0.0), (150.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1),
         localization_cavs=2, localization_frames=4, vehicles_per_process=10, jobs=2,
     ),
 }
