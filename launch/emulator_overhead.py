@@ -3,8 +3,9 @@
 A real emulator process (router, real-time clock) forwards a fleet's worth of reports; this
 process publishes them at a fixed rate and receives what the emulator delivers. For each message
 the intended delivery is its send time plus the emulated delay the emulator attached; the
-overhead is what arrives later than that (two local Zenoh hops, the wait for Zenoh's callback
-thread, and how late the emulator puts the report out).
+overhead is what arrives later than that: the hop to the Zenoh router in the emulator process
+(whose timestamp is the report's arrival), how late the emulator puts the report out, and the
+hop back with the wait for this process's Zenoh callback thread.
 The CPU time each process spent per message is reported beside it, since on a shared machine
 the overhead mostly says whether the emulator got the CPU it needs, and so are two of its parts:
 the hop to the emulator (its arrival stamps, from its message log) and how late the emulator put
@@ -80,31 +81,36 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     payloads = {(vid, frame): sample_report(rng, objects=objects, vehicle_id=vid, frame=frame).encode()
                 for frame in range(frames) for vid in range(ues)}
     sent_ns: dict[tuple[int, int], int] = {}
-    with Bus(TransportConfig(mode="client", connect=(endpoint,))) as bus:
-        delivered = bus.subscribe(keys.all_delivered_uplink())
-        time.sleep(1.0)
-        driver_cpu_s, emulator_cpu_s = time.process_time(), _process_cpu_s(emulator_pid)
-        start = time.monotonic()
-        for frame in range(frames):
-            time.sleep(max(0.0, start + frame / rate_hz - time.monotonic()))
-            for vid in range(ues):
-                sent_ns[(vid, frame)] = time.monotonic_ns()
-                bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
-        driver_cpu_s = time.process_time() - driver_cpu_s  # sending (and receiving, on Zenoh's thread)
-        load_average = os.getloadavg()[0]
-        overheads: list[float] = []
-        seen = 0
-        end = time.monotonic() + 5.0
-        while time.monotonic() < end and seen < len(sent_ns):
-            item = delivered.get(timeout_s=0.05)
-            for got in ([item] if item else []) + delivered.drain():
-                message = DeliveredReport.decode(got.payload)
-                seen += 1
-                if not message.lost:
-                    sent = sent_ns[(message.vehicle_id, message.frame)]
-                    overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
-        emulator_cpu_s = _process_cpu_s(emulator_pid) - emulator_cpu_s
-        bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
+    switch_s = sys.getswitchinterval()
+    sys.setswitchinterval(2e-4)  # what comes back is stamped on Zenoh's thread: not up to 5 ms behind the puts
+    try:
+        with Bus(TransportConfig(mode="client", connect=(endpoint,))) as bus:
+            delivered = bus.subscribe(keys.all_delivered_uplink())
+            time.sleep(1.0)
+            driver_cpu_s, emulator_cpu_s = time.process_time(), _process_cpu_s(emulator_pid)
+            start = time.monotonic()
+            for frame in range(frames):
+                time.sleep(max(0.0, start + frame / rate_hz - time.monotonic()))
+                for vid in range(ues):
+                    sent_ns[(vid, frame)] = time.monotonic_ns()
+                    bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
+            driver_cpu_s = time.process_time() - driver_cpu_s  # sending (and receiving, on Zenoh's thread)
+            load_average = os.getloadavg()[0]
+            overheads: list[float] = []
+            seen = 0
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end and seen < len(sent_ns):
+                item = delivered.get(timeout_s=0.05)
+                for got in ([item] if item else []) + delivered.drain():
+                    message = DeliveredReport.decode(got.payload)
+                    seen += 1
+                    if not message.lost:
+                        sent = sent_ns[(message.vehicle_id, message.frame)]
+                        overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
+            emulator_cpu_s = _process_cpu_s(emulator_pid) - emulator_cpu_s
+            bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
+    finally:
+        sys.setswitchinterval(switch_s)
     return {
         "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(overheads),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
