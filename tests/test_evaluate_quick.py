@@ -25,7 +25,7 @@ def test_quick_preset_writes_results_and_report(tmp_path):
     assert set(results["systems"]) == set(ALL_SYSTEMS)
     for metrics in results["systems"].values():
         assert set(METRIC_KEYS) <= set(metrics) and metrics["latency_ms"]["p99"] is not None
-    for sweep in ("cavs", "budget", "bandwidth", "distance"):
+    for sweep in ("cavs", "budget", "bandwidth", "distance", "seed"):
         entries = results["sweeps"][sweep]
         assert len(entries) >= 2 and all(entry["systems"] and entry["x"] is not None for entry in entries)
     html = (out / "report.html").read_text()
