@@ -54,6 +54,9 @@ class FrameBook:
     """Which reports of which frames have arrived, and which vehicles are live."""
 
     live: set[int] = field(default_factory=set)
+    bad_tokens: set[str] = field(default_factory=set)
+    """Malformed presence keys alive now (refused once: Zenoh may report a token twice, from the
+    liveliness history and live, as the subscription starts)."""
     pending: dict[int, dict[int, Arrival]] = field(default_factory=dict)
     ticks: dict[int, tuple[int, float]] = field(default_factory=dict)
     done: set[int] = field(default_factory=set)
@@ -175,7 +178,11 @@ def _presence(inbox, book: FrameBook, refusals: Refusals) -> None:
         try:
             vehicle_id = keys.vehicle_id_of(item.key)
         except ValueError:
-            refusals.refuse(item.key, "liveliness token with no vehicle id in its key")
+            if item.deleted:
+                book.bad_tokens.discard(item.key)
+            elif item.key not in book.bad_tokens:
+                book.bad_tokens.add(item.key)
+                refusals.refuse(item.key, "liveliness token with no vehicle id in its key")
             continue
         if item.deleted:
             book.live.discard(vehicle_id)

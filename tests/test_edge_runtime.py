@@ -104,3 +104,25 @@ def test_warm_up_exercises_every_shape_level_and_leaves_the_map_untouched():
     assert len(edge.map) == 0 and edge.frames_done == 0 and not edge.vehicles and edge.refusals.total == 0
     result = edge.process_frame(frame=0, stamp_ns=100_000_000, delivered=[_delivered(r, delay_ms=5.0) for r in _reports(2)])
     assert {r.vehicle_id for r in result.records} == {0, 1} and edge.frames_done == 1
+
+
+def test_a_malformed_presence_token_is_refused_once_while_it_lives():
+    """Zenoh may report a token twice as a subscription starts (liveliness history and live): one refusal."""
+    from adamap.refusals import Refusals
+    from adamap.transport import Received
+    from edge_agent.main import FrameBook, _presence
+
+    class Inbox:
+        def __init__(self, items):
+            self.items = items
+
+        def drain(self):
+            items, self.items = self.items, []
+            return items
+
+    bad, good = "adamap/presence/vehicle/not-a-number", "adamap/presence/vehicle/3"
+    book, refusals = FrameBook(), Refusals("edge")
+    _presence(Inbox([Received(bad, b"", 1), Received(bad, b"", 2), Received(good, b"", 3)]), book, refusals)
+    assert refusals.total == 1 and book.live == {3}
+    _presence(Inbox([Received(bad, b"", 4, deleted=True), Received(bad, b"", 5)]), book, refusals)
+    assert refusals.total == 2  # a token that left and came back is refused again
