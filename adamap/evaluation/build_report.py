@@ -50,7 +50,8 @@ def overall_sections(results: dict, base_runs: dict[str, m.RunData], *, scenario
         size = figures.transmission_over_frames({n: m.bytes_per_frame(r) for n, r in base_runs.items()},
                                                 paper_note=_transmission_note(), path=out_dir / "transmission_over_frames.png")
         sections.append(Section(title="Transmission size per frame", text="Total bytes on the uplink of all CAVs per frame, "
-                                "counted from the encoded reports.", figures=[size.name]))
+                                "counted from the encoded reports (every byte the radio carries: header, boxes, latents, "
+                                "points). " + _reuse_note(), figures=[size.name]))
     return sections
 
 
@@ -58,6 +59,15 @@ def _transmission_note() -> str:
     t = paper.TRANSMISSION
     return (f"paper: AdaMap -{100 * t['adamap_reduction_vs_vips']:.1f} % vs VIPS, -{100 * t['adamap_reduction_vs_where2comm']:.2f} %"
             f" vs Where2comm;\nReuse -{100 * t['reuse_reduction_vs_adamap']:.1f} % vs AdaMap")
+
+
+def _reuse_note() -> str:
+    """What the paper's own reductions imply for AdaMap-Reuse against AdaMap (they disagree)."""
+    t = paper.TRANSMISSION
+    implied = (1 - t["reuse_reduction_vs_vips"]) / (1 - t["adamap_reduction_vs_vips"])
+    return (f"The paper's Reuse figures disagree with each other: -{100 * t['reuse_reduction_vs_vips']:.1f} % vs VIPS and "
+            f"AdaMap's -{100 * t['adamap_reduction_vs_vips']:.1f} % vs VIPS make Reuse {100 * implied:.0f} % of AdaMap "
+            f"(-{100 * (1 - implied):.1f} %), not the -{100 * t['reuse_reduction_vs_adamap']:.1f} % it states.")
 
 
 def _series(sweep: list[dict], key) -> tuple[list, dict[str, list]]:
