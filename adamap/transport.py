@@ -122,7 +122,7 @@ class Inbox:
 
 QUEUED_CAPACITY = 65_536
 """Samples a `QueuedInbox` holds before Zenoh waits for the process to take some."""
-QUEUED_POLL_S = 2e-4
+QUEUED_POLL_S = 5e-4
 """How often `QueuedInbox.get` looks at its queue while it waits (Zenoh's queue has no timed wait)."""
 
 
