@@ -37,7 +37,7 @@ def latency_checks(adamap: dict, where: str) -> list[Check]:
     mean = (adamap.get("latency_ms") or {}).get("mean")
     return [
         Check(name=f"AdaMap within H ({where})", target="≥ 99 % of CAV-frames within 100 ms",
-              computed="-" if within is None else f"{100 * within:.1f} %", passed=None if within is None else within >= 0.99),
+              computed="-" if within is None else f"{100 * within:.2f} %", passed=None if within is None else within >= 0.99),
         Check(name=f"AdaMap mean latency ({where})", target="≤ 70 ms",
               computed="-" if mean is None else f"{mean:.1f} ms", passed=None if mean is None else mean <= 70.0),
     ]
