@@ -41,8 +41,8 @@ class Emulator:
     """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
 
     `admit_batch` does what the delivery times of reports that arrived together depend on: their
-    headers, checked as `VehicleReport.decode_header` checks them (see `routing`; the edge reads
-    the descriptors), and one channel-model call.
+    headers, checked as `VehicleReport.decode_header` checks them (`check`, see `routing`; the
+    edge reads the descriptors), and one channel-model call.
     `finish` encodes a report's DeliveredReport and `log` writes its line, which the real-time
     loop does while the report is held, or after it went out. `admit` is `admit_batch` of one
     report; `route` is admit, finish and log at once.
@@ -73,12 +73,14 @@ class Emulator:
         """Check the header and run the channel model; None (refused and counted) if bad."""
         return self.admit_batch([(key, payload, sent_s)])[0]
 
-    def admit_batch(self, items: list[tuple[str, bytes, float | None]]) -> list[Routed | None]:
+    def admit_batch(self, items: list[tuple[str, bytes, float | None]], fields: list | None = None) -> list[Routed | None]:
         """`admit` for reports (key, payload, sent_s) that arrived together: one channel-model call.
 
         The result is what admitting them one by one in this order gives (see `ChannelModel.deliver_batch`).
+        `fields` are the items' `check` results if they were checked already (None: checked here).
         """
-        fields = [self._fields(key, payload) for key, payload, _ in items]
+        if fields is None:
+            fields = [self.check(key, payload) for key, payload, _ in items]
         valid = [i for i, f in enumerate(fields) if f is not None]
         messages = []
         for i in valid:
@@ -93,7 +95,7 @@ class Emulator:
                                delivery.ue_id, fields[i].frame, items[i][1], delivery, message.sent_s)
         return routed
 
-    def _fields(self, key: str, payload: bytes) -> RoutingFields | None:
+    def check(self, key: str, payload: bytes) -> RoutingFields | None:
         """The report's routing fields, or None (refused and counted)."""
         try:
             fields = routing_fields(payload)

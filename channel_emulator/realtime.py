@@ -27,12 +27,12 @@ class RealTime:
     A report enters the radio when its sample arrived (the inbox's monotonic stamp: with the
     transport's queued inbox, when the Zenoh router took it in, in Rust, however busy this loop
     is), so the time spent decoding and modelling it is inside its emulated delay, not added to
-    it. Arrivals wait in `pending` until the inbox has been quiet for `quiet_s` (a frame's burst
-    is over) or until admitting them is due, `guard_s` plus their estimated admission time before
+    it. Arrivals have their headers checked at once and wait in `pending` until the inbox has
+    been quiet for `quiet_s` (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated admission time before
     the earliest of them could be delivered (`ChannelModel.min_delay_ms`), so that a burst costs
     one channel-model call. (While samples are pending the loop sleeps in steps of `quiet_s`.)
-    Then they are admitted in one batch (headers and one channel-model call, which fix their
-    delivery times). Reports due are put out first; encoding a held report (earliest due
+    Then they are admitted in one batch (one channel-model call, which fixes their delivery
+    times). Reports due are put out first; encoding a held report (earliest due
     first) waits until nothing is pending or due within `lead_s`, and a report due before that is
     encoded as it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.
@@ -44,7 +44,7 @@ class RealTime:
         self.lead_s, self.quiet_s, self.guard_s = lead_s, quiet_s, guard_s
         self.line = DelayLine()
         self.pending: list = []
-        """Samples arrived and not admitted yet, oldest first."""
+        """Samples arrived and not admitted yet, oldest first, with their checked headers (`Emulator.check`)."""
         self.unfinished: list[Routed] = []
         """Held reports not encoded yet, by delivery time (latest first: the next is popped)."""
         self.unlogged: collections.deque[Routed] = collections.deque()
@@ -115,16 +115,17 @@ class RealTime:
         return False
 
     def hold(self, items: list) -> None:
-        """Keep arrived samples for the next admission."""
+        """Check the headers of arrived samples (while the rest of their burst arrives) and keep
+        them for the next admission."""
         for item in items:
-            self.pending.append(item)
+            self.pending.append((item, self.emulator.check(item.key, item.payload)))
             bound_s = self.emulator.model.min_delay_ms(len(item.payload)) * 1e-3
             self._earliest_due_s = min(self._earliest_due_s, item.received_ns * 1e-9 + bound_s)
 
     def admit_by_s(self) -> float:
         """When the pending samples must be admitted: the inbox quiet, or in time for the earliest due."""
         in_time_s = self._earliest_due_s - self.guard_s - len(self.pending) * self._admit_s_per_report
-        return min(self.pending[-1].received_ns * 1e-9 + self.quiet_s, in_time_s)
+        return min(self.pending[-1][0].received_ns * 1e-9 + self.quiet_s, in_time_s)
 
     def admit(self) -> None:
         """Route the pending samples (one batch) and hold each report until its delivery time."""
@@ -132,7 +133,8 @@ class RealTime:
             return
         items, self.pending, self._earliest_due_s = self.pending, [], math.inf
         start_s = self.clock_s()
-        for routed in self.emulator.admit_batch([(item.key, item.payload, item.received_ns * 1e-9) for item in items]):
+        batch = [(item.key, item.payload, item.received_ns * 1e-9) for item, _ in items]
+        for routed in self.emulator.admit_batch(batch, fields=[fields for _, fields in items]):
             if routed is not None:
                 routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
                 self.unfinished.append(routed)

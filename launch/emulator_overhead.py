@@ -10,6 +10,10 @@ The CPU time each process spent per message is reported beside it, since on a sh
 the overhead mostly says whether the emulator got the CPU it needs, and so are two of its parts:
 the hop to the emulator (its arrival stamps, from its message log) and how late the emulator put
 the reports out (`RealTime.lateness`); the rest is the hop back.
+
+`overhead_ms` is the steady state, from the second frame on; the first frame, in which the
+emulator meets every UE for the first time (its channel state, its delivered key's publisher),
+is reported apart as `first_frame_overhead_ms`.
 """
 
 from __future__ import annotations
@@ -57,13 +61,14 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
 
 
 def _uplink_hop_ms(messages_log: Path, sent_ns: dict) -> dict | None:
-    """From this process's put to the emulator's arrival stamp (its log's `sent_s`), p50, p99, max in ms.
+    """From this process's put to the emulator's arrival stamp (its log's `sent_s`), p50, p99, max in ms,
+    from the second frame on.
 
     Both are CLOCK_MONOTONIC of one machine. The rest of the overhead is the emulator's lateness
     and the hop back.
     """
     hops = [row["sent_s"] * 1e3 - sent_ns[(row["vehicle_id"], row["frame"])] / 1e6
-            for row in read_jsonl(messages_log) if (row["vehicle_id"], row["frame"]) in sent_ns]
+            for row in read_jsonl(messages_log) if row["frame"] > 0 and (row["vehicle_id"], row["frame"]) in sent_ns]
     return percentiles(hops)
 
 
@@ -96,25 +101,26 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
                     bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
             driver_cpu_s = time.process_time() - driver_cpu_s  # sending (and receiving, on Zenoh's thread)
             load_average = os.getloadavg()[0]
-            overheads: list[float] = []
-            seen = 0
             end = time.monotonic() + 5.0
-            while time.monotonic() < end and seen < len(sent_ns):
-                item = delivered.get(timeout_s=0.05)
-                for got in ([item] if item else []) + delivered.drain():
-                    message = DeliveredReport.decode(got.payload)
-                    seen += 1
-                    if not message.lost:
-                        sent = sent_ns[(message.vehicle_id, message.frame)]
-                        overheads.append((got.received_ns - sent) / 1e6 - message.delay_ms)
+            while time.monotonic() < end and len(delivered) < len(sent_ns):
+                time.sleep(0.01)  # decode only once everything is in: decoding now would hold up the stamps of the last frame
             emulator_cpu_s = _process_cpu_s(emulator_pid) - emulator_cpu_s
+            overheads: dict[int, list[float]] = {}
+            for got in delivered.drain():
+                message = DeliveredReport.decode(got.payload)
+                if not message.lost:
+                    sent = sent_ns[(message.vehicle_id, message.frame)]
+                    overheads.setdefault(message.frame, []).append((got.received_ns - sent) / 1e6 - message.delay_ms)
             bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
     finally:
         sys.setswitchinterval(switch_s)
+    steady = [x for frame, values in overheads.items() if frame > 0 for x in values]
+    first = overheads.get(0, [])
     return {
-        "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(overheads),
+        "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(steady) + len(first),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
-        "overhead_ms": percentiles(overheads) and {**percentiles(overheads), "min": min(overheads)},
+        "overhead_ms": steady and {**percentiles(steady), "min": min(steady)},
+        "first_frame_overhead_ms": first and {**percentiles(first), "min": min(first)},
         "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
         "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
         "load_average_1min": load_average,
