@@ -62,15 +62,15 @@ def bench_channel(
                    f"p90 {stats['p90']:.1f}, p99 {stats['p99']:.1f}, max {stats['max']:.1f} ms (lost {lost:.2%})")
     emulator = result.get("emulator")
     if emulator and emulator["overhead_ms"]:
-        typer.echo("  real-time emulator overhead from the second frame on ({messages_delivered} of {messages_sent} messages, {bytes_per_message} B): ".format(**emulator)
-                   + "p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
+        typer.echo("  real-time emulator ({messages_delivered} of {messages_sent} messages delivered, {bytes_per_message} B), ".format(**emulator)
+                   + "overhead from the second frame on: p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
                    + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator))
-        if emulator.get("first_frame_overhead_ms"):
-            typer.echo("  the first frame (every UE new to the emulator): p50 {p50:.2f} ms, max {max:.2f} ms".format(
-                **emulator["first_frame_overhead_ms"]))
         for name, what in (("uplink_hop_ms", "the hop to the emulator took"), ("emulator_late_ms", "the emulator put reports out late by")):
             if emulator.get(name):
                 typer.echo(f"  of which {what} " + "p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {max:.2f} ms".format(**emulator[name]))
+        if emulator.get("first_frame_overhead_ms"):
+            typer.echo("  overhead in the first frame (every UE new to the emulator): p50 {p50:.2f} ms, max {max:.2f} ms".format(
+                **emulator["first_frame_overhead_ms"]))
 
 
 def register(app: typer.Typer, bench: typer.Typer, channel: typer.Typer) -> None:
