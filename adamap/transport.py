@@ -145,6 +145,7 @@ class QueuedInbox:
         self._handler, self._clock_ns, self._sleep_s, self._poll_s = handler, clock_ns, sleep_s, poll_s
         self._items: collections.deque[Received] = collections.deque()
         self.dropped = 0
+        """Always 0 (as `Inbox`'s FIFO): when Zenoh's queue is full, Zenoh waits instead of dropping."""
         self.stamped = self.unstamped = 0
         """Samples that carried a router timestamp, and those that did not."""
 

@@ -8,9 +8,9 @@ Ports:
 Each report's delivery comes from the seeded channel model; reports that arrive together go
 through it in one batch. In lock-step the emulator forwards at once with the emulated delay
 attached; in real time it holds each message until its delivery time (per-UE order kept), counted
-from the report's arrival, the moment the Zenoh router took it in (see `RealTime`). It can be the Zenoh router
-itself (`--listen`). Every message is logged: vehicle, frame, bytes, SINR, rate, delay parts,
-lost or not.
+from the report's arrival, the moment the Zenoh router took it in (see `RealTime`). It can be the
+Zenoh router itself (`--listen`). Every message is logged: vehicle, frame, bytes, SINR, rate,
+delay parts, lost or not.
 """
 
 from __future__ import annotations

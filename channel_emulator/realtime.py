@@ -28,12 +28,12 @@ class RealTime:
     transport's queued inbox, when the Zenoh router took it in, in Rust, however busy this loop
     is), so the time spent decoding and modelling it is inside its emulated delay, not added to
     it. Arrivals have their headers checked at once and wait in `pending` until the inbox has
-    been quiet for `quiet_s` (a frame's burst is over) or until admitting them is due, `guard_s` plus their estimated admission time before
-    the earliest of them could be delivered (`ChannelModel.min_delay_ms`), so that a burst costs
-    one channel-model call. (While samples are pending the loop sleeps in steps of `quiet_s`.)
-    Then they are admitted in one batch (one channel-model call, which fixes their delivery
-    times). Reports due are put out first; encoding a held report (earliest due
-    first) waits until nothing is pending or due within `lead_s`, and a report due before that is
+    been quiet for `quiet_s` (a frame's burst is over) or until admitting them is due, `guard_s`
+    plus their estimated admission time before the earliest of them could be delivered
+    (`ChannelModel.min_delay_ms`). (While samples are pending the loop sleeps in steps of
+    `quiet_s`.) Then they are admitted in one batch: one channel-model call, which fixes their
+    delivery times. Reports due are put out first; encoding a held report (earliest due first)
+    waits until nothing is pending or due within `lead_s`, and a report due before that is
     encoded as it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.
     """
