@@ -13,7 +13,8 @@ the reports out (`RealTime.lateness`); the rest is the hop back.
 
 `overhead_ms` is the steady state, from the second frame on; the first frame, in which the
 emulator meets every UE for the first time (its channel state, its delivered key's publisher),
-is reported apart as `first_frame_overhead_ms`.
+is reported apart as `first_frame_overhead_ms`, and the hop is counted from the second frame on
+too; the emulator's lateness covers every frame (it is the emulator's own summary).
 """
 
 from __future__ import annotations
