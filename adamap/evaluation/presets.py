@@ -55,7 +55,8 @@ class Preset:
     representation_emd: bool = False
     """Also solve the exact EMD in the held-out representation bench (slow)."""
     jobs: int = 1
-    """Fleets run side by side (compute is thread CPU time, so only the wall time changes)."""
+    """Fleets run side by side (compute is thread CPU time, but fleets side by side still slow each
+    other's work through the shared caches: the paper preset runs one at a time)."""
 
 
 @dataclass(frozen=True)
