@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -112,8 +113,29 @@ def cav_ids_of(config: AdaMapConfig) -> list[int]:
     return list(source.cav_ids)[: config.fleet.cavs]
 
 
+def machine_speed_ms(repeats: int = 3) -> float:
+    """Thread CPU ms of a fixed piece of work (single-threaded numpy and plain Python), the least of `repeats`.
+
+    The same work on the same machine takes the same thread time unless the machine itself runs
+    slower (other work on its cores, a busier host): written beside a run's figures, it tells a
+    slower machine from a heavier run.
+    """
+    values = np.random.default_rng(0).standard_normal(100_000)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.thread_time()
+        for _ in range(5):  # single-threaded numpy (no BLAS threads, which thread time would miss)
+            np.tanh(np.sort(values) * 0.5).cumsum()
+        table = {}
+        for i in range(20_000):
+            table[i % 977] = table.get(i % 977, 0) + i
+        best = min(best, (time.thread_time() - start) * 1e3)
+    return best
+
+
 def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False, quiet: bool = False) -> Path:
     """Run a whole fleet to the end; returns its run folder (with summary.json)."""
+    speed_before_ms = machine_speed_ms()
     fleet = Fleet.create(config, label=label)
     fleet.start_all(view=view)
     started = time.monotonic()
@@ -128,16 +150,22 @@ def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False,
     finally:
         fleet.procs.wait(30.0)
         fleet.procs.stop()
-    return write_summary(fleet, wall_s=time.monotonic() - started, interrupted=interrupted)
+    return write_summary(fleet, wall_s=time.monotonic() - started, interrupted=interrupted,
+                         machine_speed=(speed_before_ms, machine_speed_ms()))
 
 
-def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False) -> Path:
-    """summary.json of a finished fleet, computed from its run folder; returns the run folder."""
+def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False, machine_speed=None) -> Path:
+    """summary.json of a finished fleet, computed from its run folder; returns the run folder.
+
+    `machine_speed` (before, after): `machine_speed_ms` taken as the fleet started and stopped.
+    """
     run_dir, config = fleet.run_dir, fleet.config
     summary = summarize(records_with_fidelity(run_dir), budget_ms=config.control.latency_budget_ms,
                         quality=read_jsonl(run_dir / QUALITY))
     summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir),
                     "processes": {name: p.returncode for name, p in fleet.procs.procs.items()}})
+    if machine_speed is not None:
+        summary["machine_speed_ms"] = {"before": machine_speed[0], "after": machine_speed[1]}
     summary["vehicle_diagnostics"] = _vehicle_diagnostics(run_dir)
     (run_dir / SUMMARY).write_text(json.dumps(summary, indent=2))
     return run_dir
