@@ -138,14 +138,13 @@ class QueuedInbox:
     Each sample's `received_ns` (monotonic) is when the first Zenoh router on its way took it in,
     from the timestamp that router attached (Zenoh routers timestamp every sample by default; in
     the process that is the router, that is the moment the sample came off the socket), or, for a
-    sample with none, when it was taken off the queue. The interface is `Inbox`'s.
+    sample with none, when it was taken off the queue. It reads like a FIFO `Inbox` (`get`,
+    `drain`, `len`); it drops nothing: when Zenoh's queue is full, Zenoh waits.
     """
 
     def __init__(self, handler, *, clock_ns=time.monotonic_ns, sleep_s=time.sleep, poll_s: float = QUEUED_POLL_S):
         self._handler, self._clock_ns, self._sleep_s, self._poll_s = handler, clock_ns, sleep_s, poll_s
         self._items: collections.deque[Received] = collections.deque()
-        self.dropped = 0
-        """Always 0 (as `Inbox`'s FIFO): when Zenoh's queue is full, Zenoh waits instead of dropping."""
         self.stamped = self.unstamped = 0
         """Samples that carried a router timestamp, and those that did not."""
 

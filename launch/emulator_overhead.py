@@ -73,6 +73,11 @@ def _uplink_hop_ms(messages_log: Path, sent_ns: dict) -> dict | None:
     return percentiles(hops)
 
 
+def _with_min(values: list[float]) -> dict | None:
+    """`percentiles` of `values` and their min (None when empty)."""
+    return {**percentiles(values), "min": min(values)} if values else None
+
+
 def _process_cpu_s(pid: int) -> float:
     """User + system CPU seconds of process `pid` so far (Linux /proc)."""
     with open(f"/proc/{pid}/stat", encoding="ascii") as handle:
@@ -120,8 +125,8 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     return {
         "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(steady) + len(first),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
-        "overhead_ms": steady and {**percentiles(steady), "min": min(steady)},
-        "first_frame_overhead_ms": first and {**percentiles(first), "min": min(first)},
+        "overhead_ms": _with_min(steady),
+        "first_frame_overhead_ms": _with_min(first),
         "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
         "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
         "load_average_1min": load_average,
