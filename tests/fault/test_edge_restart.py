@@ -33,6 +33,9 @@ def restarted(tmp_path_factory, weights):
         before = drive(clock, range(KILL_AT))
         fleet.kill("edge", sig=signal.SIGKILL)
         killed_s = time.monotonic()
+        while clock.edge_live and time.monotonic() - killed_s < 10:  # the killed edge's token is gone
+            time.sleep(0.02)
+            clock.poll()
         fleet.start("edge", resume=True)
         frame, back_at, during = KILL_AT, None, {}
         while back_at is None or frame < back_at + 4:
