@@ -285,8 +285,18 @@ class MappingConfig:
     """A full snapshot goes out every this many frames."""
     fused_points: int = 2048
     """Point budget of an object's fused cloud."""
-    reuse_max_age_s: float = 2.0
-    """A shape younger than this may be reused (AdaMap-Reuse)."""
+    reuse_max_age_s: float = 10.0
+    """A shape that last grew less than this ago may be reused (AdaMap-Reuse): a vehicle's shape
+    does not change, only the views of it do."""
+    reuse_refresh_s: float = 0.25
+    """AdaMap-Reuse sends nothing of an object the map saw less than this ago and already predicts
+    within `reuse_position_m` and `reuse_speed_mps` of what the CAV sees (and whose shape it
+    holds); below `lost_after_s`, so that such an object stays confirmed."""
+    reuse_position_m: float = 0.5
+    """... the largest XY distance between the map's dead-reckoned centre and the CAV's (the
+    paper's RLE switch threshold)."""
+    reuse_speed_mps: float = 1.0
+    """... the largest difference between the map's velocity and the CAV's."""
     reuse_min_points: int = 512
     """Fused points (occupied cells of the fusion grid) an object needs before its shape counts as
     good. The shipped decoder keeps its points inside the box, so a car's fused cloud fills about

@@ -1,7 +1,10 @@
 """Wire messages of adamap and their msgpack codec.
 
-Every message is a msgpack map with a version field ``"v"``. Arrays travel as a map
-``{"dtype", "shape", "data"}`` with the raw little-endian bytes. Decoding validates every field
+Every message is a msgpack map with a version field ``"v"``, except the one that crosses the
+radio: a `VehicleReport` is a msgpack array ``[v, type code, field, ...]`` in field order (its
+numbers in float32, its pose and velocity as raw float32 bytes), since every byte of it is
+airtime on a 200 kHz uplink. Arrays travel as a map ``{"dtype", "shape", "data"}`` with the raw
+little-endian bytes. `wire_fields` and `pack_fields` show any message's wire form by field name. Decoding validates every field
 (type, finite numbers, bounds, array sizes, counts, total size) and raises `SchemaError`, whose
 message says what is wrong and where, for anything else; it never raises another exception type.
 The encoded byte size of a `VehicleReport` is what the channel counts.
@@ -21,7 +24,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 MAX_OBJECTS = 1024
 MAX_POINTS = 65536
@@ -71,6 +74,16 @@ class Arr:
     lo: float = -1e7
     hi: float = 1e7
     max_len: int = MAX_POINTS
+
+
+@dataclass(frozen=True)
+class Packed:
+    """A fixed-length float vector that travels as `length` little-endian float32 values in one
+    bytes field (4 * length bytes, no dtype or shape); it decodes to float64."""
+
+    length: int
+    lo: float = -1e7
+    hi: float = 1e7
 
 
 @dataclass(frozen=True)
@@ -181,6 +194,17 @@ def _check_array(spec: Arr, value, where: str):
     return array
 
 
+def _check_packed(spec: Packed, value, where: str) -> np.ndarray:
+    if not isinstance(value, bytes) or len(value) != 4 * spec.length:
+        raise _fail(where, f"expected {4 * spec.length} bytes ({spec.length} float32), got "
+                           f"{len(value) if isinstance(value, bytes) else type(value).__name__}")
+    array = np.frombuffer(value, dtype="<f4").astype(np.float64)
+    lo, hi = spec.lo, spec.hi
+    if not all(lo <= v <= hi for v in array.tolist()):  # NaN fails too
+        raise _fail(where, "holds NaN or infinity" if not np.isfinite(array).all() else f"values out of range [{lo}, {hi}]")
+    return array
+
+
 def _check_value(spec, value, where: str):
     if isinstance(spec, Num):
         return _check_num(spec, value, where)
@@ -188,6 +212,8 @@ def _check_value(spec, value, where: str):
         return _check_text(spec, value, where)
     if isinstance(spec, Arr):
         return _check_array(spec, value, where)
+    if isinstance(spec, Packed):
+        return _check_packed(spec, value, where)
     if isinstance(spec, Flag):
         if not isinstance(value, bool):
             raise _fail(where, f"expected true or false, got {type(value).__name__}")
@@ -266,10 +292,12 @@ class Message:
 
     def _to_wire(self) -> dict:
         wire = {}
+        spec = self.SPEC
         for name in self.field_names():
             value = getattr(self, name)
             if value is not None:
-                wire[name] = _to_wire(value)
+                kind = spec.get(name)
+                wire[name] = np.asarray(value, "<f4").tobytes() if type(kind) is Packed else _to_wire(value)
         return wire
 
     @classmethod
@@ -291,9 +319,22 @@ class Message:
 
 
 class Envelope(Message):
-    """A top-level message: versioned, with its own encode and decode."""
+    """A top-level message: versioned, with its own encode and decode.
+
+    `TYPE_CODE` 0: a msgpack map {"v", "type": class name, field: value}. Nonzero: a msgpack
+    array [v, TYPE_CODE, value, ...] in field order (trailing absent optional fields left out,
+    an absent one in between nil), with floats packed as float32.
+    """
+
+    TYPE_CODE: ClassVar[int] = 0
 
     def encode(self) -> bytes:
+        if self.TYPE_CODE:
+            wire = self._to_wire()
+            values = [wire.get(name) for name in self.field_names()]
+            while values and values[-1] is None:
+                values.pop()
+            return msgpack.packb([SCHEMA_VERSION, self.TYPE_CODE, *values], use_bin_type=True, use_single_float=True)
         wire = {"v": SCHEMA_VERSION, "type": type(self).__name__, **self._to_wire()}
         return msgpack.packb(wire, use_bin_type=True)
 
@@ -309,7 +350,9 @@ class Envelope(Message):
             data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
         except Exception as error:  # msgpack raises several types for malformed input
             raise _fail(where, f"not valid msgpack ({type(error).__name__}: {str(error)[:80]})") from None
-        if not isinstance(data, dict):
+        if cls.TYPE_CODE:
+            data = cls._named(data, where)
+        elif not isinstance(data, dict):
             raise _fail(where, f"expected a map, got {type(data).__name__}")
         version = data.pop("v", None)
         if version != SCHEMA_VERSION:
@@ -318,6 +361,47 @@ class Envelope(Message):
         if kind != cls.__name__:
             raise _fail(where, f"message type {str(kind)[:40]!r}, expected {cls.__name__!r}")
         return cls._from_wire(data, where, **options)
+
+    @classmethod
+    def _named(cls, data, where: str) -> dict:
+        """A positional message's values by field name ("v", "type" the class name when the code is
+        right); absent (nil) fields left out, so that `_from_wire` says which one is missing."""
+        if not isinstance(data, list):
+            raise _fail(where, f"expected an array, got {type(data).__name__}")
+        names = cls.field_names()
+        if len(data) < 2 or len(data) > 2 + len(names):
+            raise _fail(where, f"{len(data)} values, expected 2 to {2 + len(names)} ([v, type code, {len(names)} fields])")
+        code = data[1]
+        named = {"v": data[0], "type": cls.__name__ if code == cls.TYPE_CODE and type(code) is int else code}
+        named.update((name, value) for name, value in zip(names, data[2:]) if value is not None)
+        return named
+
+
+def _compact_number(value):
+    """An integral number as an int (one byte for a count or a flag), any other as it is."""
+    number = float(value)
+    return int(number) if number.is_integer() and abs(number) < 2**31 else value
+
+
+def wire_fields(cls: type[Envelope], payload: bytes) -> dict:
+    """A message's wire form by field name ({"v", "type", field: wire value}), whatever its layout:
+    for tests and tools that look at or alter what travels (`pack_fields` packs it back)."""
+    data = msgpack.unpackb(payload, raw=False)
+    return cls._named(data, cls.__name__) if cls.TYPE_CODE else data
+
+
+def pack_fields(cls: type[Envelope], wire: dict) -> bytes:
+    """Pack a wire form by field name as `cls` lays it out (a positional message: "type" the class
+    name becomes its code, names it does not know go after its fields), valid or not."""
+    if not cls.TYPE_CODE:
+        return msgpack.packb(wire, use_bin_type=True)
+    kind = wire.get("type")
+    names = cls.field_names()
+    values = [wire.get("v"), cls.TYPE_CODE if kind == cls.__name__ else kind, *(wire.get(name) for name in names),
+              *(value for name, value in wire.items() if name not in names and name not in ("v", "type"))]
+    while len(values) > 2 and values[-1] is None:
+        values.pop()
+    return msgpack.packb(values, use_bin_type=True, use_single_float=True)
 
 
 def _vec(n: int, *, lo: float = -1e7, hi: float = 1e7) -> Arr:
@@ -604,7 +688,12 @@ class VehicleReport(Envelope):
     encode_ms, compute_ms = their sum) and `compute_clock` says how they were measured.
     `area_points` (absent for most systems) holds scan points outside the objects in the LiDAR
     frame (`ego_pose` places them), zstd-compressed float32 (N, 3): Where2comm's blind-spot areas.
+
+    It travels positionally (`TYPE_CODE`): a report without objects is about 110 bytes, where a
+    map with field names, array maps and float64 numbers took about 350.
     """
+
+    TYPE_CODE: ClassVar[int] = 1
 
     vehicle_id: int
     frame: int
@@ -622,8 +711,8 @@ class VehicleReport(Envelope):
         "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
         "frame": Num(0, 2**31, integer=True),
         "stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
-        "ego_pose": _vec(6, lo=-1e5, hi=1e5),
-        "ego_velocity_mps": _vec(3, lo=-200.0, hi=200.0),
+        "ego_pose": Packed(6, lo=-1e5, hi=1e5),
+        "ego_velocity_mps": Packed(3, lo=-200.0, hi=200.0),
         "timings_ms": NumMap(0.0, 1e7),
         "compute_clock": Text(COMPUTE_CLOCKS),
         "policy": Text(max_len=32),
@@ -636,6 +725,7 @@ class VehicleReport(Envelope):
     def _to_wire(self) -> dict:
         wire = super()._to_wire()
         wire["objects"] = [obj._wire_array(self.stamp_ns) for obj in self.objects]
+        wire["timings_ms"] = {name: _compact_number(value) for name, value in self.timings_ms.items()}
         return wire
 
     @classmethod

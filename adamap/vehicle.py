@@ -182,6 +182,7 @@ class VehicleRuntime:
             num_points=np.array([len(o.point_indices) for o in objects], dtype=np.int64),
             viewers=_viewers(local_map, exclude=self.vehicle_id),
             has_good_shape=_good_shapes(local_map, map_ids, stamp_ns, self.config),
+            map_agrees=_map_agrees(local_map, map_ids, objects, stamp_ns, self.config) if getattr(self.policy, "reuse", False) else None,
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
@@ -295,6 +296,28 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
         np.concatenate([columns.yaw_rad[usable], yaws[unmatched]]),
     )
     return ObjectBoxes(centers, sizes, yaws), occluders, ids
+
+
+def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
+    """(K,) whether the map saw each detected object less than `reuse_refresh_s` ago and
+    dead-reckons it to within `reuse_position_m` (XY) and `reuse_speed_mps` of this CAV's
+    estimate: what it would learn from this report is already in it (AdaMap-Reuse)."""
+    mapping = config.mapping
+    agrees = np.zeros(len(ids), dtype=bool)
+    if len(ids) == 0 or not np.any(ids >= 0):
+        return agrees
+    map_ids, predicted = local_map.predicted_centers(now_ns=stamp_ns)
+    columns = local_map.columns()
+    row_of = {int(object_id): row for row, object_id in enumerate(map_ids)}
+    for k, object_id in enumerate(ids.tolist()):
+        row = row_of.get(object_id, -1) if object_id >= 0 else -1
+        if row < 0 or not columns.moves[row]:
+            continue
+        age_s = (stamp_ns - int(columns.last_seen_ns[row])) / 1e9
+        offset_m = np.hypot(*(predicted[row, :2] - np.asarray(objects[k].center_m, float)[:2]))
+        speed_gap = np.hypot(*(columns.kalman_state[row, 2:] - np.asarray(objects[k].velocity_mps, float)[:2]))
+        agrees[k] = age_s < mapping.reuse_refresh_s and offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps
+    return agrees
 
 
 def _good_shapes(local_map: LocalMap, ids: np.ndarray, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:

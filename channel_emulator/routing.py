@@ -4,8 +4,8 @@ microseconds: what the channel emulator routes a report by.
 The emulator needs a report's vehicle, position and speed (and, in lock-step, its sensing stamp
 and compute time) the moment it arrives, and labels what it delivers with the vehicle and frame;
 it forwards the bytes untouched and the edge decodes the descriptors. `routing_fields` refuses
-exactly what `decode_header` refuses (the envelope, unknown or missing fields, every header
-field against its `VehicleReport.SPEC` entry, the object list's shape), with checks built once
+exactly what `decode_header` refuses (the positional envelope, missing fields and extra values,
+every header field against its `VehicleReport.SPEC` entry, the object list's shape), with checks built once
 from that table, and returns only the fields the emulator uses instead of a `VehicleReport`:
 about a third of the cost, on the path that fixes each report's delivery time.
 """
@@ -27,14 +27,15 @@ from adamap.schema import (
     Descriptors,
     Num,
     NumMap,
+    Packed,
     SchemaError,
     Text,
     VehicleReport,
 )
 
 _WHERE = "VehicleReport"
-_ENVELOPE = frozenset({"v", "type"})
-_KNOWN = frozenset(VehicleReport.SPEC) | _ENVELOPE
+_NAMES = VehicleReport.field_names()
+_MAX_VALUES = 2 + len(_NAMES)
 _FORMATS = {"float16": "e", "float32": "f", "float64": "d", "int8": "b", "int16": "h", "int32": "i", "int64": "q", "uint8": "B"}
 _ONLY_LISTS, _ONLY_NINE = {list}, {9}
 
@@ -64,11 +65,12 @@ def routing_fields(payload: bytes) -> RoutingFields:
         data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as error:  # msgpack raises several types for malformed input
         raise SchemaError(f"{_WHERE}: not valid msgpack ({type(error).__name__}: {str(error)[:80]})") from None
-    if type(data) is not dict or data.get("v") != SCHEMA_VERSION or data.get("type") != _WHERE:
-        raise SchemaError(f"{_WHERE}: not a version {SCHEMA_VERSION} VehicleReport map")
-    if not data.keys() <= _KNOWN:
-        raise SchemaError(f"{_WHERE}: unknown field {str(sorted(map(str, data.keys() - _KNOWN))[0])[:40]!r}")
-    values = {name: check(data[name]) if name in data else _missing(name) for name, check in _CHECKS}
+    if type(data) is not list or not 2 <= len(data) <= _MAX_VALUES or data[0] != SCHEMA_VERSION \
+            or type(data[1]) is not int or data[1] != VehicleReport.TYPE_CODE:
+        raise SchemaError(f"{_WHERE}: not a version {SCHEMA_VERSION} VehicleReport array of at most {_MAX_VALUES} values")
+    given = data[2:]
+    values = {name: check(given[i]) if i < len(given) and given[i] is not None else _missing(name)
+              for i, (name, check) in enumerate(_CHECKS)}
     pose, velocity = values["ego_pose"], values["ego_velocity_mps"]
     return RoutingFields(values["vehicle_id"], values["frame"], (pose[0], pose[1]), math.hypot(velocity[0], velocity[1]),
                          values["stamp_ns"], values["timings_ms"].get("compute_ms", 0.0))
@@ -135,6 +137,20 @@ def _vector_check(name: str, spec: Arr):
     return check
 
 
+def _packed_check(name: str, spec: Packed):
+    """`spec.length` float32 values as raw bytes, finite and within its bounds."""
+    unpacker = struct.Struct(f"<{spec.length}f")
+
+    def check(value):
+        if type(value) is not bytes or len(value) != unpacker.size:
+            raise _fail(name, f"expected {unpacker.size} bytes ({spec.length} float32)")
+        values = unpacker.unpack(value)
+        if not (all(map(math.isfinite, values)) and spec.lo <= min(values) and max(values) <= spec.hi):
+            raise _fail(name, f"values not finite or out of [{spec.lo}, {spec.hi}]")
+        return values
+    return check
+
+
 def _objects_check(name: str, spec: Descriptors):
     def check(value):
         if not (type(value) is list and len(value) <= MAX_OBJECTS and set(map(type, value)) <= _ONLY_LISTS
@@ -152,7 +168,7 @@ def _blob_check(name: str, spec: Blob):
     return check
 
 
-_CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Descriptors: _objects_check,
-             Blob: _blob_check}
-_CHECKS = tuple((name, _CHECKERS[type(spec)](name, spec)) for name, spec in VehicleReport.SPEC.items())
+_CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Packed: _packed_check,
+             Descriptors: _objects_check, Blob: _blob_check}
+_CHECKS = tuple((name, _CHECKERS[type(VehicleReport.SPEC[name])](name, VehicleReport.SPEC[name])) for name in _NAMES)
 """One check per header field, from `VehicleReport.SPEC` (a spec kind this module does not know fails here, at import)."""

@@ -24,6 +24,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from adamap import keys
 from adamap.clock import FleetClock
 from adamap.config import AdaMapConfig, save_config
+from adamap.schema import SCHEMA_VERSION
 from adamap.records import (CONFIG, QUALITY, SUMMARY, join_diagnostics, new_run_dir, read_jsonl, read_records, summarize,
                             vehicle_diagnostics)
 from adamap.testing.ports import free_port
@@ -162,7 +163,7 @@ def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False, m
     run_dir, config = fleet.run_dir, fleet.config
     summary = summarize(records_with_fidelity(run_dir), budget_ms=config.control.latency_budget_ms,
                         quality=read_jsonl(run_dir / QUALITY))
-    summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir),
+    summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir), "schema_version": SCHEMA_VERSION,
                     "processes": {name: p.returncode for name, p in fleet.procs.procs.items()}})
     if machine_speed is not None:
         summary["machine_speed_ms"] = {"before": machine_speed[0], "after": machine_speed[1]}

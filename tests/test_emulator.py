@@ -13,7 +13,7 @@ from adamap import keys
 from adamap.channel.model import ChannelModel
 from adamap.config import ChannelConfig
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport
+from adamap.schema import DeliveredReport, SchemaError, Tick, VehicleReport, pack_fields, wire_fields
 from adamap.testing import MemoryBus
 from adamap.testing.messages import sample_report
 from launch.emulator_overhead import measure_overhead
@@ -119,25 +119,29 @@ def _fault_corpus():
 
 def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
     rng = np.random.default_rng(6)
-    wire = msgpack.unpackb(sample_report(rng, objects=2, vehicle_id=3).encode(), raw=False)
+    wire = wire_fields(VehicleReport, sample_report(rng, objects=2, vehicle_id=3).encode())
 
-    def vector(values, dtype="<f8"):
-        return {"dtype": np.dtype(dtype).name, "shape": [len(values)], "data": np.asarray(values, dtype).tobytes()}
+    def vector(values, dtype="<f4"):
+        return np.asarray(values, dtype).tobytes()
 
     changes = {
-        "pose shape of a float": {"ego_pose": {**wire["ego_pose"], "shape": [6.0]}},
-        "velocity shape of a bool": {"ego_velocity_mps": {**wire["ego_velocity_mps"], "shape": [True]}},
+        "pose as an array map": {"ego_pose": {"dtype": "float32", "shape": [6], "data": wire["ego_pose"]}},
+        "velocity short": {"ego_velocity_mps": wire["ego_velocity_mps"][:8]},
         "pose float16": {"ego_pose": vector([1, 2, 3, 0, 0, 0], "<f2")},
-        "pose with an extra key": {"ego_pose": {**wire["ego_pose"], "x": 1}},
+        "pose float64": {"ego_pose": vector([1, 2, 3, 0, 0, 0], "<f8")},
         "velocity out of range": {"ego_velocity_mps": vector([0, 300.0, 0])},
+        "velocity NaN": {"ego_velocity_mps": vector([0, np.nan, 0])},
+        "wrong type code": {"type": 2}, "type as text": {"type": "1"}, "old version": {"v": 1},
+        "extra value": {"area_points": b"", "extra": 1},
         "long policy": {"policy": "x" * 40}, "unknown compute clock": {"compute_clock": "sundial"},
         "float cell id": {"cell_id": 1.0}, "bool timing": {"timings_ms": {"a": True}},
         "long timing name": {"timings_ms": {"a" * 40: 1.0}}, "negative stamp": {"stamp_ns": -1},
         "short descriptor": {"objects": [[0] * 8]}, "no compute time": {"timings_ms": {}}, "valid": {},
         "area points as text": {"area_points": "points"}, "area points": {"area_points": b"\x28\xb5"},
     }
-    cases = [(msgpack.packb({**wire, **change}, use_bin_type=True), why) for why, change in changes.items()]
-    cases.append((msgpack.packb({k: v for k, v in wire.items() if k != "cell_id"}, use_bin_type=True), "no cell id"))
+    cases = [(pack_fields(VehicleReport, {**wire, **change}), why) for why, change in changes.items()]
+    cases.append((pack_fields(VehicleReport, {k: v for k, v in wire.items() if k != "cell_id"}), "no cell id"))
+    cases.append((msgpack.packb({**wire, "type": "VehicleReport"}, use_bin_type=True), "the field map of version 1"))
     cases += _fault_corpus()
     accepted = []
     for payload, why in cases:

@@ -13,6 +13,7 @@ from adamap.evaluation.plan import make_plan
 from adamap.evaluation.presets import ALL_SYSTEMS, Preset, scenario_of
 from adamap.evaluation.runs import ensure_run, is_complete
 from adamap.records import CONFIG, SUMMARY, JsonLines, new_run_dir
+from adamap.schema import SCHEMA_VERSION
 
 SIZE = {"adamap": 400, "adamap-lite": 300, "adamap-reuse": 10, "vips": 8000, "where2comm": 40000,
         "no-represent": 6000, "no-select": 900, "no-track": 420, "no-adapt": 1500}
@@ -32,9 +33,9 @@ def _record(frame, vehicle_id, policy, *, total_ms, lost=False):
 class FakeFleet:
     """A fleet runner that writes a small, plausible run folder and counts its calls."""
 
-    def __init__(self, interrupted=False):
+    def __init__(self, interrupted=False, schema_version=SCHEMA_VERSION):
         self.calls = []
-        self.interrupted = interrupted
+        self.interrupted, self.schema_version = interrupted, schema_version
 
     def __call__(self, config, *, label, quiet=True):
         self.calls.append(config)
@@ -52,7 +53,7 @@ class FakeFleet:
                                 "cd_m": [0.04, 0.05, 0.06 + 0.01 * vid], "rfs": [4, 4, 16], "size_bytes": SIZE[policy]})
                 quality.write({"frame": frame, "completeness": 0.5, "position_error_mean_m": 0.2})
         (run_dir / SUMMARY).write_text(json.dumps({"records": config.fleet.cavs * config.fleet.frames,
-                                                   "interrupted": self.interrupted}))
+                                                   "interrupted": self.interrupted, "schema_version": self.schema_version}))
         return run_dir
 
 
@@ -141,6 +142,8 @@ def test_an_interrupted_or_partial_run_is_not_complete(tmp_path):
     assert is_complete(run_dir, config)
     (run_dir / SUMMARY).unlink()
     assert not is_complete(run_dir, config)
+    older_wire = FakeFleet(schema_version=SCHEMA_VERSION - 1)(config, label="adamap")  # its reports cost other bytes
+    assert not is_complete(older_wire, config)
 
 
 def test_checks_are_computed_not_asserted():

@@ -17,7 +17,7 @@ BUS = [12.0, 2.5, 3.2]
 PROFILE = synthetic_profile()
 
 
-def _context(*, good=None):
+def _context(*, good=None, agrees=None):
     # ego 0 at the origin; object 0 (a bus) seen by 9 CAVs around it, object 1 only by the ego, object 2
     # hidden from CAV 1 behind object 0 (a blind spot of a neighbour)
     objects = ObjectBoxes([[12.0, 0.0, 1.6], [0.0, 15.0, 0.75], [24.0, 0.0, 0.75]], [BUS, CAR, CAR], [0.0] * 3)
@@ -35,6 +35,7 @@ def _context(*, good=None):
         rates=predictor,
         profile=PROFILE,
         has_good_shape=good,
+        map_agrees=agrees,
         rng=np.random.default_rng(0),
     )
 
@@ -69,6 +70,15 @@ def test_the_family_differs_as_named():
 def test_reuse_sends_box_only_for_good_shapes():
     decision = make_policy("adamap-reuse").decide(_context(good=np.array([False, True, False])))
     assert decision.send[1] and decision.codecs[1] == "none" and decision.rfs[1] == 0
+
+
+def test_reuse_sends_nothing_of_an_object_the_map_already_tracks_with_its_shape():
+    good, agrees = np.array([False, True, True]), np.array([True, True, False])
+    reuse = make_policy("adamap-reuse").decide(_context(good=good, agrees=agrees))
+    adamap = make_policy("adamap").decide(_context(good=good, agrees=agrees))
+    assert adamap.send[1] and not reuse.send[1]  # good shape, and the map predicts it: nothing to say
+    assert reuse.send[2] == adamap.send[2] and reuse.codecs[2] == "none"  # good shape, state needed: box only
+    assert not reuse.send[0] or reuse.codecs[0].startswith("vae")  # the map has no shape of it: never box-only
 
 
 def test_where2comm_sends_the_blind_spots_of_neighbours():

@@ -13,9 +13,12 @@ from adamap.schema import (
     FrameDone,
     MapObject,
     MapUpdate,
+    SCHEMA_VERSION,
     SchemaError,
     Tick,
     VehicleReport,
+    pack_fields,
+    wire_fields,
 )
 from adamap.testing.messages import sample_descriptor, sample_report, sample_update
 
@@ -125,28 +128,30 @@ def test_small_messages_round_trip():
 
 def _payload(**changes):
     report = sample_report(np.random.default_rng(2), objects=2)
-    wire = msgpack.unpackb(report.encode())
+    wire = wire_fields(VehicleReport, report.encode())
     wire.update(changes)
-    return msgpack.packb(wire, use_bin_type=True)
+    return pack_fields(VehicleReport, wire)
 
 
 @pytest.mark.parametrize(
     "changes, message",
     [
         ({"v": 99}, "schema version 99"),
-        ({"type": "Tick"}, "expected 'VehicleReport'"),
+        ({"type": 3}, "expected 'VehicleReport'"),
         ({"frame": -1}, "VehicleReport.frame"),
         ({"frame": 1.5}, "expected an integer"),
         ({"vehicle_id": "7"}, "expected a number"),
         ({"compute_clock": "sundial"}, "not one of"),
         ({"timings_ms": {"compute_ms": float("nan")}}, "not finite"),
-        ({"ego_pose": {"dtype": "float64", "shape": [6], "data": b"\x00" * 47}}, "data bytes"),
-        ({"ego_pose": {"dtype": "float64", "shape": [7], "data": b"\x00" * 56}}, "expected 6"),
-        ({"ego_pose": {"dtype": "object", "shape": [6], "data": b"\x00" * 48}}, "not allowed"),
-        ({"ego_pose": {"dtype": "float64", "shape": [6], "data": np.full(6, np.inf).tobytes()}}, "NaN or infinity"),
+        ({"ego_pose": b"\x00" * 23}, "expected 24 bytes"),
+        ({"ego_pose": b"\x00" * 28}, "expected 24 bytes"),
+        ({"ego_pose": {"dtype": "float32", "shape": [6], "data": b"\x00" * 24}}, "expected 24 bytes"),
+        ({"ego_pose": np.full(6, np.inf, "<f4").tobytes()}, "NaN or infinity"),
+        ({"ego_velocity_mps": np.array([0, 300, 0], "<f4").tobytes()}, "out of range"),
+        ({"cell_id": None}, "missing field 'cell_id'"),
         ({"objects": [[1, 2, 3]]}, "9-item descriptor"),
         ({"objects": [None] * 5000}, "at most 1024"),
-        ({"extra": 1}, "unknown field 'extra'"),
+        ({"extra": 1, "area_points": b""}, "14 values, expected 2 to 13"),
     ],
 )
 def test_invalid_reports_are_refused_with_a_reason(changes, message):
@@ -155,18 +160,18 @@ def test_invalid_reports_are_refused_with_a_reason(changes, message):
 
 
 def test_descriptor_with_nan_or_bad_size_is_refused():
-    wire = msgpack.unpackb(sample_report(np.random.default_rng(3), objects=1).encode())
+    wire = wire_fields(VehicleReport, sample_report(np.random.default_rng(3), objects=1).encode())
     bad = list(wire["objects"][0])
     small = np.frombuffer(bad[2], "<f2").copy()
     small[1] = np.nan
     bad[2] = small.tobytes()
     wire["objects"] = [bad]
     with pytest.raises(SchemaError, match=r"objects\[0\].attributes: holds NaN"):
-        VehicleReport.decode(msgpack.packb(wire, use_bin_type=True))
+        VehicleReport.decode(pack_fields(VehicleReport, wire))
     small[1] = -3.0
     bad[2] = small.tobytes()
     with pytest.raises(SchemaError, match="box size out of range"):
-        VehicleReport.decode(msgpack.packb(wire, use_bin_type=True))
+        VehicleReport.decode(pack_fields(VehicleReport, wire))
 
 
 def _mutations(rng, valid: list[bytes], count: int):
@@ -185,9 +190,8 @@ def _mutations(rng, valid: list[bytes], count: int):
             cut = int(rng.integers(0, len(base) + 1))
             yield bytes(base[:cut] + rng.integers(0, 256, 16, dtype=np.uint8).tobytes() + base[cut:])
         else:
-            yield msgpack.packb(
-                {"v": 1, "type": "VehicleReport", "objects": [[0] * 9] * int(rng.integers(0, 3)),
-                 "frame": float("inf"), "stamp_ns": 2**64 - 1}, use_bin_type=True)
+            yield pack_fields(VehicleReport, {"v": SCHEMA_VERSION, "type": "VehicleReport", "objects": [[0] * 9] * int(rng.integers(0, 3)),
+                                              "frame": float("inf"), "stamp_ns": 2**64 - 1})
 
 
 def test_fuzz_every_decoder_raises_only_schema_error():
@@ -234,3 +238,22 @@ def test_header_decode_validates_the_envelope_and_skips_descriptors():
         VehicleReport.decode_header(_payload(objects=[[1, 2]]))
     with pytest.raises(SchemaError, match="VehicleReport.frame"):
         VehicleReport.decode_header(_payload(frame=-1))
+
+
+def test_the_control_planes_byte_estimates_match_the_wire():
+    """HEADER_BYTES and DESCRIPTOR_BYTES are what the optimiser budgets airtime with."""
+    from adamap.control.latency import DESCRIPTOR_BYTES, HEADER_BYTES
+    from adamap.vehicle import REPORTED_TIMINGS
+
+    report = sample_report(np.random.default_rng(5), objects=0, vehicle_id=123, frame=57)
+    report.timings_ms = {name: value for name, value in zip(REPORTED_TIMINGS, (14.23, 6.0, 1.0))}
+    sizes = {}
+    for policy in ("adamap", "adamap-reuse", "no-represent"):
+        report.policy = policy
+        sizes[policy] = len(report.encode())
+    assert all(abs(size - HEADER_BYTES) <= 10 for size in sizes.values()), sizes
+    box_only = sample_descriptor(np.random.default_rng(6))
+    box_only.shape_codec, box_only.rf, box_only.shape = "none", 0, b""
+    report.objects = [box_only] * 4
+    per_descriptor = (len(report.encode()) - sizes["no-represent"]) / 4
+    assert abs(per_descriptor - DESCRIPTOR_BYTES) <= 8, per_descriptor

@@ -41,7 +41,7 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
         t, parts = decoded.timings_ms, diagnostic["parts_ms"]
         assert set(t) == {"compute_ms", "objects_detected", "used_tracking"}  # stage times stay on board
         assert t["compute_ms"] == pytest.approx(parts["localize_ms"] + parts["control_ms"] + parts["encode_ms"], rel=1e-3)
-        assert parts["compute_ms"] == t["compute_ms"]
+        assert parts["compute_ms"] == pytest.approx(t["compute_ms"], rel=1e-6)  # float32 on the wire
         assert diagnostic["objects_sent"] == len(decoded.objects) <= t["objects_detected"]
         codecs = {o.shape_codec for o in decoded.objects}
         assert codecs <= ({"vae-float16", "vae-int8"} if policy == "adamap-lite" else {"zstd-float32", "none"})
@@ -95,3 +95,28 @@ def test_matched_objects_take_the_shared_maps_box():
     assert boxes.yaws_rad[0] == pytest.approx(0.3)
     np.testing.assert_allclose(boxes.sizes_m[1], [4.0, 1.7, 1.4])
     assert len(occluders) == 2  # the map object and the unmatched detection
+
+
+def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
+    """`_map_agrees`: seen less than reuse_refresh_s ago and dead-reckoned within the thresholds."""
+    from adamap.vehicle import _map_agrees
+
+    config = AdaMapConfig()
+    seen_ns = 1_000_000_000
+    local_map = LocalMap()
+    objects = [MapObject(object_id=i, center_m=np.array([x, 0.0, 0.8]), yaw_rad=0.0, size_m=np.array([4.6, 1.9, 1.5]),
+                         velocity_mps=np.array([10.0, 0.0, 0.0]), kalman_state=np.array([x, 0.0, 10.0, 0.0]),
+                         last_seen_ns=seen_ns, state="confirmed") for i, x in enumerate([0.0, 20.0, 40.0, 60.0])]
+    local_map.apply(MapUpdate(frame=0, stamp_ns=seen_ns, kind="snapshot", cell_id=0, objects=objects, removed=[], vehicles=[]))
+
+    class Seen:
+        def __init__(self, x, vx=10.0):
+            self.center_m, self.velocity_mps = np.array([x, 0.1, 0.8]), np.array([vx, 0.0, 0.0])
+
+    now_ns = seen_ns + 100_000_000  # 0.1 s later the map dead-reckons every object 1 m along x
+    seen = [Seen(1.2), Seen(22.0), Seen(41.0, vx=13.0), Seen(-5.0)]
+    ids = np.array([0, 1, 2, -1])
+    assert _map_agrees(local_map, ids, seen, now_ns, config).tolist() == [True, False, False, False]
+    stale_ns = seen_ns + int(config.mapping.reuse_refresh_s * 1e9) + 1
+    assert not _map_agrees(local_map, ids, [Seen(x + 10.0 * (stale_ns - seen_ns) / 1e9) for x in (0.0, 20.0, 40.0, 60.0)],
+                           stale_ns, config).any()

@@ -19,9 +19,9 @@ import numpy as np
 from adamap.control.profile_model import ProfileModel
 from adamap.control.rate import RateSamples
 
-HEADER_BYTES = 290
-"""About what a `VehicleReport` costs on the wire without objects."""
-DESCRIPTOR_BYTES = 65
+HEADER_BYTES = 125
+"""About what a `VehicleReport` costs on the wire without objects (measured in tests/test_schema.py)."""
+DESCRIPTOR_BYTES = 70
 """About what an `ObjectDescriptor` costs on the wire without its shape bytes."""
 
 

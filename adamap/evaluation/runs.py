@@ -1,8 +1,9 @@
 """Running a point, or finding it already run (resume).
 
 A point's run folders live under DIR/runs/<point name>/. A point is complete when one of its
-folders holds a summary.json of an uninterrupted run with records, and a config.toml equal to
-the point's config (apart from where runs are written and the router's port). A complete point
+folders holds a summary.json of an uninterrupted run with records made with this wire schema
+(`SCHEMA_VERSION`: what a report costs on the radio), and a config.toml equal to the point's
+config (apart from where runs are written and the router's port). A complete point
 is never run again; an incomplete folder (a crash, Ctrl-C) is left in place and a fresh one is run.
 """
 
@@ -15,6 +16,7 @@ from typing import Callable
 from adamap import config as configs
 from adamap.evaluation.plan import RunPoint
 from adamap.records import CONFIG, SUMMARY
+from adamap.schema import SCHEMA_VERSION
 
 FleetRunner = Callable[..., Path]
 """`run_fleet(config, *, label, quiet) -> run folder`: launch.fleet.run_fleet or a test double."""
@@ -42,7 +44,8 @@ def is_complete(run_dir: Path, config: configs.AdaMapConfig) -> bool:
         saved = configs.load_config(config_path)
     except (json.JSONDecodeError, configs.ConfigError, OSError):
         return False
-    finished = summary.get("records", 0) > 0 and not summary.get("interrupted", False)
+    finished = summary.get("records", 0) > 0 and not summary.get("interrupted", False) \
+        and summary.get("schema_version") == SCHEMA_VERSION
     return finished and comparable(saved) == comparable(config)
 
 

@@ -3,7 +3,8 @@
 - selection: "graph" (graph-based selection) or "all";
 - rf: "agd" (Algorithm 1), or a fixed RF (float16 latent);
 - codec: "vae" (latents) or "zstd" (raw points, zstd-compressed float32);
-- reuse: objects the map flags as having a good shape go box-only ("none").
+- reuse: an object the map already tracks where the CAV sees it, with a good shape, is not sent;
+  one whose shape is good but whose state the map does not predict well goes box-only ("none").
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ class AdaMapFamily(PolicyBase):
         started = time.perf_counter()
         send = self._select(context, control, lidar)
         selected_ms = time.perf_counter()
+        if self.reuse:
+            send = send & ~(context.has_good_shape & context.map_agrees)
         box_only = send & context.has_good_shape if self.reuse else np.zeros(count, dtype=bool)
         shaped = send & ~box_only
         codecs = ["none"] * count
@@ -102,7 +105,8 @@ class AdaMapLite(AdaMapFamily):
 
 
 class AdaMapReuse(AdaMapFamily):
-    """AdaMap, but box-only ("none") for objects whose shape the map already holds."""
+    """AdaMap reusing what the map holds: nothing for an object the map tracks well with a good
+    shape, box-only ("none") for one whose shape it holds but whose state it needs."""
 
     name, reuse = "adamap-reuse", True
 

@@ -24,7 +24,7 @@ class DecisionContext:
     objects: the K boxes in the world frame (from the shared map where matched, so that every
     CAV sees the same box), or the same as centers_m (K, 3), sizes_m (K, 3), yaws_rad (K,);
     num_points (K,) raw points of each; has_good_shape (K,) the map already holds a good shape
-    of it; viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
+    of it; map_agrees (K,) the map saw it lately and predicts it where the CAV sees it; viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
     lidar_position_m is added when given; occluders: the boxes that may block a view (the
     map's objects; default: the detected objects); rates: the ego's `RatePredictor`; profile:
     the dataset D (default: the policy's own, else the shipped one); budget: the RF-independent
@@ -46,6 +46,7 @@ class DecisionContext:
     occluders: ObjectBoxes | None = None
     profile: object | None = None
     has_good_shape: np.ndarray | None = None
+    map_agrees: np.ndarray | None = None
     budget: LatencyBudget = field(default_factory=LatencyBudget)
     localize_ms: float = 0.0
     previous_log2_rf: np.ndarray | None = None
@@ -68,8 +69,12 @@ class DecisionContext:
         if self.has_good_shape is None:
             self.has_good_shape = np.zeros(len(self.num_points), dtype=bool)
         self.has_good_shape = np.asarray(self.has_good_shape, dtype=bool).reshape(-1)
-        if len(self.objects) != len(self.num_points) or len(self.has_good_shape) != len(self.num_points):
-            raise ValueError("objects, num_points and has_good_shape must have one entry per object")
+        if self.map_agrees is None:
+            self.map_agrees = np.zeros(len(self.num_points), dtype=bool)
+        self.map_agrees = np.asarray(self.map_agrees, dtype=bool).reshape(-1)
+        if len(self.objects) != len(self.num_points) or len(self.has_good_shape) != len(self.num_points) \
+                or len(self.map_agrees) != len(self.num_points):
+            raise ValueError("objects, num_points, has_good_shape and map_agrees must have one entry per object")
 
     def latency_budget(self) -> LatencyBudget:
         """The budget with this frame's localization time added to the other latency."""

@@ -14,16 +14,17 @@ import msgpack
 import numpy as np
 
 from adamap import keys
-from adamap.schema import MAX_MESSAGE_BYTES, DeliveredReport, Tick
+from adamap.schema import MAX_MESSAGE_BYTES, DeliveredReport, MapUpdate, Tick, VehicleReport, pack_fields, wire_fields
 from adamap.testing.messages import sample_report, sample_update
 
 
 def _wire(message) -> dict:
-    return msgpack.unpackb(message.encode(), raw=False)
+    return wire_fields(type(message), message.encode())
 
 
-def _pack(wire: dict) -> bytes:
-    return msgpack.packb(wire, use_bin_type=True)
+def _packer(cls):
+    """Packs a wire form by field name as `cls` lays it out (see `pack_fields`)."""
+    return lambda wire: pack_fields(cls, wire)
 
 
 def _array(values, dtype="<f8") -> dict:
@@ -31,16 +32,16 @@ def _array(values, dtype="<f8") -> dict:
     return {"dtype": np.dtype(dtype).name, "shape": list(data.shape), "data": data.tobytes()}
 
 
-def generic(valid: bytes) -> list[tuple[bytes, str]]:
+def generic(cls, valid: bytes) -> list[tuple[bytes, str]]:
     """Malformations that apply to any message, made from one valid encoding of it."""
-    wire = msgpack.unpackb(valid, raw=False)
+    wire, _pack = wire_fields(cls, valid), _packer(cls)
     rng = np.random.default_rng(7)
     return [
         (b"", "empty payload"),
         (b"\xc1", "reserved msgpack byte"),
         (valid[: len(valid) // 2], "truncated message"),
         (rng.bytes(300), "random bytes"),
-        (_pack([1, 2, 3]), "a list, not a map"),
+        (msgpack.packb({"v": 1} if cls.TYPE_CODE else [1, 2, 3]), "a map, not an array" if cls.TYPE_CODE else "a list, not a map"),
         (_pack({**wire, "v": 99}), "wrong schema version"),
         (_pack({k: v for k, v in wire.items() if k != "v"}), "no version"),
         (_pack({**wire, "type": "Nope"}), "wrong message type"),
@@ -54,15 +55,16 @@ def generic(valid: bytes) -> list[tuple[bytes, str]]:
 
 
 def vehicle_report_corpus(vehicle_id: int, frame: int, *, oversize: bool = False) -> list[tuple[bytes, str]]:
+    _pack = _packer(VehicleReport)
     report = sample_report(np.random.default_rng(frame), objects=3, vehicle_id=vehicle_id, frame=frame)
     valid = report.encode()
     wire = _wire(report)
     objects = wire["objects"]
-    return generic(valid) + [
-        (_pack({**wire, "ego_pose": _array([math.nan] * 6)}), "NaN pose"),
-        (_pack({**wire, "ego_pose": _array([math.inf] * 6)}), "infinite pose"),
-        (_pack({**wire, "ego_pose": {"dtype": "float64", "shape": [10**9, 6], "data": b"\0" * 48}}), "huge array claimed"),
-        (_pack({**wire, "ego_pose": {"dtype": "object", "shape": [6], "data": b"\0" * 48}}), "object dtype"),
+    return generic(VehicleReport, valid) + [
+        (_pack({**wire, "ego_pose": np.full(6, math.nan, "<f4").tobytes()}), "NaN pose"),
+        (_pack({**wire, "ego_pose": np.full(6, math.inf, "<f4").tobytes()}), "infinite pose"),
+        (_pack({**wire, "ego_pose": np.zeros(6, "<f8").tobytes()}), "pose in float64 bytes"),
+        (_pack({**wire, "ego_pose": _array([0.0] * 6)}), "pose as an array map"),
         (_pack({**wire, "timings_ms": {"compute_ms": math.inf}}), "infinite timing"),
         (_pack({**wire, "timings_ms": {"compute_ms": -1.0}}), "negative timing"),
         (_pack({**wire, "objects": [objects[0]] * 5000 if objects else [0] * 5000}), "absurd object count"),
@@ -73,13 +75,14 @@ def vehicle_report_corpus(vehicle_id: int, frame: int, *, oversize: bool = False
 
 
 def delivered_corpus(vehicle_id: int, frame: int) -> list[tuple[bytes, str]]:
+    _pack = _packer(DeliveredReport)
     inner = sample_report(np.random.default_rng(frame), objects=2, vehicle_id=vehicle_id, frame=frame).encode()
     envelope = DeliveredReport(vehicle_id=vehicle_id, frame=frame, size_bytes=len(inner), delay_ms=10.0,
                                delay_parts_ms={"transmission_ms": 10.0}, sinr_db=5.0, rate_bps=1e6, lost=False,
                                report=inner, cell_id=0)
     wire = _wire(envelope)
     other = sample_report(np.random.default_rng(1), objects=1, vehicle_id=vehicle_id + 1, frame=frame).encode()
-    return generic(envelope.encode()) + [
+    return generic(DeliveredReport, envelope.encode()) + [
         (_pack({**wire, "delay_ms": math.nan}), "NaN delay"),
         (_pack({**wire, "delay_ms": math.inf}), "infinite delay"),
         (_pack({**wire, "lost": "no"}), "string flag"),
@@ -93,9 +96,10 @@ def delivered_corpus(vehicle_id: int, frame: int) -> list[tuple[bytes, str]]:
 
 
 def tick_corpus(frame: int) -> list[tuple[bytes, str]]:
+    _pack = _packer(Tick)
     tick = Tick(frame=frame, stamp_ns=frame * 100_000_000, run_id="fuzz")
     wire = _wire(tick)
-    return generic(tick.encode()) + [
+    return generic(Tick, tick.encode()) + [
         (_pack({**wire, "stamp_ns": math.inf}), "infinite stamp"),
         (_pack({**wire, "run_id": "x" * 100_000}), "huge run id"),
         (_pack({**wire, "stop": "yes"}), "string stop flag"),
@@ -103,10 +107,11 @@ def tick_corpus(frame: int) -> list[tuple[bytes, str]]:
 
 
 def map_update_corpus(frame: int) -> list[tuple[bytes, str]]:
+    _pack = _packer(MapUpdate)
     update = sample_update(np.random.default_rng(frame), objects=2, kind="delta")
     wire = _wire(update)
     first = wire["objects"][0]
-    return generic(update.encode()) + [
+    return generic(MapUpdate, update.encode()) + [
         (_pack({**wire, "objects": [{**first, "center_m": _array([math.nan] * 3)}]}), "NaN centre"),
         (_pack({**wire, "objects": [{**first, "yaw_rad": math.inf}]}), "infinite yaw"),
         (_pack({**wire, "objects": [{**first, "shape_points": {"dtype": "float16", "shape": [10**8, 3], "data": b""}}]}), "huge shape claimed"),
