@@ -261,6 +261,10 @@ class ControlConfig:
     """Weight of the newest observation in the rate predictor's EWMA of log rate."""
     rate_prior_bps: float = 400e3
     """Predicted wireless rate before any observation or link estimate, bits per second."""
+    rate_prior_from_link: bool = True
+    """Before its first measured rate, a CAV starts from the channel model's median link at its
+    position (path loss with the LOS probability to the base stations, no shadowing or fading
+    draw: what a UE knows of the cell's coverage) instead of `rate_prior_bps`."""
     rate_prior_log_std: float = 0.5
     """Standard deviation of log rate before any observation."""
     rate_min_log_std: float = 0.1

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from adamap.channel.model import ChannelModel
 from adamap.config import AdaMapConfig
 from adamap.mapping.local_map import LocalMap
 from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
@@ -63,6 +64,8 @@ class VehicleRuntime:
             perception = dataclasses.replace(perception, mode="detection")
         self.localizer = HybridLocalizer(perception, rate_hz=source.rate_hz)
         self.rates = RatePredictor(config.control)
+        self._coverage = ChannelModel(config.channel) if config.control.rate_prior_from_link else None
+        """The channel model, asked only for the median link at the CAV's position until its first measured rate."""
         self._previous: dict[int, float] = {}
         self._previous_lambda = 0.0
         self.encoder = ShapeEncoder(representation, seed=vehicle_id)
@@ -171,6 +174,9 @@ class VehicleRuntime:
         """The policy's decision, and the scan's points outside the objects (LiDAR frame) when
         the policy reads them (None otherwise)."""
         objects = localized.objects
+        if self._coverage is not None and self.rates.observations == 0:
+            rate_bps, _ = self._coverage.link_estimate(self.vehicle_id, frame.world_from_lidar[:2, 3])
+            self.rates.observe_link(rate_bps)
         scan_lidar, scan_xy = _scan_outside_objects(frame, objects) if self.policy.wants_scan else (None, None)
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]

@@ -34,6 +34,7 @@ def bench_channel(
     ues: int = typer.Option(150, "--ues", help="UEs spread over the 400 x 400 m town."),
     messages: int = typer.Option(10, "--messages", help="Messages per UE of each size (1, 10, 50 kB)."),
     emulator_seconds: float = typer.Option(5.0, "--emulator-seconds", min=0.0, help="Seconds of 10 Hz traffic through a real-time emulator process (0: skip)."),
+    ue_phases: str = typer.Option("both", "--ue-phases", help="independent (each UE at its own offset in the frame), synchronous (all at the frame start) or both."),
     bandwidth_khz: float = typer.Option(None, "--bandwidth-khz", help="Radio bandwidth in kHz (default: the config's, 200)."),
     config: Path = typer.Option(None, "--config", help="TOML config file whose [channel] section is used."),
 ) -> None:
@@ -42,11 +43,14 @@ def bench_channel(
         raise typer.BadParameter(f"must be >= 1, got {ues}", param_hint="--ues")
     if messages < 1:
         raise typer.BadParameter(f"must be >= 1, got {messages}", param_hint="--messages")
-    result = run_bench(_config(config, bandwidth_khz), ues=ues, messages=messages)
-    if emulator_seconds > 0:
-        from launch.emulator_overhead import measure_overhead
+    from launch.emulator_overhead import PHASES, measure_overhead
 
-        result["emulator"] = measure_overhead(ues=ues, seconds=emulator_seconds)
+    if ue_phases not in (*PHASES, "both"):
+        raise typer.BadParameter(f"{ue_phases!r}: choose one of {', '.join(PHASES)} or both", param_hint="--ue-phases")
+    result = run_bench(_config(config, bandwidth_khz), ues=ues, messages=messages)
+    for phases in (PHASES if ue_phases == "both" else (ue_phases,)) if emulator_seconds > 0 else ():
+        result["emulator" if phases == "independent" else "emulator_synchronous"] = measure_overhead(
+            ues=ues, seconds=emulator_seconds, phases=phases)
     if as_json:
         typer.echo(json.dumps(result))
         return
@@ -60,9 +64,13 @@ def bench_channel(
         lost = result["lost_share"][size]
         typer.echo(f"  {size:>4} delay: mean {stats['mean']:.1f} +- {stats['std']:.1f}, p10 {stats['p10']:.1f}, p50 {stats['p50']:.1f}, "
                    f"p90 {stats['p90']:.1f}, p99 {stats['p99']:.1f}, max {stats['max']:.1f} ms (lost {lost:.2%})")
-    emulator = result.get("emulator")
+    for name in ("emulator", "emulator_synchronous"):
+        _echo_emulator(result.get(name))
+
+
+def _echo_emulator(emulator: dict | None) -> None:
     if emulator and emulator["overhead_ms"]:
-        typer.echo("  real-time emulator ({messages_delivered} of {messages_sent} messages delivered, {bytes_per_message} B), ".format(**emulator)
+        typer.echo("  real-time emulator, {phases} UE phases ({messages_delivered} of {messages_sent} messages delivered, {bytes_per_message} B), ".format(**emulator)
                    + "overhead from the second frame on: p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
                    + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator))
         for name, what in (("uplink_hop_ms", "the hop to the emulator took"), ("emulator_late_ms", "the emulator put reports out late by")):

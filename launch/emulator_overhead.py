@@ -11,6 +11,11 @@ the overhead mostly says whether the emulator got the CPU it needs, and so are t
 the hop to the emulator (its arrival stamps, from its message log) and how late the emulator put
 the reports out (`RealTime.lateness`); the rest is the hop back.
 
+UEs send either at independent phases (`phases="independent"`, the default: each UE's reports
+at its own offset within the frame period, drawn uniformly, as the LiDARs of different vehicles
+are not synchronised) or all at the start of each frame (`"synchronous"`: the worst burst, what
+a lock-step fleet would send in real time).
+
 `overhead_ms` is the steady state, from the second frame on; the first frame, in which the
 emulator meets every UE for the first time (its channel state, its delivered key's publisher),
 is reported apart as `first_frame_overhead_ms`, and the hop is counted from the second frame on
@@ -39,15 +44,23 @@ from adamap.transport import Bus
 from channel_emulator.main import REALTIME_SUMMARY
 
 
-def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 5.0, objects: int = 6) -> dict:
+PHASES = ("independent", "synchronous")
+"""When each UE sends within a frame period (see the module doc)."""
+
+
+def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 5.0, objects: int = 7,
+                     phases: str = "independent") -> dict:
     """Run an emulator process and measure its real-time overhead over `seconds` of traffic."""
+    if phases not in PHASES:
+        raise ValueError(f"phases {phases!r}: choose one of {', '.join(PHASES)}")
     endpoint = loopback_endpoint()
     with tempfile.TemporaryDirectory() as folder:
         proc = subprocess.Popen([sys.executable, "-m", "launch", "emulator", "--listen", endpoint, "--clock", "realtime",
                                  "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
-            result, sent_ns = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid)
+            result, sent_ns = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid,
+                                     phases=phases)
             proc.wait(timeout=30)  # _drive sent the stop tick
         finally:
             if proc.poll() is None:
@@ -85,12 +98,15 @@ def _process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator_pid: int) -> tuple[dict, dict]:
+def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator_pid: int,
+           phases: str) -> tuple[dict, dict]:
     """Publish the reports at `rate_hz` and receive what is delivered; (figures, send stamps by (vehicle, frame))."""
     rng = np.random.default_rng(0)
     frames = int(seconds * rate_hz)
     payloads = {(vid, frame): sample_report(rng, objects=objects, vehicle_id=vid, frame=frame).encode()
                 for frame in range(frames) for vid in range(ues)}
+    offset_s = rng.uniform(0.0, 1.0 / rate_hz, ues) if phases == "independent" else np.zeros(ues)
+    schedule = sorted((frame / rate_hz + offset_s[vid], vid, frame) for frame in range(frames) for vid in range(ues))
     sent_ns: dict[tuple[int, int], int] = {}
     switch_s = sys.getswitchinterval()
     sys.setswitchinterval(2e-4)  # what comes back is stamped on Zenoh's thread: not up to 5 ms behind the puts
@@ -100,11 +116,12 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
             time.sleep(1.0)
             driver_cpu_s, emulator_cpu_s = time.process_time(), _process_cpu_s(emulator_pid)
             start = time.monotonic()
-            for frame in range(frames):
-                time.sleep(max(0.0, start + frame / rate_hz - time.monotonic()))
-                for vid in range(ues):
-                    sent_ns[(vid, frame)] = time.monotonic_ns()
-                    bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
+            for at_s, vid, frame in schedule:
+                wait_s = start + at_s - time.monotonic()
+                if wait_s > 0:
+                    time.sleep(wait_s)
+                sent_ns[(vid, frame)] = time.monotonic_ns()
+                bus.put(keys.vehicle_descriptors(vid), payloads[(vid, frame)])
             driver_cpu_s = time.process_time() - driver_cpu_s  # sending (and receiving, on Zenoh's thread)
             load_average = os.getloadavg()[0]
             end = time.monotonic() + 5.0
@@ -123,7 +140,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     steady = [x for frame, values in overheads.items() if frame > 0 for x in values]
     first = overheads.get(0, [])
     return {
-        "ues": ues, "rate_hz": rate_hz, "messages_sent": len(sent_ns), "messages_delivered": len(steady) + len(first),
+        "ues": ues, "rate_hz": rate_hz, "phases": phases, "messages_sent": len(sent_ns), "messages_delivered": len(steady) + len(first),
         "bytes_per_message": int(np.mean([len(p) for p in payloads.values()])),
         "overhead_ms": _with_min(steady),
         "first_frame_overhead_ms": _with_min(first),

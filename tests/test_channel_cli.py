@@ -32,9 +32,13 @@ def test_bench_json_reports_measured_figures():
     assert figures["delay_ms"]["1kB"]["p50"] < figures["delay_ms"]["10kB"]["p50"] < figures["delay_ms"]["50kB"]["p50"]
     assert 0 < figures["rate_bps"]["p10"] <= figures["rate_bps"]["p90"] <= 7.4063 * 200e3
     assert figures["cost_us"]["p50"] > 0
+    for name, phases in (("emulator", "independent"), ("emulator_synchronous", "synchronous")):
+        assert figures[name]["phases"] == phases and figures[name]["messages_sent"] == 6 * 50  # 5 s at 10 Hz
+        assert figures[name]["overhead_ms"]["min"] >= -0.5
 
 
 def test_bad_values_are_refused():
-    for args in (["bench", "channel", "--ues", "0"], ["bench", "channel", "--bandwidth-khz", "-5"]):
+    for args in (["bench", "channel", "--ues", "0"], ["bench", "channel", "--bandwidth-khz", "-5"],
+                 ["bench", "channel", "--ue-phases", "sundial"]):
         result = CliRunner().invoke(_app(), args)
         assert result.exit_code != 0 and "Invalid value" in result.output

@@ -120,3 +120,23 @@ def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
     stale_ns = seen_ns + int(config.mapping.reuse_refresh_s * 1e9) + 1
     assert not _map_agrees(local_map, ids, [Seen(x + 10.0 * (stale_ns - seen_ns) / 1e9) for x in (0.0, 20.0, 40.0, 60.0)],
                            stale_ns, config).any()
+
+
+def test_before_any_measured_rate_a_cav_starts_from_the_median_link_at_its_position(runtime_parts):
+    """The rate prior is the channel model's median link where the CAV is, not a constant."""
+    import math
+
+    from adamap.channel.model import ChannelModel
+
+    source, _ = runtime_parts
+    runtime = _runtime(runtime_parts, "adamap")
+    runtime.step(0, stamp_ns=0, local_map=LocalMap())
+    position = source.frame(1, 0).world_from_lidar[:2, 3]
+    expected_bps, _ = ChannelModel(runtime.config.channel).link_estimate(1, position)
+    assert runtime.rates.observations == 0
+    assert runtime.rates.log_rate()[0] == pytest.approx(math.log(expected_bps))
+    assert abs(math.log(expected_bps / runtime.config.control.rate_prior_bps)) > 0.05  # a different start than the constant
+    constant = VehicleRuntime(1, source=source, config=replace(runtime.config, control__rate_prior_from_link=False),
+                              representation=runtime.representation)
+    constant.step(0, stamp_ns=0, local_map=LocalMap())
+    assert constant.rates.log_rate()[0] == pytest.approx(math.log(runtime.config.control.rate_prior_bps))
