@@ -19,6 +19,12 @@ GC_FULL_INTERVAL_S = 30.0
 """... and everything it allocated since it started serving, at most this often (it is idle then too)."""
 GC_LEAD_S = 5e-3
 """Garbage is collected only when no report is due within this."""
+ADMIT_BATCH = 8
+"""Reports an early admission waits for (a channel-model call costs about 0.5 ms whatever its
+size, and 55 us more a report: admitting UEs that send at independent phases one or two at a
+time took 560 us of CPU a report)..."""
+ADMIT_AGE_S = 4e-3
+"""... unless the oldest pending report has waited this long."""
 
 
 class RealTime:
@@ -27,12 +33,13 @@ class RealTime:
     A report enters the radio when its sample arrived (the inbox's monotonic stamp: with the
     transport's queued inbox, when the Zenoh router took it in, in Rust, however busy this loop
     is), so the time spent decoding and modelling it is inside its emulated delay, not added to
-    it. Arrivals have their headers checked at once and wait in `pending` until the inbox has
-    been quiet for `quiet_s` (a frame's burst is over) or until admitting them is due, `guard_s`
-    plus their estimated admission time before the earliest of them could be delivered
-    (`ChannelModel.min_delay_ms`). (While samples are pending the loop sleeps in steps of
-    `quiet_s`.) Then they are admitted in one batch: one channel-model call, which fixes their
-    delivery times. Reports due are put out first; encoding a held report (earliest due first)
+    it. Arrivals have their headers checked at once and wait in `pending`. They are admitted in
+    one batch (one channel-model call, which fixes their delivery times) when admitting them is
+    due, `guard_s` plus their estimated admission time before the earliest of them could be
+    delivered (`ChannelModel.min_delay_ms`); or earlier, once the inbox has been quiet for
+    `quiet_s` (a burst is over) with at least ADMIT_BATCH pending or the oldest pending for
+    ADMIT_AGE_S, provided no held report falls due (within `lead_s`) during the admission's
+    estimated time. (While samples are pending the loop sleeps in steps of `quiet_s`.) Reports due are put out first; encoding a held report (earliest due first)
     waits until nothing is pending or due within `lead_s`, and a report due before that is
     encoded as it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.
@@ -123,9 +130,18 @@ class RealTime:
             self._earliest_due_s = min(self._earliest_due_s, item.received_ns * 1e-9 + bound_s)
 
     def admit_by_s(self) -> float:
-        """When the pending samples must be admitted: the inbox quiet, or in time for the earliest due."""
-        in_time_s = self._earliest_due_s - self.guard_s - len(self.pending) * self._admit_s_per_report
-        return min(self.pending[-1][0].received_ns * 1e-9 + self.quiet_s, in_time_s)
+        """When the pending samples may be admitted: the inbox quiet with enough of them (or the
+        oldest old enough) and no held report due during the admission, else in time for the
+        earliest of them to be delivered (see the class doc)."""
+        admission_s = len(self.pending) * self._admit_s_per_report
+        in_time_s = self._earliest_due_s - self.guard_s - admission_s
+        quiet_s = self.pending[-1][0].received_ns * 1e-9 + self.quiet_s
+        if len(self.pending) < ADMIT_BATCH:
+            quiet_s = max(quiet_s, self.pending[0][0].received_ns * 1e-9 + ADMIT_AGE_S)
+        due_s = self.line.next_due_s()
+        if due_s is not None and due_s - self.lead_s < max(quiet_s, self.clock_s()) + admission_s:
+            return in_time_s  # a report falls due during an early admission: wait for the deadline or the next round
+        return min(quiet_s, in_time_s)
 
     def admit(self) -> None:
         """Route the pending samples (one batch) and hold each report until its delivery time."""

@@ -140,11 +140,11 @@ def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False,
     fleet = Fleet.create(config, label=label)
     fleet.start_all(view=view)
     started = time.monotonic()
-    interrupted = False
+    interrupted, during = False, []
     try:
         with fleet.open_bus() as bus:
             _wait_for_fleet(bus, fleet.cav_ids, fleet.procs, quiet=quiet)
-            _drive(bus, config, fleet.run_dir, fleet.procs, quiet=quiet)
+            during = _drive(bus, config, fleet.run_dir, fleet.procs, quiet=quiet)
     except KeyboardInterrupt:
         interrupted = True
         console.print("[yellow]interrupted: stopping the fleet[/yellow]")
@@ -152,13 +152,14 @@ def run_fleet(config: AdaMapConfig, *, label: str = "fleet", view: bool = False,
         fleet.procs.wait(30.0)
         fleet.procs.stop()
     return write_summary(fleet, wall_s=time.monotonic() - started, interrupted=interrupted,
-                         machine_speed=(speed_before_ms, machine_speed_ms()))
+                         machine_speed=(speed_before_ms, machine_speed_ms(), during))
 
 
 def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False, machine_speed=None) -> Path:
     """summary.json of a finished fleet, computed from its run folder; returns the run folder.
 
-    `machine_speed` (before, after): `machine_speed_ms` taken as the fleet started and stopped.
+    `machine_speed` (before, after, during): `machine_speed_ms` taken as the fleet started and
+    stopped, and between frames every SPEED_PROBE_FRAMES frames of a lock-step run (the list).
     """
     run_dir, config = fleet.run_dir, fleet.config
     summary = summarize(records_with_fidelity(run_dir), budget_ms=config.control.latency_budget_ms,
@@ -166,7 +167,10 @@ def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False, m
     summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir), "schema_version": SCHEMA_VERSION,
                     "processes": {name: p.returncode for name, p in fleet.procs.procs.items()}})
     if machine_speed is not None:
-        summary["machine_speed_ms"] = {"before": machine_speed[0], "after": machine_speed[1]}
+        before, after, *rest = machine_speed
+        during = list(rest[0]) if rest else []
+        summary["machine_speed_ms"] = {"before": before, "after": after, "during": during,
+                                       "during_median": float(np.median(during)) if during else None}
     summary["vehicle_diagnostics"] = _vehicle_diagnostics(run_dir)
     (run_dir / SUMMARY).write_text(json.dumps(summary, indent=2))
     return run_dir
@@ -272,7 +276,15 @@ def _wait_for_fleet(bus: Bus, cav_ids: list[int], procs: FleetProcesses, *, quie
             time.sleep(0.05)
 
 
-def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses, *, quiet: bool) -> None:
+SPEED_PROBE_FRAMES = 10
+"""A lock-step fleet measures `machine_speed_ms` after every this many frames' map updates, before
+the next tick: the agents have done the frame's timed work then (what is left is off the latency
+path: a tracking frame's detector, scoring), so the probe mostly sees the host."""
+
+
+def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses, *, quiet: bool) -> list[float]:
+    """Tick every frame (lock-step: after the last frame's map update, or a deadline); the machine-speed probes."""
+    probes: list[float] = []
     clock = FleetClock(bus, run_id=run_dir.name, rate_hz=config.town.rate_hz, mode=config.fleet.clock)
     deadline_s = config.fleet.tick_deadline_ms / 1e3
     time.sleep(0.3)  # let every subscription settle
@@ -290,6 +302,8 @@ def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses,
                     console.print(f"[yellow]frame {frame}: no map update within the deadline[/yellow]")
                     if procs.failed():
                         raise RuntimeError(f"processes failed: {', '.join(procs.failed())}")
+                elif frame % SPEED_PROBE_FRAMES == SPEED_PROBE_FRAMES - 1:
+                    probes.append(machine_speed_ms(repeats=2))
             p99 = clock.stats.p99_ms()
             mean_bytes = (sum(clock.stats.bytes_per_frame) / len(clock.stats.bytes_per_frame)) if clock.stats.bytes_per_frame else 0
             progress.update(task, completed=frame + 1,
@@ -299,6 +313,7 @@ def _drive(bus: Bus, config: AdaMapConfig, run_dir: Path, procs: FleetProcesses,
         else:
             clock.wait_update(config.fleet.frames - 1, deadline_s=deadline_s)
     clock.stop()
+    return probes
 
 
 def records_with_fidelity(run_dir: Path) -> list:

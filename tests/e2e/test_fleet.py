@@ -10,7 +10,7 @@ from adamap.records import read_jsonl, read_records
 
 pytestmark = pytest.mark.slow
 
-CAVS, FRAMES = 6, 8
+CAVS, FRAMES = 6, 10  # 10 frames: one machine-speed probe
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,9 @@ def test_run_folder_has_config_summary_and_quality(run_dir):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["records"] == CAVS * FRAMES and summary["interrupted"] is False
     assert all(code == 0 for code in summary["processes"].values()), summary["processes"]
-    assert summary["machine_speed_ms"]["before"] > 0 and summary["machine_speed_ms"]["after"] > 0
+    speed = summary["machine_speed_ms"]
+    assert speed["before"] > 0 and speed["after"] > 0
+    assert len(speed["during"]) == 1 and speed["during"][0] > 0 and speed["during_median"] == speed["during"][0]
     quality = read_jsonl(run_dir / "quality.jsonl")
     assert len(quality) == FRAMES and all(0.0 <= q["completeness"] <= 1.0 for q in quality)
     assert not (run_dir / "refused.jsonl").exists() or not read_jsonl(run_dir / "refused.jsonl")
