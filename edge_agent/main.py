@@ -243,6 +243,8 @@ def _finish(bus, runtime: EdgeRuntime, book: FrameBook, frame: int, records: Jso
     if frames is not None:
         frames.write({"frame": frame, "reports": len(result.records), "lost": sum(r.lost for r in result.records),
                       "wall_ms": (time.monotonic() - ticked) * 1e3, "edge_ms": result.edge_ms,
+                      "decode_ms": result.decode_ms, "match_ms": result.match_ms, "batches": result.batches,
+                      **{name: value for name, value in result.extra.items() if isinstance(value, (int, float))},
                       "objects": len(runtime.map), "object_ids": [int(i) for i in runtime.map.object_ids()],
                       "refused": runtime.refusals.total, "wall_time_s": time.time()})
     return result
