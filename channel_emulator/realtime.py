@@ -37,9 +37,9 @@ class RealTime:
     one batch (one channel-model call, which fixes their delivery times) when admitting them is
     due, `guard_s` plus their estimated admission time before the earliest of them could be
     delivered (`ChannelModel.min_delay_ms`); or earlier, once the inbox has been quiet for
-    `quiet_s` (a burst is over) with at least ADMIT_BATCH pending or the oldest pending for
-    ADMIT_AGE_S, provided no held report falls due (within `lead_s`) during the admission's
-    estimated time. (While samples are pending the loop sleeps in steps of `quiet_s`.) Reports due are put out first; encoding a held report (earliest due first)
+    `quiet_s` (a burst is over) with at least ADMIT_BATCH pending, or, with fewer, once the
+    oldest has waited ADMIT_AGE_S and no held report falls due (within `lead_s`) during the
+    admission's estimated time. (While samples are pending the loop sleeps in steps of `quiet_s`.) Reports due are put out first; encoding a held report (earliest due first)
     waits until nothing is pending or due within `lead_s`, and a report due before that is
     encoded as it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.
@@ -138,6 +138,8 @@ class RealTime:
         quiet_s = self.pending[-1][0].received_ns * 1e-9 + self.quiet_s
         if len(self.pending) < ADMIT_BATCH:
             quiet_s = max(quiet_s, self.pending[0][0].received_ns * 1e-9 + ADMIT_AGE_S)
+        else:
+            return min(quiet_s, in_time_s)  # a whole batch (a burst): at once, before it is due
         due_s = self.line.next_due_s()
         if due_s is not None and due_s - self.lead_s < max(quiet_s, self.clock_s()) + admission_s:
             return in_time_s  # a report falls due during an early admission: wait for the deadline or the next round
