@@ -188,7 +188,8 @@ class VehicleRuntime:
             num_points=np.array([len(o.point_indices) for o in objects], dtype=np.int64),
             viewers=_viewers(local_map, exclude=self.vehicle_id),
             has_good_shape=_good_shapes(local_map, map_ids, stamp_ns, self.config),
-            map_agrees=_map_agrees(local_map, map_ids, objects, stamp_ns, self.config) if getattr(self.policy, "reuse", False) else None,
+            map_agrees=(_map_agrees(local_map, map_ids, objects, stamp_ns, self.config)
+                        if getattr(self.policy, "reuse", False) else None),
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
@@ -322,7 +323,8 @@ def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, co
         age_s = (stamp_ns - int(columns.last_seen_ns[row])) / 1e9
         offset_m = np.hypot(*(predicted[row, :2] - np.asarray(objects[k].center_m, float)[:2]))
         speed_gap = np.hypot(*(columns.kalman_state[row, 2:] - np.asarray(objects[k].velocity_mps, float)[:2]))
-        agrees[k] = age_s < mapping.reuse_refresh_s and offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps
+        agrees[k] = (age_s < mapping.reuse_refresh_s and offset_m <= mapping.reuse_position_m
+                     and speed_gap <= mapping.reuse_speed_mps)
     return agrees
 
 

@@ -39,9 +39,10 @@ class RealTime:
     delivered (`ChannelModel.min_delay_ms`); or earlier, once the inbox has been quiet for
     `quiet_s` (a burst is over) with at least ADMIT_BATCH pending, or, with fewer, once the
     oldest has waited ADMIT_AGE_S and no held report falls due (within `lead_s`) during the
-    admission's estimated time. (While samples are pending the loop sleeps in steps of `quiet_s`.) Reports due are put out first; encoding a held report (earliest due first)
-    waits until nothing is pending or due within `lead_s`, and a report due before that is
-    encoded as it goes out; its log line is written after it went out, when the loop is idle.
+    admission's estimated time. (While samples are pending the loop sleeps in steps of
+    `quiet_s`.) Reports due are put out first; encoding a held report (earliest due first) waits
+    until nothing is pending or due within `lead_s`, and a report due before that is encoded as
+    it goes out; its log line is written after it went out, when the loop is idle.
     Between events the loop sleeps on the inbox.
     """
 
@@ -130,9 +131,9 @@ class RealTime:
             self._earliest_due_s = min(self._earliest_due_s, item.received_ns * 1e-9 + bound_s)
 
     def admit_by_s(self) -> float:
-        """When the pending samples may be admitted: the inbox quiet with enough of them (or the
-        oldest old enough) and no held report due during the admission, else in time for the
-        earliest of them to be delivered (see the class doc)."""
+        """When the pending samples may be admitted: the inbox quiet with ADMIT_BATCH of them; with
+        fewer, the oldest ADMIT_AGE_S old and no held report due during the admission; at the
+        latest, in time for the earliest of them to be delivered (see the class doc)."""
         admission_s = len(self.pending) * self._admit_s_per_report
         in_time_s = self._earliest_due_s - self.guard_s - admission_s
         quiet_s = self.pending[-1][0].received_ns * 1e-9 + self.quiet_s
