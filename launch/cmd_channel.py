@@ -48,9 +48,10 @@ def bench_channel(
     if ue_phases not in (*PHASES, "both"):
         raise typer.BadParameter(f"{ue_phases!r}: choose one of {', '.join(PHASES)} or both", param_hint="--ue-phases")
     result = run_bench(_config(config, bandwidth_khz), ues=ues, messages=messages)
-    for phases in (PHASES if ue_phases == "both" else (ue_phases,)) if emulator_seconds > 0 else ():
-        result["emulator" if phases == "independent" else "emulator_synchronous"] = measure_overhead(
-            ues=ues, seconds=emulator_seconds, phases=phases)
+    runs = PHASES if ue_phases == "both" else (ue_phases,)
+    for phases in runs if emulator_seconds > 0 else ():
+        name = "emulator" if phases == "independent" else "emulator_synchronous"
+        result[name] = measure_overhead(ues=ues, seconds=emulator_seconds, phases=phases)
     if as_json:
         typer.echo(json.dumps(result))
         return

@@ -167,9 +167,8 @@ def write_summary(fleet: "Fleet", *, wall_s: float, interrupted: bool = False, m
     summary.update({"wall_s": wall_s, "interrupted": interrupted, "run_dir": str(run_dir), "schema_version": SCHEMA_VERSION,
                     "processes": {name: p.returncode for name, p in fleet.procs.procs.items()}})
     if machine_speed is not None:
-        before, after, *rest = machine_speed
-        during = list(rest[0]) if rest else []
-        summary["machine_speed_ms"] = {"before": before, "after": after, "during": during,
+        before, after, during = machine_speed
+        summary["machine_speed_ms"] = {"before": before, "after": after, "during": list(during),
                                        "during_median": float(np.median(during)) if during else None}
     summary["vehicle_diagnostics"] = _vehicle_diagnostics(run_dir)
     (run_dir / SUMMARY).write_text(json.dumps(summary, indent=2))

@@ -3,6 +3,8 @@
 The map tells vehicles, per object, the fused point count (`shape_quality`) and when it last
 grew (`shape_stamp_ns`). A vehicle matches its tracks to the local map and, for a track whose
 object has a fresh and good shape, sends only the box and kinematics (codec "none", no latent).
+The policy also leaves out entirely an object the map already predicts where the CAV sees it
+(`adamap.vehicle._map_agrees`); these helpers count the latent savings only.
 """
 
 from __future__ import annotations
