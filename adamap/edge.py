@@ -158,7 +158,10 @@ class EdgeRuntime:
 
     def _ingest(self, batch: list[Arrival], *, stamp_ns: int):
         """Match a batch's descriptors into the map, decoding only the shapes it fuses (batched);
-        (decode ms, match + fuse ms, the map's stats)."""
+        (decode ms, match + fuse ms, the map's stats). A batch is one matching step, so the order
+        of its reports means nothing: they go in by vehicle id, which keeps the new objects' ids
+        the same when measured compute times reorder reports that arrive together."""
+        batch = sorted(batch, key=lambda arrival: arrival.report.vehicle_id)
         columns = DescriptorColumns.concat([a.columns for a in batch], [a.report.vehicle_id for a in batch])
 
         def decode_shapes(indices, points_per_view, offset):

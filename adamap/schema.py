@@ -2,8 +2,8 @@
 
 Every message is a msgpack map with a version field ``"v"``, except the one that crosses the
 radio: a `VehicleReport` is a msgpack array ``[v, type code, field, ...]`` in field order (its
-numbers in float32, its pose and velocity as raw float32 bytes), since every byte of it is
-airtime on a 200 kHz uplink. Arrays travel as a map ``{"dtype", "shape", "data"}`` with the raw
+numbers in float32, its pose and velocity as raw float32 bytes, the names it carries as codes
+of a codebook), since every byte of it is airtime on a 200 kHz uplink. Arrays travel as a map ``{"dtype", "shape", "data"}`` with the raw
 little-endian bytes. `wire_fields` and `pack_fields` show any message's wire form by field
 name. Decoding validates every field (type, finite numbers, bounds, array sizes, counts, total
 size) and raises `SchemaError`, whose message says what is wrong and where, for anything else;
@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 MAX_OBJECTS = 1024
 MAX_POINTS = 65536
@@ -36,6 +36,13 @@ SHAPE_CODECS = ("none", "vae-float16", "vae-int8", "zstd-float32", "zstd-int16")
 MAP_OBJECT_STATES = ("tentative", "confirmed", "lost")
 UPDATE_KINDS = ("delta", "snapshot")
 COMPUTE_CLOCKS = ("thread_cpu", "wall")
+POLICY_CODES = ("adamap", "adamap-lite", "adamap-reuse", "vips", "where2comm", "no-represent", "no-select", "no-track",
+                "no-adapt")
+"""The systems a report names by code (a one-byte index) rather than by string; any other name
+travels as its string."""
+TIMING_CODES = ("compute_ms", "objects_detected", "used_tracking", "localize_ms", "detect_ms", "track_ms",
+                "localize_cpu_ms", "control_ms", "select_ms", "optimise_ms", "encode_ms")
+"""The timing names a report's `timings_ms` carries by code; any other name travels as its string."""
 _DTYPES = ("float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8")
 _WIRE_DTYPES = {name: np.dtype(name).newbyteorder("<") for name in _DTYPES}
 _DTYPE_NAMES = {np.dtype(name): name for name in _DTYPES}
@@ -60,10 +67,12 @@ class Num:
 
 @dataclass(frozen=True)
 class Text:
-    """A string, one of `choices` when given, at most `max_len` characters."""
+    """A string, one of `choices` when given, at most `max_len` characters. With a codebook
+    `codes`, a string in it travels as its index there (one byte), any other as the string."""
 
     choices: tuple[str, ...] = ()
     max_len: int = 64
+    codes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -101,11 +110,13 @@ class Flag:
 
 @dataclass(frozen=True)
 class NumMap:
-    """A map from short names to finite numbers (e.g. timings in ms)."""
+    """A map from short names to finite numbers (e.g. timings in ms). With a codebook `codes`, it
+    travels as a flat list [name, number, ...] in which a name in the codebook is its index."""
 
     lo: float = -1e9
     hi: float = 1e9
     max_len: int = 64
+    codes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -142,6 +153,10 @@ def _check_num(spec: Num, value, where: str):
 
 
 def _check_text(spec: Text, value, where: str):
+    if spec.codes and type(value) is int:
+        if not 0 <= value < len(spec.codes):
+            raise _fail(where, f"code {value} is not one of 0..{len(spec.codes) - 1}")
+        value = spec.codes[value]
     if not isinstance(value, str):
         raise _fail(where, f"expected a string, got {type(value).__name__}")
     if len(value) > spec.max_len:
@@ -225,6 +240,8 @@ def _check_value(spec, value, where: str):
         if len(value) > spec.max_len:
             raise _fail(where, f"{len(value)} bytes, more than {spec.max_len}")
         return value
+    if isinstance(spec, NumMap) and spec.codes:
+        return _check_coded_map(spec, value, where)
     if isinstance(spec, NumMap):
         if not isinstance(value, dict) or len(value) > spec.max_len:
             raise _fail(where, f"expected a map of at most {spec.max_len} numbers")
@@ -252,6 +269,39 @@ def _check_value(spec, value, where: str):
         cls = _MESSAGES[spec.item]
         return [cls._from_wire(item, f"{where}[{i}]") for i, item in enumerate(value)]
     raise TypeError(f"unknown field spec {spec!r}")
+
+
+def _check_coded_map(spec: NumMap, value, where: str) -> dict:
+    """A codebook NumMap's flat list [name or code, number, ...] as {name: float}."""
+    if not isinstance(value, list) or len(value) % 2 or len(value) > 2 * spec.max_len:
+        raise _fail(where, f"expected a flat list of at most {spec.max_len} (name or code, number) pairs")
+    names, numbers = value[0::2], value[1::2]
+    lo, hi, codes = spec.lo, spec.hi, spec.codes
+    if all(type(name) is int and 0 <= name < len(codes) for name in names) and all(
+            type(number) in (int, float) and lo <= number <= hi for number in numbers):  # NaN fails too
+        mapped = {codes[name]: float(number) for name, number in zip(names, numbers)}
+    else:
+        item, key = Num(lo, hi), Text(max_len=32, codes=codes)
+        mapped = {}
+        for i, (name, number) in enumerate(zip(names, numbers)):
+            name = _check_text(key, name, f"{where}[{2 * i}]")
+            mapped[name] = _check_num(item, number, f"{where}.{name}")
+    if len(mapped) != len(names):
+        raise _fail(where, "a name appears twice")
+    return mapped
+
+
+def coded_text(spec: Text, value: str):
+    """The wire form of a string under `spec`: its index in the codebook, else itself."""
+    return spec.codes.index(value) if value in spec.codes else value
+
+
+def coded_map(spec: NumMap, values: dict) -> list:
+    """The wire form of a codebook NumMap: [code or name, number, ...], integral numbers as ints."""
+    flat = []
+    for name, number in values.items():
+        flat += [spec.codes.index(name) if name in spec.codes else name, _compact_number(number)]
+    return flat
 
 
 def _to_wire(value):
@@ -298,7 +348,14 @@ class Message:
             value = getattr(self, name)
             if value is not None:
                 kind = spec.get(name)
-                wire[name] = np.asarray(value, "<f4").tobytes() if type(kind) is Packed else _to_wire(value)
+                if type(kind) is Packed:
+                    wire[name] = np.asarray(value, "<f4").tobytes()
+                elif type(kind) is Text and kind.codes:
+                    wire[name] = coded_text(kind, value)
+                elif type(kind) is NumMap and kind.codes:
+                    wire[name] = coded_map(kind, value)
+                else:
+                    wire[name] = _to_wire(value)
         return wire
 
     @classmethod
@@ -690,8 +747,10 @@ class VehicleReport(Envelope):
     `area_points` (absent for most systems) holds scan points outside the objects in the LiDAR
     frame (`ego_pose` places them), zstd-compressed float32 (N, 3): Where2comm's blind-spot areas.
 
-    It travels positionally (`TYPE_CODE`): a report without objects is about 110 bytes, where a
-    map with field names, array maps and float64 numbers took about 350.
+    It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code
+    (`POLICY_CODES`, `TIMING_CODES`): a report without objects is about 70 bytes, where a map
+    with field names, array maps and float64 numbers took about 350 (wire version 1) and the
+    positional array with names as strings 130 (version 2).
     """
 
     TYPE_CODE: ClassVar[int] = 1
@@ -714,9 +773,9 @@ class VehicleReport(Envelope):
         "stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
         "ego_pose": Packed(6, lo=-1e5, hi=1e5),
         "ego_velocity_mps": Packed(3, lo=-200.0, hi=200.0),
-        "timings_ms": NumMap(0.0, 1e7),
-        "compute_clock": Text(COMPUTE_CLOCKS),
-        "policy": Text(max_len=32),
+        "timings_ms": NumMap(0.0, 1e7, codes=TIMING_CODES),
+        "compute_clock": Text(COMPUTE_CLOCKS, codes=COMPUTE_CLOCKS),
+        "policy": Text(max_len=32, codes=POLICY_CODES),
         "objects": Descriptors(),
         "cell_id": Num(0, 65535, integer=True),
         "area_points": Blob(),
@@ -726,7 +785,6 @@ class VehicleReport(Envelope):
     def _to_wire(self) -> dict:
         wire = super()._to_wire()
         wire["objects"] = [obj._wire_array(self.stamp_ns) for obj in self.objects]
-        wire["timings_ms"] = {name: _compact_number(value) for name, value in self.timings_ms.items()}
         return wire
 
     @classmethod

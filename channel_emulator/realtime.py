@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import collections
 import gc
+import heapq
+import itertools
 import math
 import time
 
@@ -53,8 +55,10 @@ class RealTime:
         self.line = DelayLine()
         self.pending: list = []
         """Samples arrived and not admitted yet, oldest first, with their checked headers (`Emulator.check`)."""
-        self.unfinished: list[Routed] = []
-        """Held reports not encoded yet, by delivery time (latest first: the next is popped)."""
+        self.unfinished: list[tuple[float, int, Routed]] = []
+        """A heap of the held reports not encoded yet, earliest delivery first (an entry whose report
+        was encoded as it went out is dropped when it comes up)."""
+        self._unfinished_seq = itertools.count()
         self.unlogged: collections.deque[Routed] = collections.deque()
         """Reports out (or dropped at the stop) whose log line is not written yet."""
         self.late_s: collections.deque[float] = collections.deque(maxlen=100_000)
@@ -87,7 +91,7 @@ class RealTime:
                 continue
             self.admit()
         self.admit()
-        for routed in [*self.unfinished, *self.line.pop_due(math.inf)]:
+        for routed in [*(entry[2] for entry in self.unfinished), *self.line.pop_due(math.inf)]:
             self.emulator.finish(routed)
             self.emulator.log(routed)
         while self.unlogged:
@@ -102,8 +106,10 @@ class RealTime:
             now_s, due_s = self.clock_s(), self.line.next_due_s()
             if self.pending or len(raw) or (due_s is not None and due_s - now_s <= self.lead_s):
                 return done
+            while self.unfinished and self.unfinished[0][2].wire is not None:
+                heapq.heappop(self.unfinished)  # encoded as it went out
             if self.unfinished:
-                self.emulator.finish(self.unfinished.pop())
+                self.emulator.finish(heapq.heappop(self.unfinished)[2])
             elif self.unlogged:
                 self.emulator.log(self.unlogged.popleft())
             else:
@@ -156,8 +162,7 @@ class RealTime:
         for routed in self.emulator.admit_batch(batch, fields=[fields for _, fields in items]):
             if routed is not None:
                 routed.deliver_at_s = self.line.push(ue_id=routed.vehicle_id, deliver_at_s=routed.deliver_at_s, payload=routed)
-                self.unfinished.append(routed)
-        self.unfinished.sort(key=lambda routed: -routed.deliver_at_s)
+                heapq.heappush(self.unfinished, (routed.deliver_at_s, next(self._unfinished_seq), routed))
         self.admissions, self.admitted = self.admissions + 1, self.admitted + len(items)
         per_report_s = (self.clock_s() - start_s) / len(items)
         self._admit_s_per_report = 0.8 * self._admit_s_per_report + 0.2 * per_report_s

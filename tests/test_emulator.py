@@ -134,9 +134,13 @@ def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
         "wrong type code": {"type": 2}, "type as text": {"type": "1"}, "old version": {"v": 1},
         "extra value": {"area_points": b"", "extra": 1},
         "long policy": {"policy": "x" * 40}, "unknown compute clock": {"compute_clock": "sundial"},
-        "float cell id": {"cell_id": 1.0}, "bool timing": {"timings_ms": {"a": True}},
-        "long timing name": {"timings_ms": {"a" * 40: 1.0}}, "negative stamp": {"stamp_ns": -1},
-        "short descriptor": {"objects": [[0] * 8]}, "no compute time": {"timings_ms": {}}, "valid": {},
+        "float cell id": {"cell_id": 1.0}, "bool timing": {"timings_ms": ["a", True]},
+        "long timing name": {"timings_ms": ["a" * 40, 1.0]}, "negative stamp": {"stamp_ns": -1},
+        "timings as a map": {"timings_ms": {"compute_ms": 1.0}}, "timing code out of range": {"timings_ms": [11, 1.0]},
+        "timing twice": {"timings_ms": [0, 1.0, "compute_ms", 2.0]}, "odd timings": {"timings_ms": [0]},
+        "policy code out of range": {"policy": 9}, "compute clock code out of range": {"compute_clock": 2},
+        "policy by name": {"policy": "adamap"}, "unknown policy by name": {"policy": "adamap-x"},
+        "short descriptor": {"objects": [[0] * 8]}, "no compute time": {"timings_ms": []}, "valid": {},
         "area points as text": {"area_points": "points"}, "area points": {"area_points": b"\x28\xb5"},
     }
     cases = [(pack_fields(VehicleReport, {**wire, **change}), why) for why, change in changes.items()]
@@ -157,7 +161,7 @@ def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
         assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1])), why
         assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float))), why
         assert fields.compute_ms == header.timings_ms.get("compute_ms", 0.0), why
-    assert sorted(accepted) == ["area points", "no compute time", "valid"]
+    assert sorted(accepted) == ["area points", "no compute time", "policy by name", "unknown policy by name", "valid"]
 
 
 def test_realtime_holds_a_burst_and_accounts_for_its_lateness():

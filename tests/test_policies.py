@@ -1,5 +1,6 @@
 """Every policy behind one interface, the registry, and the CLI commands."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -120,3 +121,13 @@ def test_the_vehicle_runtime_form_of_the_context():
     )
     decision = make_policy("adamap", config=AdaMapConfig()).decide(context)
     assert decision.send[0] and decision.codecs[0].startswith("vae") and decision.predicted_p >= 0.99
+
+
+def test_policies_of_a_process_share_the_shipped_profile():
+    # each CAV has its own policy: reading the profile per CAV cost its first frame about 14 ms
+    # and defeated the optimiser's per-profile cache
+    context = dataclasses.replace(_context(), profile=None)
+    first, second = make_policy("adamap"), make_policy("adamap-reuse")
+    assert first.profile_for(context) is second.profile_for(context)
+    assert first.profile_for(context).levels  # the shipped one, not an empty stand-in
+    assert first.profile_for(_context()) is PROFILE  # a context's own profile still wins

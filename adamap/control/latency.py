@@ -19,7 +19,7 @@ import numpy as np
 from adamap.control.profile_model import ProfileModel
 from adamap.control.rate import RateSamples
 
-HEADER_BYTES = 125
+HEADER_BYTES = 69
 """About what a `VehicleReport` costs on the wire without objects (measured in tests/test_schema.py)."""
 DESCRIPTOR_BYTES = 70
 """About what an `ObjectDescriptor` costs on the wire without its shape bytes."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -145,7 +146,16 @@ class PolicyBase:
         if context.profile is not None:
             return context.profile
         if self.profile is None:
-            from adamap.representation.profile import load_profile
-
-            self.profile = load_profile()
+            self.profile = shipped_profile()
         return self.profile
+
+
+@functools.cache
+def shipped_profile():
+    """The profile shipped with the weights, read once per process and shared by every policy
+    (a profile is read-only): reading it takes about 14 ms, which a CAV's first frame paid when
+    each of a process's CAVs read its own, and the optimiser's compiled form of it
+    (`cached_profile_model`) is cached per profile object."""
+    from adamap.representation.profile import load_profile
+
+    return load_profile()

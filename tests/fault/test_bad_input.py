@@ -3,15 +3,18 @@ subscribe (raw uplink, delivered uplink, clock, map updates, presence), between 
 
 Nothing crashes, each bad message is refused and counted in the run's `refused.jsonl` by every
 process that receives it, and the map, frame by frame, equals the map of the same run without
-them: the lock-step run is deterministic for one seed (object ids, centres to the millimetre,
-labels and states of two clean runs agree frame by frame), so the clean baseline and the fuzzed
-run must agree exactly.
+them: the same objects with the same labels and states, their centres within 5 cm. (Not the
+same ids to the millimetre: a lock-step report arrives at its measured compute time plus its
+emulated delay on the slot grid, so a millisecond of compute jitter can move it into the edge's
+next batch, and the object it creates then gets another id and a slightly different first fix.)
 """
 
 import collections
 import time
 
+import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 from adamap import keys
 from conftest import BASELINE_FRAMES
@@ -84,6 +87,20 @@ def test_map_equals_the_map_without_bad_messages(baseline, fuzzed):
     _, baseline_dir, _, _ = baseline
     fleet, _, _, _ = fuzzed
     clean, dirty = map_by_frame(baseline_dir), map_by_frame(fleet.run_dir)
-    assert sorted(clean) == list(range(BASELINE_FRAMES))
-    assert dirty == clean
-    assert [r["object_ids"] for r in edge_frames(fleet.run_dir)] == [r["object_ids"] for r in edge_frames(baseline_dir)]
+    assert sorted(clean) == sorted(dirty) == list(range(BASELINE_FRAMES))
+    for frame in clean:
+        assert _same_objects(clean[frame], dirty[frame], tolerance_m=0.05), frame
+    assert [len(r["object_ids"]) for r in edge_frames(fleet.run_dir)] == [len(r["object_ids"]) for r in edge_frames(baseline_dir)]
+
+
+def _same_objects(a: dict, b: dict, *, tolerance_m: float) -> bool:
+    """Whether two maps {id: (centre, label, state)} hold the same objects whatever their ids:
+    paired by centre (an optimal assignment), equal labels and states, centres within `tolerance_m`."""
+    if len(a) != len(b):
+        return False
+    left, right = list(a.values()), list(b.values())
+    if not left:
+        return True
+    gaps = np.linalg.norm(np.array([c for c, _, _ in left])[:, None] - np.array([c for c, _, _ in right])[None], axis=2)
+    rows, cols = linear_sum_assignment(gaps)
+    return all(gaps[i, j] <= tolerance_m and left[i][1:] == right[j][1:] for i, j in zip(rows, cols))
