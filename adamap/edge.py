@@ -194,6 +194,7 @@ class EdgeRuntime:
             total_ms=vehicle_ms + message.delay_ms + queue_ms + edge_ms, lost=message.lost,
             objects_detected=detected, objects_sent=len(columns),
             objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts, area_points=arrival.area_points,
+            shape_bytes=sum(map(len, columns.shapes)) + (len(report.area_points or b"") if report else 0),
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},
             transmission_parts_ms=dict(message.delay_parts_ms),
             compute_clock=report.compute_clock if report else "thread_cpu",

@@ -48,6 +48,10 @@ class LatencyRecord:
     rf_counts: dict = field(default_factory=dict)
     area_points: int = 0
     """Scan points sent outside the objects (Where2comm's blind-spot areas)."""
+    shape_bytes: int | None = None
+    """Bytes of the report's point-cloud payload: its objects' shapes (latents or compressed
+    points) and its area points; the rest of `size_bytes` is the header and the boxes. None in
+    records written before it was counted."""
     vehicle_parts_ms: dict = field(default_factory=dict)
     transmission_parts_ms: dict = field(default_factory=dict)
     cd_m_mean: float | None = None
@@ -183,6 +187,8 @@ def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality
         "within_h": within / len(records),
         "budget_ms": budget_ms,
         "bytes_per_cav_frame_mean": float(np.mean([r.size_bytes for r in records])),
+        "shape_bytes_per_cav_frame_mean": (float(np.mean([r.shape_bytes for r in records]))
+                                           if all(r.shape_bytes is not None for r in records) else None),
         "selected_share": (sum(r.objects_sent for r in records) / detected) if detected else None,
         "rf_histogram": dict(sorted(rf_hist.items(), key=lambda kv: int(kv[0]) if kv[0].isdigit() else 1e9)),
         "loss": {"cd_m_mean": float(np.mean(cds)) if cds else None, "cd_m_p95": percentile(cds, 95)},

@@ -28,26 +28,58 @@ def train_vae_command(
     seed: int = typer.Option(0, "--seed", help="Seed of the split, batches and initial weights."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
     evaluate_only: bool = typer.Option(False, "--evaluate-only", help="Keep OUT/vae.npz (and OUT/train.log) and only score it and write the other files."),
+    lr: float = typer.Option(2e-3, "--lr", min=1e-7, help="Adam learning rate at the start of each stage (cosine decay)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads."),
+    device: str = typer.Option("cpu", "--device", help="Torch device to train on: cpu, cuda or cuda:N."),
+    conv: str = typer.Option("64,128,256", "--conv", help="Widths of the PointNet encoder's per-point layers."),
+    decoder: str = typer.Option("512", "--decoder", help="Widths of the base decoder's hidden layers."),
+    tunnel_hidden: int = typer.Option(256, "--tunnel-hidden", min=0, help="Least hidden width of every tunnel's tail and head."),
 ) -> None:
     """Train the VAE with early-exit tunnels stage by stage on town scans and write its files."""
+    import torch
+
     from adamap.representation.dataset import TownDatasetSpec
+    from adamap.representation.model import ModelShape
     from adamap.representation.release import train_release
     from adamap.representation.train import TrainSettings
 
+    try:
+        kind = torch.device(device).type
+    except RuntimeError:
+        raise typer.BadParameter(f"{device!r} is not a torch device (cpu, cuda or cuda:N)", param_hint="--device") from None
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise typer.BadParameter(f"{device!r}: this torch sees no CUDA device", param_hint="--device")
     resolved = common.load(config)
     spec = TownDatasetSpec(seeds=tuple(int(s) for s in seeds.split(",") if s.strip()), cavs=cavs, frames=frames, frame_step=frame_step)
-    settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed)
+    settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed,
+                             lr=lr, threads=threads, device=device)
+    rep = resolved.representation
+    shape = ModelShape(num_points=rep.num_points, rfs=tuple(rep.rfs), conv=_widths(conv, "--conv"),
+                       decoder=_widths(decoder, "--decoder"), tunnel_hidden=tunnel_hidden)
     command = (
         f"adamap train vae --steps {steps} --tunnel-steps {tunnel_steps} --batch {batch} --out {out} --seeds {seeds} "
         f"--cavs {cavs} --frames {frames} --frame-step {frame_step} --cache {cache} --eval-objects {eval_objects} --seed {seed}"
+        f" --lr {lr:g} --threads {threads} --device {device} --conv {conv} --decoder {decoder} --tunnel-hidden {tunnel_hidden}"
         + (f" --config {config}" if config else "")
     )
     if evaluate_only:
         command = command.replace(" --evaluate-only", "")
         command = f"{command} > {out}/train.log  # trains and writes vae.npz\n{command} --evaluate-only  # scores it, writes the rest"
-    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command, evaluate_only=evaluate_only, log=typer.echo)
+    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command,
+                           evaluate_only=evaluate_only, shape=shape, log=typer.echo)
     for rf, row in result.metrics["per_rf"].items():
         typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
+
+
+def _widths(text: str, option: str) -> tuple[int, ...]:
+    """Layer widths from "64,128,256"; a clear error for anything else."""
+    try:
+        widths = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        widths = ()
+    if not widths or min(widths) < 1:
+        raise typer.BadParameter(f"{text!r}: give positive layer widths separated by commas, e.g. 64,128,256", param_hint=option)
+    return widths
 
 
 def bench_representation_command(

@@ -34,6 +34,7 @@ def print_summary(run_dir: Path, *, json_out: bool = False) -> dict:
         ("end-to-end latency p99", _fmt(latency.get("p99"), " ms")),
         (f"share within {summary.get('budget_ms', 100):.0f} ms", _fmt(100 * summary["within_h"], " %") if "within_h" in summary else "-"),
         ("mean bytes per CAV per frame", _fmt(summary.get("bytes_per_cav_frame_mean"), " B", 0)),
+        ("... of which shapes (point-cloud payload)", _fmt(summary.get("shape_bytes_per_cav_frame_mean"), " B", 0)),
         ("mean reconstruction CD", _fmt((summary.get("loss") or {}).get("cd_m_mean"), " m", 4)),
         ("selected share of detected objects", _fmt(100 * summary["selected_share"], " %") if summary.get("selected_share") is not None else "-"),
         ("RF histogram", " ".join(f"{k}:{v}" for k, v in (summary.get("rf_histogram") or {}).items()) or "-"),

@@ -45,6 +45,10 @@ def test_records_add_up_and_follow_arrival_order():
     assert by_vehicle[1].edge_ms == by_vehicle[2].edge_ms
     assert result.batches == 2
     assert by_vehicle[0].total_ms > by_vehicle[1].total_ms
+    for report in reports:  # the point-cloud payload: the shapes' bytes, not the header or the boxes
+        record = by_vehicle[report.vehicle_id]
+        assert record.shape_bytes == sum(len(obj.shape) for obj in report.objects) > 0
+        assert record.shape_bytes < record.size_bytes
 
 
 def test_a_report_waits_while_the_edge_is_busy():

@@ -23,6 +23,7 @@ def _record(frame, vehicle_id, policy, *, total_ms, lost=False):
     codec = {"vips": "zstd-float32", "where2comm": "zstd-float32", "no-represent": "zstd-float32"}.get(policy)
     rf_counts = {codec: 3} if codec else {"4": 2, "16": 1}
     return {"frame": frame, "vehicle_id": vehicle_id, "policy": policy, "vehicle_ms": 10.0, "size_bytes": SIZE[policy],
+            "shape_bytes": SIZE[policy] // 2,
             "transmission_ms": total_ms - 12.0, "edge_queue_ms": 0.0, "edge_ms": 2.0, "total_ms": total_ms, "lost": lost,
             "objects_detected": 6, "objects_sent": 3, "objects_with_latent": 3, "rf_counts": rf_counts,
             "vehicle_parts_ms": {"localize_ms": 1.0 + vehicle_id, "encode_ms": 2.0, "control_ms": 3.0, "compute_ms": 10.0},
@@ -147,18 +148,21 @@ def test_an_interrupted_or_partial_run_is_not_complete(tmp_path):
 
 
 def test_checks_are_computed_not_asserted():
-    systems = {"adamap": {"within_h": 0.995, "latency_ms": {"mean": 71.0}, "bytes_per_cav_frame_mean": 100.0},
+    systems = {"adamap": {"within_h": 0.995, "latency_ms": {"mean": 71.0}, "bytes_per_cav_frame_mean": 100.0,
+                          "shape_bytes_per_cav_frame_mean": 40.0},
                "vips": {"bytes_per_cav_frame_mean": 1500.0}, "where2comm": {"bytes_per_cav_frame_mean": 4000.0},
-               "adamap-reuse": {"bytes_per_cav_frame_mean": 4.0}}
+               "adamap-reuse": {"bytes_per_cav_frame_mean": 4.0, "shape_bytes_per_cav_frame_mean": 2.5}}
     verdicts = [c.passed for c in checks(systems, cavs=150, bandwidth_hz=200e3)]
-    assert verdicts == [True, False, True, False, True]
+    assert verdicts == [True, False, True, False, True, False]  # the shape payload only 16x smaller
+    systems["adamap-reuse"]["shape_bytes_per_cav_frame_mean"] = None  # records from before it was counted
+    assert checks(systems, cavs=150, bandwidth_hz=200e3)[5].passed is None
     assert all(c.passed is None for c in checks({}, cavs=1, bandwidth_hz=1.0))
     good, slow = {"within_h": 0.995, "latency_ms": {"mean": 60.0}}, {"within_h": 0.98, "latency_ms": {"mean": 60.0}}
     sweeps = {"seed": [{"x": 0, "systems": {"adamap": slow}}, {"x": 3, "systems": {"adamap": slow}}],
               "cavs": [{"x": 50, "systems": {"adamap": good}}, {"x": 150, "systems": {"adamap": slow}}],
               "distance": [{"x": 10.0, "bs_offset_m": [0.0, 0.0], "systems": {"adamap": slow}}],
               "bandwidth": [{"x": 300, "systems": {"adamap": slow}}]}
-    moved = checks(systems, cavs=150, bandwidth_hz=200e3, sweeps=sweeps, base_seed=0)[5:]  # not the base point again
+    moved = checks(systems, cavs=150, bandwidth_hz=200e3, sweeps=sweeps, base_seed=0)[6:]  # not the base point again
     assert [(c.name, c.passed) for c in moved] == [
         ("AdaMap within H (50 CAVs)", True), ("AdaMap mean latency (50 CAVs)", True),
         ("AdaMap within H (seed 3)", False), ("AdaMap mean latency (seed 3)", True)]
@@ -191,8 +195,8 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     assert len(images) >= 10 and all((tmp_path / name).is_file() for name in images)
     assert [e["x"] for e in results["sweeps"]["seed"]] == [0, 1]
     # the five base checks, then AdaMap's two latency targets at 1 CAV, the moved BS and seed 1
-    assert "paper" in html and len(results["checks"]) == 5 + 3 * 2 and "failed" in html
-    assert [c["name"] for c in results["checks"][5::2]] == ["AdaMap within H (1 CAVs)", "AdaMap within H (BS moved (100, 0) m)",
+    assert "paper" in html and len(results["checks"]) == 6 + 3 * 2 and "failed" in html
+    assert [c["name"] for c in results["checks"][6::2]] == ["AdaMap within H (1 CAVs)", "AdaMap within H (BS moved (100, 0) m)",
                                                            "AdaMap within H (seed 1)"]
     assert len(fleet.calls) == len(result.computed) == 8 + 1 + 1 + 1 + 1 + 1
 

@@ -117,3 +117,33 @@ def test_cli_registers_train_vae_and_bench_representation(untrained, tmp_path):
     assert figure.read_bytes()[:4] == b"\x89PNG"
     help_text = runner.invoke(app, ["train", "vae", "--help"]).output
     assert "--steps" in help_text and "--out" in help_text
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--device", "abacus"], "is not a torch device"),
+        (["--decoder", "512,0"], "positive layer widths"),
+        (["--conv", "wide"], "positive layer widths"),
+    ],
+)
+def test_train_vae_refuses_a_bad_device_or_shape_before_building_anything(tmp_path, args, message):
+    from launch import cmd_representation
+
+    app, bench, train = typer.Typer(), typer.Typer(), typer.Typer()
+    cmd_representation.register(app, bench, train)
+    app.add_typer(train, name="train")
+    result = CliRunner().invoke(app, ["train", "vae", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"), *args])
+    assert result.exit_code != 0 and message in result.output, result.output
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "out").exists()  # refused before the dataset or the model
+
+
+def test_training_puts_the_model_and_batches_on_the_device_it_names(tmp_path):
+    # the CPU path of `--device`: the same code moves the model and each batch to a CUDA device
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    settings = TrainSettings(base_steps=2, tunnel_steps=1, batch=4, eval_objects=4, log_every=1, emd_points=16, device="cpu")
+    result = train_vae(_objects(20), out_dir=tmp_path, settings=settings, shape=shape, log=lambda line: None)
+    assert load_model(result.weights_path).shape == shape
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            train_vae(_objects(20), out_dir=tmp_path / "cuda", settings=TrainSettings(device="cuda"), shape=shape, log=lambda line: None)

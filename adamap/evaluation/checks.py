@@ -21,13 +21,17 @@ def _ratio(numerator, denominator) -> float | None:
     return numerator / denominator
 
 
-def _bytes(systems: dict, name: str) -> float | None:
-    return (systems.get(name) or {}).get("bytes_per_cav_frame_mean")
+def _bytes(systems: dict, name: str, key: str = "bytes_per_cav_frame_mean") -> float | None:
+    return (systems.get(name) or {}).get(key)
 
 
-def ratio_check(systems: dict, *, big: str, small: str, factor: float) -> Check:
-    ratio = _ratio(_bytes(systems, big), _bytes(systems, small))
-    return Check(name=f"transmission: {small} vs {big}", target=f"{big} / {small} ≥ {factor:g}x (bytes per CAV-frame)",
+def ratio_check(systems: dict, *, big: str, small: str, factor: float, payload_only: bool = False) -> Check:
+    """`big`'s bytes per CAV-frame over `small`'s at least `factor`; with `payload_only`, only the
+    point-cloud payload (shapes and area points, not headers and boxes), as the paper's
+    transmission sizes count."""
+    key, what = ("shape_bytes_per_cav_frame_mean", "shape bytes") if payload_only else ("bytes_per_cav_frame_mean", "transmission")
+    ratio = _ratio(_bytes(systems, big, key), _bytes(systems, small, key))
+    return Check(name=f"{what}: {small} vs {big}", target=f"{big} / {small} ≥ {factor:g}x ({what} per CAV-frame)",
                  computed="-" if ratio is None else f"{ratio:.1f}x", passed=None if ratio is None else ratio >= factor)
 
 
@@ -71,6 +75,7 @@ def checks(systems: dict, *, cavs: int, bandwidth_hz: float, sweeps: dict | None
         ratio_check(systems, big="vips", small="adamap", factor=10.0),
         ratio_check(systems, big="where2comm", small="adamap", factor=50.0),
         ratio_check(systems, big="adamap", small="adamap-reuse", factor=20.0),
+        ratio_check(systems, big="adamap", small="adamap-reuse", factor=20.0, payload_only=True),
         *scenario_checks(sweeps or {}, base_cavs=cavs, base_seed=base_seed),
     ]
 

@@ -19,10 +19,10 @@ def _nearest(a: torch.Tensor, b: torch.Tensor, *, search: str) -> tuple[torch.Te
         if search == "cdist":
             return torch.cdist(a, b).min(dim=2).indices, torch.cdist(b, a).min(dim=2).indices
         if search == "kdtree":
-            a_np, b_np = a.detach().numpy(), b.detach().numpy()
+            a_np, b_np = a.detach().cpu().numpy(), b.detach().cpu().numpy()
             a_to_b = np.stack([cKDTree(b_np[i]).query(a_np[i])[1] for i in range(len(a_np))])
             b_to_a = np.stack([cKDTree(a_np[i]).query(b_np[i])[1] for i in range(len(a_np))])
-            return torch.as_tensor(a_to_b), torch.as_tensor(b_to_a)
+            return torch.as_tensor(a_to_b, device=a.device), torch.as_tensor(b_to_a, device=a.device)
     raise ValueError(f"unknown nearest-neighbour search {search!r} (cdist or kdtree)")
 
 
@@ -52,13 +52,13 @@ def emd_train(a: torch.Tensor, b: torch.Tensor, *, points: int = 256, rng: np.ra
     """
     batch, count_a, _ = a.shape
     take = min(points, count_a, b.shape[1])
-    index_a = torch.as_tensor(np.stack([rng.choice(count_a, take, replace=False) for _ in range(batch)]))
-    index_b = torch.as_tensor(np.stack([rng.choice(b.shape[1], take, replace=False) for _ in range(batch)]))
+    index_a = torch.as_tensor(np.stack([rng.choice(count_a, take, replace=False) for _ in range(batch)]), device=a.device)
+    index_b = torch.as_tensor(np.stack([rng.choice(b.shape[1], take, replace=False) for _ in range(batch)]), device=a.device)
     sub_a, sub_b = _gather(a, index_a), _gather(b, index_b)
     with torch.no_grad():
-        cost = torch.cdist(sub_a, sub_b).numpy()
+        cost = torch.cdist(sub_a, sub_b).cpu().numpy()
     match = np.stack([linear_sum_assignment(cost[i])[1] for i in range(batch)])
-    matched = _gather(sub_b, torch.as_tensor(match))
+    matched = _gather(sub_b, torch.as_tensor(match, device=a.device))
     return (sub_a - matched).norm(dim=-1).mean(dim=1)
 
 

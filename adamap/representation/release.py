@@ -29,12 +29,14 @@ def train_release(
     profile_objects: int = 64,
     command: str = "",
     evaluate_only: bool = False,
+    shape=None,
     log=print,
 ) -> TrainResult:
     """Build (or read the cached) town dataset, train, and write the files shipped in weights/.
 
     Besides `train_vae`'s files: holdout.npz (a sample of held-out objects, raw points) with its
     per-RF CD in metrics.json under "shipped_sample", and profile.npz (the profile dataset D).
+    `shape` (a `ModelShape`; default its defaults at the config's points and RFs) sizes the model.
     """
     objects = town_objects(spec, cache_dir=cache_dir, log=log)
     info = {**asdict(spec), "objects": len(objects), "vehicles": int(len(np.unique(objects.vehicle_keys)))}
@@ -43,7 +45,7 @@ def train_release(
         train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
         result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, train_s=train_s, history=history, log=log)
     else:
-        result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, log=log)
+        result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, shape=shape, dataset_info=info, log=log)
     _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
     order = np.random.default_rng(settings.seed + 3).permutation(test_idx)
     rep = Representation.load(result.weights_path, threads=settings.threads)

@@ -53,6 +53,9 @@ class TrainSettings:
     """Seed of the split, the batches and the initial weights."""
     threads: int = 1
     """Torch threads."""
+    device: str = "cpu"
+    """Torch device the model trains on ("cpu", "cuda", "cuda:1"...); the exact EMD assignment
+    and the metrics run on the CPU whatever it is, and the weights are written from the CPU."""
     log_every: int = 50
     """Steps between progress lines."""
 
@@ -77,10 +80,11 @@ def _batch(objects: ObjectClouds, indices: np.ndarray, *, rng, num_points: int) 
 
 
 def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng, with_emd: bool = True) -> dict:
-    """The training loss of one batch and its parts (tensors)."""
+    """The training loss of one batch and its parts (tensors). The Chamfer neighbours come from a
+    KD-tree on the CPU and from `torch.cdist` on an accelerator."""
     recon, mu, logvar = model(clouds, rf=rf)
     recon_m, clouds_m = recon * half, clouds * half
-    cd = chamfer_l1(recon_m, clouds_m, search="kdtree").mean()
+    cd = chamfer_l1(recon_m, clouds_m, search="kdtree" if clouds.device.type == "cpu" else "cdist").mean()
     emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng).mean() if with_emd else torch.zeros(())
     kl = kl_divergence(mu, logvar).mean()
     return {"loss": cd + config.beta * emd + config.kl_weight * kl, "cd": cd, "emd": emd, "kl": kl}
@@ -103,8 +107,10 @@ def train_stage(model, objects, train_idx, val, *, tunnel, steps, settings, conf
     optimizer = torch.optim.Adam(params, lr=settings.lr)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: _cosine(s, steps))
     history, start, running = [], time.perf_counter(), []
+    device = next(model.parameters()).device
     for step in range(1, steps + 1):
         clouds, half = _batch(objects, rng.choice(train_idx, settings.batch), rng=rng, num_points=model.shape.num_points)
+        clouds, half = clouds.to(device), half.to(device)
         with_emd = tunnel > 0 or step > settings.emd_warmup
         parts = step_loss(model, clouds, half, rf=rf, config=config, emd_points=settings.emd_points, rng=rng, with_emd=with_emd)
         optimizer.zero_grad()
@@ -162,11 +168,15 @@ def train_vae(
     log(f"{len(train_idx)} training objects, {len(test_idx)} held-out ({len(np.unique(objects.vehicle_keys[test_idx]))} vehicles)")
     eval_idx = np.random.default_rng(settings.seed + 1).permutation(test_idx)[: settings.eval_objects]
     val_clouds, val_half = _batch(objects, eval_idx[:64], rng=np.random.default_rng(7), num_points=shape.num_points)
-    model = TunnelVAE(shape)
+    device = torch.device(settings.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {settings.device!r}: this torch sees no CUDA device (use --device cpu)")
+    model = TunnelVAE(shape).to(device)
+    val = (val_clouds.to(device), val_half.to(device))
     history, start = [], time.perf_counter()
     for tunnel in range(len(shape.rfs)):
         steps = settings.base_steps if tunnel == 0 else settings.tunnel_steps
-        history += train_stage(model, objects, train_idx, (val_clouds, val_half), tunnel=tunnel, steps=steps, settings=settings, config=config, rng=rng, log=log)
+        history += train_stage(model, objects, train_idx, val, tunnel=tunnel, steps=steps, settings=settings, config=config, rng=rng, log=log)
         save_weights(model, out_dir / "vae.npz")
         log(f"checkpoint after RF {shape.rfs[tunnel]}: {out_dir / 'vae.npz'} ({time.perf_counter() - start:.0f}s)")
     train_s = time.perf_counter() - start
