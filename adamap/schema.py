@@ -409,6 +409,9 @@ class Envelope(Message):
         except Exception as error:  # msgpack raises several types for malformed input
             raise _fail(where, f"not valid msgpack ({type(error).__name__}: {str(error)[:80]})") from None
         if cls.TYPE_CODE:
+            fast = cls._decode_fast(data, **options)
+            if fast is not None:
+                return fast
             data = cls._named(data, where)
         elif not isinstance(data, dict):
             raise _fail(where, f"expected a map, got {type(data).__name__}")
@@ -419,6 +422,13 @@ class Envelope(Message):
         if kind != cls.__name__:
             raise _fail(where, f"message type {str(kind)[:40]!r}, expected {cls.__name__!r}")
         return cls._from_wire(data, where, **options)
+
+    @classmethod
+    def _decode_fast(cls, data, **options):
+        """The decoded message when the unpacked positional `data` is well formed in the common
+        way, else None, and the full validation decides (and says what is wrong). Whatever it
+        accepts, the full validation accepts with the same values (tested on the fuzz corpus)."""
+        return None
 
     @classmethod
     def _named(cls, data, where: str) -> dict:
@@ -674,16 +684,11 @@ class DescriptorColumns:
                 if type(shape) is not bytes or len(shape) > 4 * 1024 * 1024:
                     raise _fail(f"{where}[{i}].shape", "expected at most 4 MiB of bytes")
         int_columns = [columns[column] for column, _ in _INT_COLUMNS]
-        bounds = _INT_HI.copy()
-        bounds[-1] = report_stamp_ns
-        table = None
-        if set(map(type, itertools.chain.from_iterable(int_columns))) == {int}:
-            try:
-                table = np.array(int_columns, np.int64)
-            except OverflowError:
-                table = None
-        if table is None or table.min() < 0 or (table > bounds[:, None]).any():
-            for (column, name), values, hi in zip(_INT_COLUMNS, int_columns, bounds.tolist()):
+        bounds = [*_INT_HI.tolist()[:-1], report_stamp_ns]
+        if all(type(value) is int and 0 <= value <= hi for values, hi in zip(int_columns, bounds) for value in values):
+            table = np.array(int_columns, np.int64)  # a few dozen numbers: checked in Python, cheaper than numpy's reductions
+        else:
+            for (column, name), values, hi in zip(_INT_COLUMNS, int_columns, bounds):
                 for i, value in enumerate(values):
                     if type(value) is not int:
                         raise _fail(f"{where}[{i}].{name}", f"expected an integer, got {type(value).__name__}")
@@ -786,6 +791,41 @@ class VehicleReport(Envelope):
         wire = super()._to_wire()
         wire["objects"] = [obj._wire_array(self.stamp_ns) for obj in self.objects]
         return wire
+
+    @classmethod
+    def _decode_fast(cls, data, *, header_only: bool = False, columns: bool = False):
+        """The header checked field by field without the generic dispatch (the edge decodes every
+        report); None for anything unusual (a missing or odd value), which `_from_wire` judges."""
+        if type(data) is not list or not 12 <= len(data) <= 13 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
+                or type(data[1]) is not int:
+            return None
+        vehicle_id, frame, stamp_ns, pose, velocity, timings, clock, policy, objects, cell_id = data[2:12]
+        area_points = data[12] if len(data) == 13 else None
+        spec = cls.SPEC
+        integers = ((vehicle_id, spec["vehicle_id"]), (frame, spec["frame"]), (stamp_ns, spec["stamp_ns"]), (cell_id, spec["cell_id"]))
+        if not (all(type(value) is int and kind.lo <= value <= kind.hi for value, kind in integers)
+                and type(objects) is list
+                and (area_points is None or (type(area_points) is bytes and len(area_points) <= spec["area_points"].max_len))):
+            return None
+        try:
+            clock = _check_text(spec["compute_clock"], clock, "")
+            policy = _check_text(spec["policy"], policy, "")
+            values = dict(vehicle_id=vehicle_id, frame=frame, stamp_ns=stamp_ns,
+                          ego_pose=_check_packed(spec["ego_pose"], pose, ""),
+                          ego_velocity_mps=_check_packed(spec["ego_velocity_mps"], velocity, ""),
+                          timings_ms=_check_coded_map(spec["timings_ms"], timings, ""), compute_clock=clock, policy=policy,
+                          objects=[], cell_id=cell_id, area_points=area_points)
+            if header_only:
+                return None if len(objects) > MAX_OBJECTS or not all(type(item) is list and len(item) == 9 for item in objects) \
+                    else cls(**values)
+            table = DescriptorColumns.from_wire(objects, f"{cls.__name__}.objects", stamp_ns)
+        except SchemaError:
+            return None
+        report = cls(**values)
+        if columns:
+            return report, table
+        report.objects = table.descriptors()
+        return report
 
     @classmethod
     def decode_header(cls, payload: bytes) -> VehicleReport:

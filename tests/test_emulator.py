@@ -117,7 +117,8 @@ def _fault_corpus():
     return module.vehicle_report_corpus(3, 2, oversize=True)
 
 
-def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
+def _header_cases() -> list[tuple[bytes, str]]:
+    """Reports altered one header field at a time (and the fault corpus's), each with why."""
     rng = np.random.default_rng(6)
     wire = wire_fields(VehicleReport, sample_report(rng, objects=2, vehicle_id=3).encode())
 
@@ -146,9 +147,12 @@ def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
     cases = [(pack_fields(VehicleReport, {**wire, **change}), why) for why, change in changes.items()]
     cases.append((pack_fields(VehicleReport, {k: v for k, v in wire.items() if k != "cell_id"}), "no cell id"))
     cases.append((msgpack.packb({**wire, "type": "VehicleReport"}, use_bin_type=True), "the field map of version 1"))
-    cases += _fault_corpus()
+    return cases + _fault_corpus()
+
+
+def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
     accepted = []
-    for payload, why in cases:
+    for payload, why in _header_cases():
         try:
             header = VehicleReport.decode_header(payload)
         except SchemaError:
@@ -162,6 +166,35 @@ def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
         assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float))), why
         assert fields.compute_ms == header.timings_ms.get("compute_ms", 0.0), why
     assert sorted(accepted) == ["area points", "no compute time", "policy by name", "unknown policy by name", "valid"]
+
+
+def _outcome(decode, payload):
+    """What a decoder makes of `payload`: its wire form back (equal values), or its refusal."""
+    try:
+        got = decode(payload)
+    except SchemaError as error:
+        return "refused", str(error)
+    report, columns = got if isinstance(got, tuple) else (got, None)
+    extra = None if columns is None else (columns.center_m.tolist(), columns.attributes.tolist(), columns.shapes,
+                                          columns.track_id.tolist(), columns.stamp_ns.tolist())
+    return report.encode(), extra
+
+
+def test_the_fast_report_decoder_decides_as_the_full_validation(monkeypatch):
+    rng = np.random.default_rng(11)
+    valid = [sample_report(rng, objects=k, vehicle_id=k, frame=k).encode() for k in range(4)]
+    payloads = [payload for payload, _ in _header_cases()] + valid
+    decoders = ("decode", "decode_header", "decode_columns")
+    for payload in valid:  # the fast path is the one taken for a well-formed report
+        for options in ({}, {"header_only": True}, {"columns": True}):
+            assert VehicleReport._decode_fast(msgpack.unpackb(payload, raw=False), **options) is not None
+    fast = {name: [_outcome(getattr(VehicleReport, name), p) for p in payloads] for name in decoders}
+    monkeypatch.setattr(VehicleReport, "_decode_fast", classmethod(lambda cls, data, **options: None))
+    full = {name: [_outcome(getattr(VehicleReport, name), p) for p in payloads] for name in decoders}
+    for name in decoders:  # the same values, or the same refusal (the fast path leaves what it doubts to the full one)
+        for got, want, payload in zip(fast[name], full[name], payloads):
+            assert got == want, (name, payload[:40])
+    assert sum(outcome[0] != "refused" for outcome in full["decode"]) >= 8  # valid ones among them
 
 
 def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
