@@ -3,11 +3,11 @@
 Every message is a msgpack map with a version field ``"v"``, except the one that crosses the
 radio: a `VehicleReport` is a msgpack array ``[v, type code, field, ...]`` in field order (its
 numbers in float32, its pose and velocity as raw float32 bytes, the names it carries as codes
-of a codebook), since every byte of it is airtime on a 200 kHz uplink. Arrays travel as a map ``{"dtype", "shape", "data"}`` with the raw
-little-endian bytes. `wire_fields` and `pack_fields` show any message's wire form by field
-name. Decoding validates every field (type, finite numbers, bounds, array sizes, counts, total
-size) and raises `SchemaError`, whose message says what is wrong and where, for anything else;
-it never raises another exception type.
+of a codebook), since every byte of it is airtime on a 200 kHz uplink. Arrays travel as a map
+``{"dtype", "shape", "data"}`` with the raw little-endian bytes. `wire_fields` and
+`pack_fields` show any message's wire form by field name. Decoding validates every field (type,
+finite numbers, bounds, array sizes, counts, total size) and raises `SchemaError`, whose message
+says what is wrong and where, for anything else; it never raises another exception type.
 The encoded byte size of a `VehicleReport` is what the channel counts.
 
 Field names and meanings follow Autoware's ``DetectedObject`` where they overlap:
@@ -17,7 +17,6 @@ Field names and meanings follow Autoware's ``DetectedObject`` where they overlap
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
