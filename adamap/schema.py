@@ -815,8 +815,7 @@ class VehicleReport(Envelope):
                           timings_ms=_check_coded_map(spec["timings_ms"], timings, ""), compute_clock=clock, policy=policy,
                           objects=[], cell_id=cell_id, area_points=area_points)
             if header_only:
-                return None if len(objects) > MAX_OBJECTS or not all(type(item) is list and len(item) == 9 for item in objects) \
-                    else cls(**values)
+                return cls(**values) if _descriptor_arrays(objects) else None
             table = DescriptorColumns.from_wire(objects, f"{cls.__name__}.objects", stamp_ns)
         except SchemaError:
             return None
@@ -850,8 +849,7 @@ class VehicleReport(Envelope):
             objects = data.pop("objects")
             report = super()._from_wire({**data, "objects": []}, where)
             if header_only:
-                if not isinstance(objects, list) or len(objects) > MAX_OBJECTS or not all(
-                        type(item) is list and len(item) == 9 for item in objects):
+                if not _descriptor_arrays(objects):
                     raise _fail(f"{where}.objects", f"expected a list of at most {MAX_OBJECTS} descriptor arrays")
                 return report
             table = DescriptorColumns.from_wire(objects, f"{where}.objects", report.stamp_ns)
@@ -862,6 +860,11 @@ class VehicleReport(Envelope):
         if columns:
             raise _fail(where, "missing field 'objects'")
         return super()._from_wire(data, where)
+
+
+def _descriptor_arrays(objects) -> bool:
+    """Whether a report's object list has the shape `decode_header` requires (its contents unread)."""
+    return isinstance(objects, list) and len(objects) <= MAX_OBJECTS and all(type(item) is list and len(item) == 9 for item in objects)
 
 
 @dataclass

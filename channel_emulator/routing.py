@@ -31,6 +31,8 @@ from adamap.schema import (
     SchemaError,
     Text,
     VehicleReport,
+    _check_coded_map,
+    _check_text,
 )
 
 _WHERE = "VehicleReport"
@@ -97,51 +99,22 @@ def _number_check(name: str, spec: Num):
 
 
 def _text_check(name: str, spec: Text):
-    codes = spec.codes
-
-    def check(value):
-        if codes and type(value) is int:
-            if not 0 <= value < len(codes):
-                raise _fail(name, f"code {value} is not one of 0..{len(codes) - 1}")
-            value = codes[value]
-        if type(value) is not str or len(value) > spec.max_len or (spec.choices and value not in spec.choices):
-            raise _fail(name, f"expected a string of at most {spec.max_len}{' in ' + ', '.join(spec.choices) if spec.choices else ''}")
-        return value
-    return check
+    """The schema's own text check (a string, or a codebook index): already a few comparisons."""
+    where = f"{_WHERE}.{name}"
+    return lambda value: _check_text(spec, value, where)
 
 
 def _map_check(name: str, spec: NumMap):
-    lo, hi, codes = spec.lo, spec.hi, spec.codes
-    if codes:
-        return _coded_map_check(name, spec)
+    lo, hi = spec.lo, spec.hi
+    if spec.codes:  # a flat list [name or code, number, ...]: the schema's check, fast on the common form
+        where = f"{_WHERE}.{name}"
+        return lambda value: _check_coded_map(spec, value, where)
 
     def check(value):
         if not (type(value) is dict and len(value) <= spec.max_len and all(type(key) is str and len(key) <= 32 for key in value)
                 and all(type(number) in (int, float) and lo <= number <= hi for number in value.values())):  # NaN fails too
             raise _fail(name, f"expected a map of at most {spec.max_len} numbers in [{lo}, {hi}]")
         return {key: float(number) for key, number in value.items()}
-    return check
-
-
-def _coded_map_check(name: str, spec: NumMap):
-    """A codebook NumMap: a flat list [name or code, number, ...] (see `adamap.schema.NumMap`)."""
-    lo, hi, codes = spec.lo, spec.hi, spec.codes
-
-    def check(value):
-        if not (type(value) is list and len(value) % 2 == 0 and len(value) <= 2 * spec.max_len):
-            raise _fail(name, f"expected a flat list of at most {spec.max_len} (name or code, number) pairs")
-        mapped = {}
-        for key, number in zip(value[0::2], value[1::2]):
-            if type(key) is int and 0 <= key < len(codes):
-                key = codes[key]
-            elif not (type(key) is str and len(key) <= 32):
-                raise _fail(name, "expected names of at most 32 characters or codes of the codebook")
-            if type(number) not in (int, float) or not lo <= number <= hi:  # NaN fails too
-                raise _fail(name, f"expected numbers in [{lo}, {hi}]")
-            mapped[key] = float(number)
-        if len(mapped) * 2 != len(value):
-            raise _fail(name, "a name appears twice")
-        return mapped
     return check
 
 

@@ -138,8 +138,8 @@ def test_train_vae_refuses_a_bad_device_or_shape_before_building_anything(tmp_pa
     assert not (tmp_path / "cache").exists() and not (tmp_path / "out").exists()  # refused before the dataset or the model
 
 
-def test_training_puts_the_model_and_batches_on_the_device_it_names(tmp_path):
-    # the CPU path of `--device`: the same code moves the model and each batch to a CUDA device
+def test_training_on_the_cpu_device_and_a_clear_error_where_cuda_is_missing(tmp_path):
+    # `device="cpu"` goes through the same moves of the model and the batches that a CUDA device takes
     shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
     settings = TrainSettings(base_steps=2, tunnel_steps=1, batch=4, eval_objects=4, log_every=1, emd_points=16, device="cpu")
     result = train_vae(_objects(20), out_dir=tmp_path, settings=settings, shape=shape, log=lambda line: None)
