@@ -15,6 +15,7 @@ delay parts, lost or not.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import logging
@@ -26,6 +27,7 @@ from adamap.channel.model import ChannelModel
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
 from adamap.schema import Tick
+from channel_emulator.admission import AdmissionProcess
 from channel_emulator.emulator import Emulator
 from channel_emulator.realtime import RealTime
 
@@ -45,15 +47,16 @@ PORTS = {
 }
 
 
-def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05) -> dict | None:
-    """Serve until a stop tick arrives; in real time, returns `RealTime.lateness()`."""
+def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05, admissions: AdmissionProcess | None = None) -> dict | None:
+    """Serve until a stop tick arrives; in real time (admitting in `admissions`, or in an admission
+    process of its own), returns `RealTime.lateness()`."""
     raw = bus.subscribe(keys.all_vehicle_descriptors(), queued=clock != "lockstep")
     ticks = bus.subscribe(keys.clock())
     lateness = None
     if clock == "lockstep":
         _serve_lockstep(bus, emulator, raw, ticks, poll_s=poll_s)
     else:
-        loop = RealTime(bus, emulator)
+        loop = RealTime(bus, emulator, admissions=admissions)
         loop.serve(raw, ticks, poll_s=poll_s, stopped=stopped)
         lateness = loop.lateness()
         late = lateness["late_ms"] or {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
@@ -103,13 +106,18 @@ def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
     from adamap.transport import Bus
 
     refusals = Refusals("emulator", run_dir)
-    messages = JsonLines(f"{run_dir}/emulator-messages.jsonl") if run_dir else None
+    messages_path = f"{run_dir}/emulator-messages.jsonl" if run_dir else None
+    realtime = clock != "lockstep"
+    messages = JsonLines(messages_path) if messages_path and not realtime else None  # (in real time, the admissions write it)
     emulator = Emulator(ChannelModel(config.channel), refusals, messages)
-    if clock != "lockstep":
-        _realtime_process()
-    with Bus(transport) as bus:
+    with contextlib.ExitStack() as stack:
+        admissions = None
+        if realtime:  # (started before the transport, so that it is up before any report can arrive)
+            admissions = stack.enter_context(AdmissionProcess(config.channel, messages_path=messages_path))
+            _realtime_process()
+        bus = stack.enter_context(Bus(transport))
         bus.declare_token(keys.records("emulator"))
-        lateness = run(bus, emulator, clock=clock)
+        lateness = run(bus, emulator, clock=clock, admissions=admissions)
     if run_dir and lateness is not None:
         Path(run_dir, REALTIME_SUMMARY).write_text(json.dumps(lateness))
     if messages is not None:

@@ -59,9 +59,8 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
                                  "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
-            result, sent_ns = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator_pid=proc.pid,
+            result, sent_ns = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator=proc,
                                      phases=phases)
-            proc.wait(timeout=30)  # _drive sent the stop tick
         finally:
             if proc.poll() is None:
                 proc.terminate()
@@ -91,16 +90,52 @@ def _with_min(values: list[float]) -> dict | None:
     return {**percentiles(values), "min": min(values)} if values else None
 
 
+def _stop(bus: Bus, emulator: subprocess.Popen, *, tries: int = 30, wait_s: float = 1.0) -> None:
+    """Send the stop tick until the emulator has exited (a put on a publisher declared just before
+    the session closes can be dropped: a bench once waited 30 s for an emulator that never saw it)."""
+    for _ in range(tries):
+        bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
+        try:
+            emulator.wait(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    raise RuntimeError(f"the emulator did not stop after {tries} stop ticks")
+
+
 def _process_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process `pid` so far (Linux /proc)."""
-    with open(f"/proc/{pid}/stat", encoding="ascii") as handle:
-        fields = handle.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """User + system CPU seconds so far of process `pid` and its live descendants (the emulator's
+    admission process; Linux /proc)."""
+    total = 0.0
+    for member in _process_tree(pid):
+        try:
+            with open(f"/proc/{member}/stat", encoding="ascii") as handle:
+                fields = handle.read().rsplit(")", 1)[1].split()
+        except FileNotFoundError:
+            continue  # (it exited meanwhile)
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
 
 
-def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator_pid: int,
+def _process_tree(pid: int) -> list[int]:
+    """`pid` and its descendants (from each thread's /proc children list)."""
+    tree, todo = [], [pid]
+    while todo:
+        member = todo.pop()
+        tree.append(member)
+        for task in Path(f"/proc/{member}/task").glob("*/children"):
+            try:
+                todo += [int(child) for child in task.read_text().split()]
+            except FileNotFoundError:
+                continue
+    return tree
+
+
+def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator: subprocess.Popen,
            phases: str) -> tuple[dict, dict]:
-    """Publish the reports at `rate_hz` and receive what is delivered; (figures, send stamps by (vehicle, frame))."""
+    """Publish the reports at `rate_hz`, receive what is delivered and stop the emulator; (figures, send
+    stamps by (vehicle, frame))."""
+    emulator_pid = emulator.pid
     rng = np.random.default_rng(0)
     frames = int(seconds * rate_hz)
     payloads = {(vid, frame): sample_report(rng, objects=objects, vehicle_id=vid, frame=frame).encode()
@@ -134,7 +169,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
                 if not message.lost:
                     sent = sent_ns[(message.vehicle_id, message.frame)]
                     overheads.setdefault(message.frame, []).append((got.received_ns - sent) / 1e6 - message.delay_ms)
-            bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
+            _stop(bus, emulator)
     finally:
         sys.setswitchinterval(switch_s)
     steady = [x for frame, values in overheads.items() if frame > 0 for x in values]

@@ -197,15 +197,21 @@ def test_the_fast_report_decoder_decides_as_the_full_validation(monkeypatch):
     assert sum(outcome[0] != "refused" for outcome in full["decode"]) >= 8  # valid ones among them
 
 
+def _start_realtime(bus, emulator):
+    """A real-time loop serving `bus` on a thread: (the loop, its thread, the delivered reports' inbox)."""
+    out = bus.subscribe(keys.cell_delivered_uplink(0))
+    raw, ticks = bus.subscribe(keys.all_vehicle_descriptors()), bus.subscribe(keys.clock())
+    loop = RealTime(bus, emulator)
+    thread = threading.Thread(target=loop.serve, args=(raw, ticks), kwargs={"poll_s": 0.01, "stopped": stopped}, daemon=True)
+    thread.start()
+    return loop, thread, out
+
+
 def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
     rng = np.random.default_rng(8)
     payloads = [sample_report(rng, objects=4, vehicle_id=v).encode() for v in range(30)]
     with MemoryBus() as bus:
-        out = bus.subscribe(keys.cell_delivered_uplink(0))
-        raw, ticks = bus.subscribe(keys.all_vehicle_descriptors()), bus.subscribe(keys.clock())
-        loop = RealTime(bus, _emulator())
-        thread = threading.Thread(target=loop.serve, args=(raw, ticks), kwargs={"poll_s": 0.01, "stopped": stopped}, daemon=True)
-        thread.start()
+        loop, thread, out = _start_realtime(bus, _emulator())
         sent = {}
         for v, payload in enumerate(payloads):
             sent[v] = time.monotonic_ns()
@@ -222,6 +228,24 @@ def test_realtime_holds_a_burst_and_accounts_for_its_lateness():
     assert lateness["reports"] == 30 and lateness["admissions"] >= 1
     assert lateness["reports_per_admission"] * lateness["admissions"] == pytest.approx(30)  # every report admitted once
 
+
+
+def test_the_realtime_loop_counts_refusals_and_keeps_serving():
+    rng = np.random.default_rng(9)
+    good = [sample_report(rng, objects=2, vehicle_id=v).encode() for v in range(4)]
+    with MemoryBus() as bus:
+        loop, thread, out = _start_realtime(bus, _emulator())
+        bus.put(keys.vehicle_descriptors(0), b"\x93not a report")
+        bus.put(keys.vehicle_descriptors(7), good[1])  # vehicle 1's report on vehicle 7's key
+        for v, payload in enumerate(good):
+            bus.put(keys.vehicle_descriptors(v), payload)
+        got = [out.get(timeout_s=10) for _ in good]
+        time.sleep(0.05)
+        bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="t", stop=True).encode())
+        thread.join(10)
+    assert not thread.is_alive() and all(got)
+    assert sorted(DeliveredReport.decode(g.payload).vehicle_id for g in got) == [0, 1, 2, 3]
+    assert loop.emulator.refusals.total == 2 and loop.emulator.delivered + loop.emulator.lost == 4
 
 
 def test_a_realtime_emulator_process_delivers_each_report_no_earlier_than_its_delay():

@@ -35,6 +35,14 @@ class DelayLine:
             due.append(heapq.heappop(self._heap)[2])
         return due
 
+    def pop_due_timed(self, now_s: float) -> list[tuple[float, Any]]:
+        """`pop_due`, each payload with the time it was due (its release time, see `push`)."""
+        due = []
+        while self._heap and self._heap[0][0] <= now_s:
+            at_s, _, payload = heapq.heappop(self._heap)
+            due.append((at_s, payload))
+        return due
+
     def next_due_s(self) -> float | None:
         """When the next message is due (for the emulator's sleep); None when empty."""
         return self._heap[0][0] if self._heap else None
