@@ -7,12 +7,12 @@ from pathlib import Path
 
 import typer
 
-from adamap.channel.bench import bench_config, run_bench
-from adamap.channel.plots import plot_channel
 from adamap.config import ChannelConfig, load_config
 
 
 def _config(config_path: Path | None, bandwidth_khz: float | None) -> ChannelConfig:
+    from adamap.channel.bench import bench_config
+
     if bandwidth_khz is not None and not bandwidth_khz > 0:
         raise typer.BadParameter(f"must be > 0, got {bandwidth_khz}", param_hint="--bandwidth-khz")
     channel = load_config(config_path).channel
@@ -25,6 +25,8 @@ def plot(
     config: Path = typer.Option(None, "--config", help="TOML config file whose [channel] section is used."),
 ) -> None:
     """Plot path loss and rate against distance, and the rate of a moving UE."""
+    from adamap.channel.plots import plot_channel
+
     for path in plot_channel(out, _config(config, bandwidth_khz)):
         typer.echo(str(path))
 
@@ -43,6 +45,7 @@ def bench_channel(
         raise typer.BadParameter(f"must be >= 1, got {ues}", param_hint="--ues")
     if messages < 1:
         raise typer.BadParameter(f"must be >= 1, got {messages}", param_hint="--messages")
+    from adamap.channel.bench import run_bench
     from launch.emulator_overhead import PHASES, measure_overhead
 
     if ue_phases not in (*PHASES, "both"):

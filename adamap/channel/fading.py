@@ -18,9 +18,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.special import j0
-from scipy.stats import rice
 
 from adamap.channel.pathloss import SPEED_OF_LIGHT_MPS
 
@@ -97,7 +95,7 @@ def ar1_paths(w: np.ndarray, *, h_prev: np.ndarray, rho_first: np.ndarray, rho: 
     for row in np.flatnonzero(~closed).tolist():
         count = int(counts[row])
         if count > 1:
-            w[row, 1:count], _ = lfilter([1.0], [1.0, -rho[row]], w[row, 1:count], zi=np.array([rho[row] * w[row, 0]]))
+            w[row, 1:count], _ = _lfilter()([1.0], [1.0, -rho[row]], w[row, 1:count], zi=np.array([rho[row] * w[row, 0]]))
     return w
 
 
@@ -129,5 +127,15 @@ def gain_quantiles_db(k_linear: float, count: int = 64) -> np.ndarray:
     else:
         scale = np.sqrt(0.5 / (k_linear + 1.0))
         nu = np.sqrt(k_linear / (k_linear + 1.0))
+        from scipy.stats import rice  # (imported when first needed: scipy.stats costs 0.7 s to import)
+
         gain = rice.ppf(u, nu / scale, scale=scale) ** 2
     return 10.0 * np.log10(gain)
+
+
+def _lfilter():
+    """scipy.signal.lfilter, imported when first needed (scipy.signal costs 1-2 s to import, and
+    only UEs fast enough for the filter path use it)."""
+    from scipy.signal import lfilter
+
+    return lfilter
