@@ -49,8 +49,9 @@ class RealTime:
 
     The admission process admits the batches in the order sent, so the delays are what admitting
     them in this loop would give (the lock-step emulator does that). With it, the loop's own
-    lateness at 150 UEs, 10 Hz and independent phases went from p99 2.2-2.8 ms to 0.6-1.1 ms here
-    (`adamap bench channel`), for about 30 % more CPU a report (the two ends' pickling).
+    lateness at 150 UEs, 10 Hz and independent phases went from p99 1.7-2.8 ms to 0.6-1.2 ms in most
+    runs here (`adamap bench channel`, back to back), for about 30 % more CPU a report (the two
+    ends' pickling).
     """
 
     def __init__(self, bus, emulator: Emulator, *, admissions: AdmissionProcess | None = None, quiet_s: float = 0.5e-3,
