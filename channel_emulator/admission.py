@@ -125,7 +125,7 @@ class AdmissionProcess:
         return done
 
     def close(self) -> None:
-        """Stop the child (it admits what it was sent first) and wait for it; idempotent."""
+        """Stop the child and wait for it (what was not taken back by `results` is dropped); idempotent."""
         if self._closed:
             return
         self._closed = True
@@ -211,10 +211,13 @@ def serve(connection: Connection) -> None:
                 unlogged.extend(admit(emulator, batches, connection.send))
         for report in unlogged:
             emulator.log(report)
-    except EOFError:
-        return  # the parent closed its end
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        return  # the parent closed its end (what it had not taken back is dropped)
     except Exception:
-        connection.send(("error", traceback.format_exc()))
+        try:
+            connection.send(("error", traceback.format_exc()))
+        except OSError:
+            pass  # (the parent is gone too)
     finally:
         if messages is not None:
             messages.close()

@@ -26,8 +26,9 @@ phases one or two at a time took 560 us of CPU a report)..."""
 ADMIT_AGE_S = 4e-3
 """... unless the oldest pending report has waited this long."""
 ADMIT_MAX = 32
-"""Reports admitted at once, whatever else: a burst goes to the admission process in batches of
-this many as it arrives (the admission process routes the first while the rest come in)."""
+"""Pending reports admitted at once, whatever else: a burst goes to the admission process while it
+arrives (what the loop took in since it last looked, at least this many), not once it is over,
+and the admission process routes the first part while the rest comes in."""
 
 
 class RealTime:

@@ -91,8 +91,8 @@ def _with_min(values: list[float]) -> dict | None:
 
 
 def _stop(bus: Bus, emulator: subprocess.Popen, *, tries: int = 30, wait_s: float = 1.0) -> None:
-    """Send the stop tick until the emulator has exited (a put on a publisher declared just before
-    the session closes can be dropped: a bench once waited 30 s for an emulator that never saw it)."""
+    """Send the stop tick until the emulator has exited (once, the one stop tick of a bench went
+    unseen, and the bench waited 30 s for an emulator that went on serving)."""
     for _ in range(tries):
         bus.put(keys.clock(), Tick(frame=0, stamp_ns=0, run_id="emulator-overhead", stop=True).encode())
         try:
