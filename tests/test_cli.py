@@ -54,3 +54,13 @@ def test_bad_fleet_arguments_exit_nonzero_naming_the_option(args, named):
     result = runner.invoke(app, [*args, "--cavs", "1", "--frames", "1"])
     assert result.exit_code != 0
     assert named in result.output
+
+
+def test_processes_that_need_no_model_start_without_torch():
+    """The CLI imports a command's heavy parts when the command runs: the emulator, the clock and
+    the router start in well under a second, not after importing torch, scipy.signal and
+    matplotlib (about 5 s here)."""
+    probe = ("import sys, launch.cli, channel_emulator.main, channel_emulator.admission; "
+             "print(sorted(m for m in ('torch', 'scipy.signal', 'scipy.stats', 'matplotlib') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
+    assert result.stdout.strip() == "[]", result.stdout
