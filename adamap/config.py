@@ -215,6 +215,17 @@ class ChannelConfig:
     """Attenuation of the truncated Shannon mapping (TR 36.942 A.1)."""
     pf_window_slots: float = 100.0
     """Averaging window of the proportional-fair scheduler's throughput, slots."""
+    downlink: bool = False
+    """Emulate the downlink too: the emulator carries each map update to every cell's vehicles as one
+    broadcast (`adamap.channel.downlink`) on the delivered downlink key."""
+    downlink_bandwidth_hz: float = 5e6
+    """Bandwidth of a cell's downlink broadcast, Hz."""
+    downlink_power_dbm: float = 38.0
+    """Base-station transmit power over the downlink bandwidth, dBm (TR 38.901 Table 7.8-1: 44 dBm over 20 MHz)."""
+    ue_noise_figure_db: float = 9.0
+    """UE receiver noise figure, dB (TR 38.901 Table 7.8-1)."""
+    downlink_access_delay_ms: float = 0.5
+    """Downlink scheduling delay before the first slot (no request and grant), milliseconds."""
 
 
 @dataclass

@@ -2,7 +2,8 @@
 
 Uplink raw:        adamap/vehicle/{vehicle_id}/descriptors      (vehicle -> emulator, or edge)
 Uplink delivered:  adamap/cell/{cell_id}/uplink/{vehicle_id}    (emulator -> edge of that cell)
-Downlink:          adamap/map/updates                           (edge -> vehicles, viewer)
+Downlink:          adamap/map/updates                           (edge -> vehicles, viewer; the emulator, with [channel] downlink)
+Downlink delivered: adamap/cell/{cell_id}/downlink/map/updates  (emulator -> vehicles of that cell, with [channel] downlink)
 Snapshot query:    adamap/cell/{cell_id}/map/snapshot           (queryable of the edge)
 Clock:             adamap/clock                                 (lock-step ticks)
 Frame done:        adamap/clock/done/{agent}                    (vehicle agents -> clock)
@@ -55,6 +56,16 @@ def all_delivered_uplink() -> str:
 def map_updates() -> str:
     """The edge's map updates (delta and snapshot)."""
     return f"{ROOT}/map/updates"
+
+
+def delivered_map_updates(cell_id: int | str) -> str:
+    """The map updates as the emulated downlink delivers them to the vehicles of `cell_id` (`[channel] downlink`)."""
+    return f"{ROOT}/cell/{_segment(cell_id, 'cell_id')}/downlink/map/updates"
+
+
+def all_delivered_map_updates() -> str:
+    """Subscription to every cell's delivered map updates."""
+    return f"{ROOT}/cell/*/downlink/map/updates"
 
 
 def map_snapshot(cell_id: int | str = 0) -> str:

@@ -867,6 +867,16 @@ def _descriptor_arrays(objects) -> bool:
     return isinstance(objects, list) and len(objects) <= MAX_OBJECTS and all(type(item) is list and len(item) == 9 for item in objects)
 
 
+_DELIVERY_SPEC = {
+    "size_bytes": Num(0, MAX_MESSAGE_BYTES, integer=True),
+    "delay_ms": Num(0.0, 1e8),
+    "delay_parts_ms": NumMap(0.0, 1e8),
+    "sinr_db": Num(-300.0, 300.0),
+    "rate_bps": Num(0.0, 1e12),
+}
+"""What the channel emulator attaches to a message it delivers (a report, a map update): its bytes and delay."""
+
+
 @dataclass
 class DeliveredReport(Envelope):
     """A report as the channel emulator forwards it to the edge: the same bytes plus the delay.
@@ -890,11 +900,7 @@ class DeliveredReport(Envelope):
     SPEC: ClassVar = {
         "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
         "frame": Num(0, 2**31, integer=True),
-        "size_bytes": Num(0, MAX_MESSAGE_BYTES, integer=True),
-        "delay_ms": Num(0.0, 1e8),
-        "delay_parts_ms": NumMap(0.0, 1e8),
-        "sinr_db": Num(-300.0, 300.0),
-        "rate_bps": Num(0.0, 1e12),
+        **_DELIVERY_SPEC,
         "lost": Flag(),
         "report": Blob(),
         "cell_id": Num(0, 65535, integer=True),
@@ -1008,6 +1014,37 @@ class MapUpdate(Envelope):
         "removed": IntList(0, 2**62, 65536),
         "vehicles": ListOf("VehicleState", 8192),
         "edge_ms": Num(0.0, 1e8),
+    }
+
+
+@dataclass
+class DeliveredMapUpdate(Envelope):
+    """A map update as the channel emulator's downlink delivers it to one cell (`[channel] downlink`).
+
+    `update` is the edge's encoded `MapUpdate`, byte for byte. The cell broadcasts it once, at
+    what every vehicle it serves can receive: `delay_ms` is when the last of its `vehicles` has
+    it, `delay_parts_ms` that vehicle's components, `sinr_db` and `rate_bps` its link. A `lost`
+    broadcast (no vehicle received it) carries no bytes.
+    """
+
+    cell_id: int
+    frame: int
+    vehicles: int
+    size_bytes: int
+    delay_ms: float
+    delay_parts_ms: dict
+    sinr_db: float
+    rate_bps: float
+    lost: bool
+    update: bytes
+
+    SPEC: ClassVar = {
+        "cell_id": Num(0, 65535, integer=True),
+        "frame": Num(0, 2**31, integer=True),
+        "vehicles": Num(0, 65535, integer=True),
+        **_DELIVERY_SPEC,
+        "lost": Flag(),
+        "update": Blob(),
     }
 
 

@@ -32,11 +32,9 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import NamedTuple
 
-from adamap.channel.model import ChannelModel
 from adamap.config import ChannelConfig
-from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from channel_emulator.emulator import Emulator
+from channel_emulator.emulator import Emulator, make_emulator as _emulator
 
 READY = "ready"
 """What the child sends once its model is built."""
@@ -52,9 +50,9 @@ class Admitted(NamedTuple):
     key: str
     """The delivered key it goes out on."""
     vehicle_id: int
-    """The sending vehicle."""
+    """The sending vehicle (a map update's broadcast: -1 - its cell)."""
     wire: bytes
-    """The encoded DeliveredReport."""
+    """The encoded DeliveredReport (DeliveredMapUpdate)."""
     lost: bool
     """Whether the channel lost it (it still goes out, marked lost)."""
 
@@ -69,6 +67,8 @@ class Chunk(NamedTuple):
     """Admitted reports, due no earlier than those of the chunks before of the same call."""
     last: bool
     """Whether every batch through `seq` is complete with this chunk."""
+    refused: list[tuple[str, str, int]] = []
+    """The map updates refused, (key, reason, bytes), on the last chunk (the loop counts and logs them)."""
 
 
 class AdmissionError(RuntimeError):
@@ -82,7 +82,7 @@ class AdmissionProcess:
     """
 
     def __init__(self, config: ChannelConfig, *, messages_path: str | Path | None = None,
-                 start_timeout_s: float = START_TIMEOUT_S):
+                 downlink_path: str | Path | None = None, start_timeout_s: float = START_TIMEOUT_S):
         mine, theirs = socket.socketpair()
         try:
             self._process = subprocess.Popen([sys.executable, "-m", "channel_emulator.admission", str(theirs.fileno())],
@@ -94,7 +94,7 @@ class AdmissionProcess:
         self._submitted: collections.deque[int] = collections.deque()
         """Sequence numbers of the batches submitted and not complete yet, in order."""
         try:
-            self._connection.send((config, None if messages_path is None else str(messages_path)))
+            self._connection.send((config, *(None if path is None else str(path) for path in (messages_path, downlink_path))))
             if not self._connection.poll(start_timeout_s):
                 raise AdmissionError(f"the admission process did not start within {start_timeout_s:.0f} s")
             self._expect(self._receive(), READY)
@@ -102,10 +102,12 @@ class AdmissionProcess:
             self.close()
             raise
 
-    def submit(self, seq: int, items: list[tuple[str, bytes, float]], fields: list) -> None:
+    def submit(self, seq: int, items: list[tuple[str, bytes, float]], fields: list,
+               updates: list[tuple[str, bytes, float]] = ()) -> None:
         """Admit one batch of reports (key, payload, sent_s) with their `Emulator.check` fields (None:
-        refused, left out); `seq` numbers the batches in submission order."""
-        self._connection.send((seq, items, fields))
+        refused, left out), then broadcast the map `updates` (key, payload, sent_s; `[channel]
+        downlink`); `seq` numbers the batches in submission order."""
+        self._connection.send((seq, items, fields, list(updates)))
         self._submitted.append(seq)
 
     @property
@@ -168,31 +170,53 @@ CHUNK_REPORTS = 16
 this many, so that a burst's first reports are back (and out) while the rest are being encoded."""
 
 
-def admit(emulator: Emulator, batches: list[tuple[int, list[tuple[str, bytes, float]], list]], send) -> list:
-    """Admit batches (seq, items, fields) that waited together, in one channel-model call (their
-    items in order, which routes each as admitting the batches in turn would), then encode the
-    reports earliest due first and `send` them in chunks of CHUNK_REPORTS, each named by the last
-    batch's seq (nothing admitted makes one empty chunk); returns the routed reports, whose log
-    lines are still to be written."""
+def admit(emulator: Emulator, batches: list[tuple[int, list, list, list]], send) -> list:
+    """Admit batches (seq, items, fields, updates) that waited together: their reports in one
+    channel-model call (in order, which routes each as admitting the batches in turn would), then
+    their map updates' broadcasts; encode what goes out earliest due first and `send` it in chunks
+    of CHUNK_REPORTS, each named by the last batch's seq (nothing makes one empty chunk; the
+    refusals go with the last). Returns the routed reports, whose log lines are still to be written."""
     seq = batches[-1][0]
-    items = [item for _, batch, _ in batches for item in batch]
-    fields = [f for _, _, batch in batches for f in batch]
-    routed = sorted((r for r in emulator.admit_batch(items, fields=fields) if r is not None), key=lambda r: r.deliver_at_s)
-    for start in range(0, max(1, len(routed)), CHUNK_REPORTS):
-        send(Chunk(seq, [Admitted(r.deliver_at_s, r.key, r.vehicle_id, emulator.finish(r), r.delivery.lost)
-                         for r in routed[start:start + CHUNK_REPORTS]], start + CHUNK_REPORTS >= len(routed)))
+    items = [item for _, batch, _, _ in batches for item in batch]
+    fields = [f for _, _, batch, _ in batches for f in batch]
+    routed = [r for r in emulator.admit_batch(items, fields=fields) if r is not None] if items else []
+    out = [(r.deliver_at_s, lambda r=r: Admitted(r.deliver_at_s, r.key, r.vehicle_id, emulator.finish(r), r.delivery.lost))
+           for r in routed]
+    for key, payload, sent_s in (update for _, _, _, updates in batches for update in updates):
+        for cast in emulator.broadcast(key, payload, sent_s=sent_s):
+            out.append((cast.deliver_at_s, lambda c=cast: Admitted(c.deliver_at_s, c.key, -1 - c.cell_id, c.wire, c.lost)))
+    out.sort(key=lambda entry: entry[0])
+    for start in range(0, max(1, len(out)), CHUNK_REPORTS):
+        last = start + CHUNK_REPORTS >= len(out)
+        send(Chunk(seq, [make() for _, make in out[start:start + CHUNK_REPORTS]], last, emulator.refusals.take() if last else []))
     return routed
+
+
+class Recorded(Refusals):
+    """The admission process's refusals, kept to be sent to the loop (which counts and logs them)."""
+
+    def __init__(self):
+        super().__init__("emulator")
+        self._recorded: list[tuple[str, str, int]] = []
+
+    def refuse(self, key: str, reason: str, *, size_bytes: int = 0) -> None:
+        self._recorded.append((key, reason, size_bytes))
+
+    def take(self) -> list[tuple[str, str, int]]:
+        """The refusals since the last call."""
+        taken, self._recorded = self._recorded, []
+        return taken
 
 
 def serve(connection: Connection) -> None:
     """The child: build the emulator from the first message, then admit what is sent until told to
     stop: every batch waiting at once in one call, and the log lines of admitted reports while
     nothing waits (LOG_SLICE at a time)."""
-    messages = None
+    logs = []
     try:
-        config, messages_path = connection.recv()
-        messages = JsonLines(messages_path) if messages_path else None
-        emulator = Emulator(ChannelModel(config), Refusals("emulator admissions"), messages)  # (the loop checks the headers)
+        config, messages_path, downlink_path = connection.recv()
+        emulator = _emulator(config, Recorded(), messages_path, downlink_path)  # (the loop checks the reports' headers)
+        logs = [emulator.messages, emulator.downlink_messages]
         gc.collect()
         gc.freeze()  # (a full collection then scans only what the batches allocate)
         connection.send(READY)
@@ -219,8 +243,9 @@ def serve(connection: Connection) -> None:
         except OSError:
             pass  # (the parent is gone too)
     finally:
-        if messages is not None:
-            messages.close()
+        for log_file in logs:
+            if log_file is not None:
+                log_file.close()
 
 
 if __name__ == "__main__":  # (run through the module by name, so that what it sends unpickles as this module's)

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from adamap import keys
+from adamap.channel.downlink import CellBroadcasts
 from adamap.channel.model import ChannelModel, Delivery, Message
+from adamap.config import ChannelConfig
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredReport, SchemaError
+from adamap.schema import DeliveredMapUpdate, DeliveredReport, MapUpdate, SchemaError
 from channel_emulator.routing import RoutingFields, routing_fields
 
 
@@ -36,6 +39,21 @@ class Routed:
     """Whether `Emulator.log` wrote its line."""
 
 
+class Cast(NamedTuple):
+    """One cell's broadcast of a map update, ready to go out."""
+
+    deliver_at_s: float
+    """When the last of the cell's vehicles has it (the clock of its send time)."""
+    key: str
+    """The delivered downlink key of the cell."""
+    wire: bytes
+    """The encoded DeliveredMapUpdate."""
+    cell_id: int
+    """The cell."""
+    lost: bool
+    """Whether no vehicle of the cell received it."""
+
+
 @dataclass
 class Emulator:
     """The routing logic, apart from the transport: report bytes in, DeliveredReport bytes out.
@@ -51,10 +69,18 @@ class Emulator:
     model: ChannelModel
     refusals: Refusals
     messages: JsonLines | None = None
+    downlink: CellBroadcasts | None = None
+    """The downlink of the map updates (`[channel] downlink`; None: the edge's updates go straight to the vehicles)."""
+    downlink_messages: JsonLines | None = None
+    """The downlink's log: one line per cell and map update."""
     delivered: int = 0
     lost: int = 0
+    broadcasts: int = 0
+    """Map updates broadcast (each in every cell with vehicles)."""
     _keys: dict = field(default_factory=dict, repr=False)
     """Raw and delivered keys by vehicle and cell, spelled once (`keys` validates each segment)."""
+    _frame_in_s: dict = field(default_factory=dict, repr=False)
+    """Lock-step: by frame, when its latest routed report reached the edge."""
 
     def route(self, key: str, payload: bytes, *, sent_s: float | None = None) -> tuple[float, str, bytes] | None:
         """(deliver_at_s, delivered key, delivered bytes) for one raw report, or None if refused.
@@ -91,9 +117,45 @@ class Emulator:
         for i, message, delivery in zip(valid, messages, self.model.deliver_batch(messages, 0.0) if messages else []):
             self.lost += delivery.lost
             self.delivered += not delivery.lost
+            if self.downlink is not None:
+                self.downlink.see(delivery.ue_id, position_m=message.position_m, speed_mps=message.speed_mps, cell_id=delivery.cell_id)
+                frame = fields[i].frame
+                self._frame_in_s[frame] = max(self._frame_in_s.get(frame, 0.0), delivery.deliver_at_s)
             routed[i] = Routed(delivery.deliver_at_s, self._key(keys.delivered_uplink, delivery.cell_id, delivery.ue_id),
                                delivery.ue_id, fields[i].frame, items[i][1], delivery, message.sent_s)
         return routed
+
+    def broadcast(self, key: str, payload: bytes, *, sent_s: float | None = None) -> list[Cast]:
+        """The edge's map update `payload` through the downlink: a `Cast` for each cell with vehicles,
+        or nothing if refused.
+
+        `sent_s` None (lock-step): the update leaves the edge when the frame's latest report reached
+        it (of those routed here) plus the edge's work on the frame (`MapUpdate.edge_ms`).
+        """
+        update = self.refusals.decode(MapUpdate, key, payload)
+        if update is None:
+            return []
+        if sent_s is None:
+            sent_s = max(self._frame_in_s.get(update.frame, 0.0), update.stamp_ns * 1e-9) + update.edge_ms * 1e-3
+            for frame in [f for f in self._frame_in_s if f < update.frame - 100]:
+                del self._frame_in_s[frame]
+        out = []
+        self.broadcasts += 1
+        for cast in self.downlink.send(len(payload), sent_s=sent_s):
+            d = cast.delivery
+            wire = DeliveredMapUpdate(
+                cell_id=cast.cell_id, frame=update.frame, size_bytes=len(payload), delay_ms=d.delay_ms, delay_parts_ms=_parts(d),
+                sinr_db=float(d.sinr_db), rate_bps=float(min(d.rate_bps, 1e12)), vehicles=cast.vehicles, lost=cast.lost,
+                update=b"" if cast.lost else payload,
+            ).encode()
+            if self.downlink_messages is not None:
+                self.downlink_messages.write({
+                    "cell_id": cast.cell_id, "frame": update.frame, "size_bytes": len(payload), "sent_s": sent_s,
+                    "vehicles": cast.vehicles, "last_vehicle_id": d.ue_id, "sinr_db": d.sinr_db,
+                    "rate_bps": min(d.rate_bps, 1e12), "delay_ms": d.delay_ms, **_parts(d), "lost": cast.lost,
+                })
+            out.append(Cast(d.deliver_at_s, self._key(keys.delivered_map_updates, cast.cell_id), wire, cast.cell_id, cast.lost))
+        return out
 
     def check(self, key: str, payload: bytes) -> RoutingFields | None:
         """The report's routing fields, or None (refused and counted)."""
@@ -137,6 +199,14 @@ class Emulator:
             "delay_ms": delivery.delay_ms, **_parts(delivery), "lost": delivery.lost,
             "cell_id": delivery.cell_id, "los": delivery.los,
         })
+
+
+def make_emulator(channel: ChannelConfig, refusals: Refusals, messages_path: str | None = None,
+                  downlink_path: str | None = None) -> Emulator:
+    """The routing logic of `channel` (with its downlink if `channel.downlink`), writing its logs where given."""
+    return Emulator(ChannelModel(channel), refusals, JsonLines(messages_path) if messages_path else None,
+                    downlink=CellBroadcasts(channel) if channel.downlink else None,
+                    downlink_messages=JsonLines(downlink_path) if downlink_path else None)
 
 
 def _parts(delivery: Delivery) -> dict[str, float]:

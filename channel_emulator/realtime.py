@@ -79,14 +79,17 @@ class RealTime:
         self._full_gc_s = clock_s()
         self._admit_s_per_report = 1e-4
         """Running estimate of the admission time of one report in a batch (there, and its first chunk back)."""
+        self._updates = None
 
-    def serve(self, raw, ticks, *, poll_s: float, stopped) -> None:
-        """Serve until `stopped(ticks, refusals)`; reports still pending or held then are logged, not delivered."""
+    def serve(self, raw, ticks, *, poll_s: float, stopped, updates=None) -> None:
+        """Serve until `stopped(ticks, refusals)`; reports still pending or held then are logged, not
+        delivered. With `updates` (the edge's map updates, `[channel] downlink`), each goes to the
+        admission process as it arrives, to be broadcast in every cell."""
         own = self.admissions_process is None
         if own:
-            messages = self.emulator.messages
-            self.admissions_process = AdmissionProcess(self.emulator.model.config,
-                                                       messages_path=None if messages is None else messages.path)
+            paths = [None if log is None else log.path for log in (self.emulator.messages, self.emulator.downlink_messages)]
+            self.admissions_process = AdmissionProcess(self.emulator.model.config, messages_path=paths[0], downlink_path=paths[1])
+        self._updates = updates
         try:
             self._serve(raw, ticks, poll_s=poll_s, stopped=stopped)
             self.admit()
@@ -101,6 +104,8 @@ class RealTime:
             self.take_admitted()
             self.put_due()
             self.hold(raw.drain())
+            if self._updates is not None and len(self._updates):
+                self.broadcast(self._updates.drain())
             if self.pending and self.clock_s() >= self.admit_by_s():
                 self.admit()
                 continue
@@ -165,13 +170,23 @@ class RealTime:
                                        [fields for _, fields in items])
         self.admissions, self.admitted = self.admissions + 1, self.admitted + len(items)
 
+    def broadcast(self, updates: list) -> None:
+        """Send map updates to the admission process at once (it routes what it was sent before first)."""
+        seq = next(self._seq)
+        self.admitting[seq] = (None, 0)  # (not an admission: it estimates nothing)
+        self.admissions_process.submit(seq, [], [], [(item.key, item.payload, item.received_ns * 1e-9) for item in updates])
+        self.emulator.broadcasts += len(updates)
+
     def take_admitted(self, *, wait: bool = False) -> None:
         """Hold the reports the admission process sent back until their delivery times (`wait`: wait
         for some if none is in yet)."""
-        for seq, reports, last in self.admissions_process.results(wait=wait):
+        for seq, reports, last, refused in self.admissions_process.results(wait=wait):
+            for key, reason, size_bytes in refused:
+                self.emulator.refusals.refuse(key, reason, size_bytes=size_bytes)
             for report in reports:
-                self.emulator.lost += report.lost
-                self.emulator.delivered += not report.lost
+                if report.vehicle_id >= 0:  # (a broadcast's is -1 - its cell)
+                    self.emulator.lost += report.lost
+                    self.emulator.delivered += not report.lost
                 self.line.push(ue_id=report.vehicle_id, deliver_at_s=report.deliver_at_s, payload=report)
             through = [s for s in self.admitting if s <= seq]
             first = [self.admitting[s] for s in through if self.admitting[s][0] is not None]
