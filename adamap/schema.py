@@ -1024,7 +1024,10 @@ class DeliveredMapUpdate(Envelope):
     `update` is the edge's encoded `MapUpdate`, byte for byte. The cell broadcasts it once, at
     what every vehicle it serves can receive: `delay_ms` is when the last of its `vehicles` has
     it, `delay_parts_ms` that vehicle's components, `sinr_db` and `rate_bps` its link. A `lost`
-    broadcast (no vehicle received it) carries no bytes.
+    broadcast (no vehicle received it) carries no bytes. In lock-step, where the emulator forwards
+    it at once, `ready_ns` is when the cell's vehicles have it on the clock of the sensing stamps
+    (a vehicle applies it from the first frame sensed at or after it); in real time it is 0 (the
+    emulator held it until then).
     """
 
     cell_id: int
@@ -1037,6 +1040,7 @@ class DeliveredMapUpdate(Envelope):
     rate_bps: float
     lost: bool
     update: bytes
+    ready_ns: int = 0
 
     SPEC: ClassVar = {
         "cell_id": Num(0, 65535, integer=True),
@@ -1045,6 +1049,7 @@ class DeliveredMapUpdate(Envelope):
         **_DELIVERY_SPEC,
         "lost": Flag(),
         "update": Blob(),
+        "ready_ns": Num(0, MAX_STAMP_NS, integer=True),
     }
 
 

@@ -135,7 +135,8 @@ class Emulator:
         update = self.refusals.decode(MapUpdate, key, payload)
         if update is None:
             return []
-        if sent_s is None:
+        lockstep = sent_s is None
+        if lockstep:
             sent_s = max(self._frame_in_s.get(update.frame, 0.0), update.stamp_ns * 1e-9) + update.edge_ms * 1e-3
             for frame in [f for f in self._frame_in_s if f < update.frame - 100]:
                 del self._frame_in_s[frame]
@@ -146,7 +147,7 @@ class Emulator:
             wire = DeliveredMapUpdate(
                 cell_id=cast.cell_id, frame=update.frame, size_bytes=len(payload), delay_ms=d.delay_ms, delay_parts_ms=_parts(d),
                 sinr_db=float(d.sinr_db), rate_bps=float(min(d.rate_bps, 1e12)), vehicles=cast.vehicles, lost=cast.lost,
-                update=b"" if cast.lost else payload,
+                update=b"" if cast.lost else payload, ready_ns=round(d.deliver_at_s * 1e9) if lockstep else 0,
             ).encode()
             if self.downlink_messages is not None:
                 self.downlink_messages.write({

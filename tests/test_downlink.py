@@ -17,6 +17,7 @@ from adamap.testing import MemoryBus
 from adamap.testing.messages import sample_report, sample_update
 from channel_emulator.emulator import make_emulator
 from channel_emulator.main import run
+from vehicle_agent.main import DeliveredUpdates
 
 DOWNLINK = ChannelConfig(downlink=True)
 
@@ -107,3 +108,38 @@ def test_the_emulator_carries_map_updates_to_the_cells(clock):
         assert held_ms >= message.delay_ms * 0.9
     else:  # forwarded at its next look at the updates (the loop polls every 10 ms here): the delay travels with it
         assert held_ms < 500 and message.delay_ms >= make_emulator(DOWNLINK, Refusals("e")).downlink.model.min_delay_ms(len(update)) - 1e-9
+
+
+def _delivered(update: bytes, *, cell: int, frame: int, ready_ns: int = 0, lost: bool = False) -> bytes:
+    return DeliveredMapUpdate(cell_id=cell, frame=frame, vehicles=2, size_bytes=len(update), delay_ms=3.0, delay_parts_ms={},
+                              sinr_db=20.0, rate_bps=1e7, lost=lost, update=b"" if lost else update, ready_ns=ready_ns).encode()
+
+
+def test_a_lockstep_vehicle_applies_an_update_once_the_downlink_delivered_it():
+    rng = np.random.default_rng(5)
+    first, second = sample_update(rng).encode(), sample_update(rng, kind="delta").encode()
+    with MemoryBus() as bus:
+        inbox = bus.subscribe(keys.all_delivered_map_updates())
+        refusals = Refusals("vehicles")
+        delivered = DeliveredUpdates(inbox, refusals, lockstep=True)
+        bus.put(keys.delivered_map_updates(0), _delivered(first, cell=0, frame=3, ready_ns=150))
+        bus.put(keys.delivered_map_updates(1), _delivered(first, cell=1, frame=3, ready_ns=160))  # the other cell's copy
+        bus.put(keys.delivered_map_updates(0), _delivered(second, cell=0, frame=4, ready_ns=250))
+        bus.put(keys.delivered_map_updates(0), _delivered(second, cell=0, frame=5, lost=True))
+        bus.put(keys.delivered_map_updates(0), b"\x01junk")
+        assert delivered.wait_for(4, timeout_s=5)
+        delivered.now_ns = 100
+        assert delivered.drain() == [] and delivered.newest_arrived >= 4
+        delivered.now_ns = 200
+        assert [s.payload for s in delivered.drain()] == [first]  # once, though two cells sent it
+        delivered.now_ns = 10**9
+        assert [s.payload for s in delivered.drain()] == [second]  # the lost one never comes out
+    assert delivered.newest_arrived == 5 and refusals.total == 1
+
+
+def test_in_real_time_a_vehicle_applies_what_arrives():
+    update = sample_update(np.random.default_rng(6)).encode()
+    with MemoryBus() as bus:
+        delivered = DeliveredUpdates(bus.subscribe(keys.all_delivered_map_updates()), Refusals("vehicles"), lockstep=False)
+        bus.put(keys.delivered_map_updates(0), _delivered(update, cell=0, frame=1, ready_ns=0))
+        assert delivered.wait_for(1, timeout_s=5) and [s.payload for s in delivered.drain()] == [update]

@@ -3,6 +3,7 @@
 Ports:
     subscribes  adamap/clock                         Tick
                 adamap/map/updates                   MapUpdate (into the agent's local map)
+                adamap/cell/*/downlink/map/updates   DeliveredMapUpdate instead, with [channel] downlink
                 adamap/presence/edge/0 (liveliness)  whether an edge is up
     puts        adamap/vehicle/{vid}/descriptors     VehicleReport, per hosted vehicle per frame
                 adamap/clock/done/{agent}            FrameDone (lock-step)
@@ -19,25 +20,32 @@ go on deciding on the map they hold, and when an edge comes back they ask it for
 both clocks the agent takes the newest of the ticks waiting (each one decoded, so a malformed
 tick is refused even when a newer one makes it moot), so an agent that fell behind skips the
 frames it missed instead of working through stale ones; map updates are a FIFO (every delta
-counts).
+counts). With `[channel] downlink` the updates come through the emulated downlink: in lock-step
+the agent waits for the previous frame's update to arrive and applies what the downlink has
+delivered by the tick's sensing time (`DeliveredUpdates`).
 """
 
 from __future__ import annotations
 
+import collections
 import gc
+import heapq
+import itertools
 import logging
 import time
+from typing import NamedTuple
 
 from adamap import keys
 from adamap.mapping.local_map import LocalMap
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from adamap.schema import FrameDone, MapUpdate, Tick
+from adamap.schema import DeliveredMapUpdate, FrameDone, MapUpdate, Tick
 
 log = logging.getLogger(__name__)
 
 PORTS = {
-    "subscribes": {keys.clock(): "Tick", keys.map_updates(): "MapUpdate", keys.edge_presence(0): "liveliness"},
+    "subscribes": {keys.clock(): "Tick", keys.map_updates(): "MapUpdate", keys.all_delivered_map_updates(): "DeliveredMapUpdate",
+                   keys.edge_presence(0): "liveliness"},
     "puts": {keys.vehicle_descriptors("{vid}"): "VehicleReport", keys.frame_done("{agent}"): "FrameDone"},
     "queries": {keys.map_snapshot(0): "MapUpdate"},
 }
@@ -54,6 +62,65 @@ def apply_updates(inbox, local_map: LocalMap, refusals: Refusals) -> int:
     return newest
 
 
+class _Sample(NamedTuple):
+    key: str
+    payload: bytes
+
+
+class DeliveredUpdates:
+    """The edge's map updates as the emulated downlink delivers them (`[channel] downlink`), drained
+    as the updates' own inbox is: each `DeliveredMapUpdate` unwrapped to its MapUpdate sample, once
+    (every cell's copy comes; the first counts), lost broadcasts left out.
+
+    In real time the emulator held each until it was through: it is out on arrival. In lock-step
+    the emulator forwards at once and an update is out once the frame being decided was sensed at
+    or after its `ready_ns` (`now_ns`, set by the loop); `newest_arrived` is the newest frame that
+    came, ready or not, which is what the loop waits for.
+    """
+
+    def __init__(self, inbox, refusals: Refusals, *, lockstep: bool):
+        self._inbox, self._refusals, self._lockstep = inbox, refusals, lockstep
+        self._waiting: list[tuple[int, int, _Sample]] = []
+        """A heap of the updates not out yet: (ready_ns, arrival order, sample)."""
+        self._order = itertools.count()
+        self._seen: collections.deque[tuple[int, int]] = collections.deque(maxlen=64)
+        """The latest updates taken, (frame, hash of the bytes): another cell's copy of one is left out."""
+        self.now_ns = 0
+        """Lock-step: the sensing stamp of the frame being decided."""
+        self.newest_arrived = -1
+
+    def _take(self, items) -> None:
+        for item in items:
+            message = self._refusals.decode(DeliveredMapUpdate, item.key, item.payload)
+            if message is None:
+                continue
+            self.newest_arrived = max(self.newest_arrived, message.frame)
+            copy = (message.frame, hash(message.update))
+            if message.lost or copy in self._seen:
+                continue
+            self._seen.append(copy)
+            ready_ns = message.ready_ns if self._lockstep else 0
+            heapq.heappush(self._waiting, (ready_ns, next(self._order), _Sample(keys.map_updates(), message.update)))
+
+    def drain(self) -> list[_Sample]:
+        """The updates out now, in the order they became ready."""
+        self._take(self._inbox.drain())
+        out = []
+        while self._waiting and self._waiting[0][0] <= self.now_ns:
+            out.append(heapq.heappop(self._waiting)[2])
+        return out
+
+    def wait_for(self, frame: int, timeout_s: float) -> bool:
+        """Wait until an update of `frame` or later arrived; whether one did."""
+        deadline = time.monotonic() + timeout_s
+        while self.newest_arrived < frame:
+            item = self._inbox.get(timeout_s=max(0.0, deadline - time.monotonic()))
+            if item is None:
+                return False
+            self._take([item])
+        return True
+
+
 def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) -> int:
     """Ask the edge for a snapshot (a late joiner); the frame of the one applied, -1 if none.
 
@@ -68,10 +135,13 @@ def catch_up(bus, local_map: LocalMap, refusals: Refusals, *, cell_id: int = 0) 
 
 
 def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, refusals: Refusals,
-        diagnostics: JsonLines | None = None, map_wait_s: float = 5.0) -> int:
-    """Serve ticks until a stop tick; returns the number of frames processed."""
+        diagnostics: JsonLines | None = None, map_wait_s: float = 5.0, downlink: bool = False) -> int:
+    """Serve ticks until a stop tick; returns the number of frames processed. `downlink`: the map
+    updates come through the emulated downlink (`DeliveredUpdates`)."""
     ticks = bus.subscribe(keys.clock())
-    updates = bus.subscribe(keys.map_updates())
+    delivered = downlink and DeliveredUpdates(bus.subscribe(keys.all_delivered_map_updates()), refusals,
+                                              lockstep=clock == "lockstep")
+    updates = delivered or bus.subscribe(keys.map_updates())
     edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
         runtime.warm_up()
@@ -89,7 +159,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             log.info("%s: an edge came up; asking it for a snapshot", agent)
             newest_update = max(newest_update, catch_up(bus, local_map, refusals))
             edge_back = True
-        newest_update = max(newest_update, apply_updates(updates, local_map, refusals))
+        newest_update = max(newest_update, apply_updates(updates, local_map, refusals), delivered.newest_arrived if delivered else -1)
         if item is None:
             continue
         tick, stale = newest_tick([item, *ticks.drain()], refusals)
@@ -105,7 +175,13 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
         if clock == "lockstep" and newest_update >= tick.frame:
             log.warning("%s skips frame %d: its map update is already out (this agent was stalled)", agent, tick.frame)
             continue
-        if clock == "lockstep" and tick.frame > 0 and edge.live:
+        if delivered and clock == "lockstep":  # the updates through the downlink by this frame's sensing time
+            delivered.now_ns = tick.stamp_ns
+            if tick.frame > 0 and edge.live and not delivered.wait_for(tick.frame - 1, map_wait_s):
+                log.warning("no map update of frame %d within %.1f s", tick.frame - 1, map_wait_s)
+            apply_updates(updates, local_map, refusals)
+            newest_update = max(newest_update, delivered.newest_arrived)
+        elif clock == "lockstep" and tick.frame > 0 and edge.live:
             newest_update = _wait_for_update(updates, local_map, refusals, newest_update, tick.frame - 1, map_wait_s)
         rows = []
         for vehicle_id, runtime in runtimes.items():
@@ -205,7 +281,8 @@ def main(config, transport, *, vehicle_ids: list[int], agent: str, clock: str, r
     refusals = Refusals(agent, run_dir)
     diagnostics = JsonLines(f"{run_dir}/vehicle-diagnostics-{agent}.jsonl") if run_dir else None
     with Bus(transport) as bus:
-        run(bus, runtimes, agent=agent, clock=clock, local_map=LocalMap(), refusals=refusals, diagnostics=diagnostics)
+        run(bus, runtimes, agent=agent, clock=clock, local_map=LocalMap(), refusals=refusals, diagnostics=diagnostics,
+            downlink=config.channel.downlink)
     if diagnostics is not None:
         diagnostics.close()
     refusals.close()
