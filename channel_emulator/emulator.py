@@ -118,7 +118,8 @@ class Emulator:
             self.lost += delivery.lost
             self.delivered += not delivery.lost
             if self.downlink is not None:
-                self.downlink.see(delivery.ue_id, position_m=message.position_m, speed_mps=message.speed_mps, cell_id=delivery.cell_id)
+                self.downlink.see(delivery.ue_id, position_m=message.position_m, speed_mps=message.speed_mps, cell_id=delivery.cell_id,
+                                  sent_s=message.sent_s)
                 if items[i][2] is None:  # lock-step: when the frame's reports are in, for its map update's send time
                     frame = fields[i].frame
                     self._frame_in_s[frame] = max(self._frame_in_s.get(frame, 0.0), delivery.deliver_at_s)

@@ -31,7 +31,7 @@ def test_the_downlink_is_the_uplink_model_turned_around():
 def test_a_broadcast_is_through_when_its_farthest_vehicle_has_it():
     casts = CellBroadcasts(DOWNLINK)
     for vehicle, x in ((1, 30.0), (2, 120.0), (3, 20000.0)):  # vehicle 3 is out of range: it never gets it
-        casts.see(vehicle, position_m=(x, 5.0), speed_mps=10.0, cell_id=0)
+        casts.see(vehicle, position_m=(x, 5.0), speed_mps=10.0, cell_id=0, sent_s=0.9)
     small, big = casts.send(2_000, sent_s=1.0), casts.send(200_000, sent_s=2.0)
     for (cast,), size in ((small, 2_000), (big, 200_000)):
         assert cast.cell_id == 0 and cast.vehicles == 3 and not cast.lost
@@ -39,15 +39,16 @@ def test_a_broadcast_is_through_when_its_farthest_vehicle_has_it():
         assert cast.delivery.delay_ms >= casts.model.min_delay_ms(size) - 1e-9
     assert big[0].delivery.delay_ms > small[0].delivery.delay_ms
     alone = CellBroadcasts(DOWNLINK)
-    alone.see(7, position_m=(20000.0, 0.0), speed_mps=1.0, cell_id=0)
+    alone.see(7, position_m=(20000.0, 0.0), speed_mps=1.0, cell_id=0, sent_s=0.0)
     assert alone.send(1_000, sent_s=0.0)[0].lost
+    assert alone.send(1_000, sent_s=2.5) == []  # vehicle 7 has sent nothing for 2.5 s: gone
 
 
 def test_each_cell_broadcasts_to_its_own_vehicles():
     config = dataclasses.replace(DOWNLINK, bs_positions=((-150.0, 0.0), (150.0, 0.0)))
     casts = CellBroadcasts(config)
     for vehicle, (x, cell) in enumerate(((-140.0, 0), (-120.0, 0), (130.0, 1))):
-        casts.see(vehicle, position_m=(x, 0.0), speed_mps=5.0, cell_id=cell)
+        casts.see(vehicle, position_m=(x, 0.0), speed_mps=5.0, cell_id=cell, sent_s=0.0)
     assert [(c.cell_id, c.vehicles) for c in casts.send(5_000, sent_s=0.0)] == [(0, 2), (1, 1)]
     assert casts.listeners(0) == [0, 1]
 

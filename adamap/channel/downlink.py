@@ -9,8 +9,9 @@ vehicle's reception is routed on its own link (its own streams, independent of i
 the broadcast is through when the last of the cell's vehicles has it: its delay is that vehicle's,
 and it is lost only when no vehicle received it.
 
-Vehicles join a cell's audience when the emulator routes their reports (`see`); a vehicle's
-position and speed are those of its latest report.
+Vehicles join a cell's audience when the emulator routes their reports (`see`), and leave it when
+they have sent nothing for LISTENER_TIMEOUT_S; a vehicle's position and speed are those of its
+latest report.
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from adamap.config import ChannelConfig
 
 DOWNLINK_SEED_OFFSET = 2**31
 """Added to the channel seed for the downlink's streams, so they differ from every UE's uplink streams."""
+
+
+LISTENER_TIMEOUT_S = 2.0
+"""A vehicle whose latest report was sent longer ago than this before a broadcast is gone (20 frames at 10 Hz)."""
 
 
 def downlink_config(config: ChannelConfig) -> ChannelConfig:
@@ -54,6 +59,7 @@ class _Listener:
     position_m: tuple[float, float]
     speed_mps: float
     cell_id: int
+    seen_s: float
 
 
 class CellBroadcasts:
@@ -64,9 +70,10 @@ class CellBroadcasts:
         self.model = ChannelModel(self.config)
         self._listeners: dict[int, _Listener] = {}
 
-    def see(self, vehicle_id: int, *, position_m, speed_mps: float, cell_id: int) -> None:
-        """A report of `vehicle_id` was routed from `position_m` through cell `cell_id`."""
-        self._listeners[vehicle_id] = _Listener((float(position_m[0]), float(position_m[1])), float(speed_mps), int(cell_id))
+    def see(self, vehicle_id: int, *, position_m, speed_mps: float, cell_id: int, sent_s: float) -> None:
+        """A report of `vehicle_id` sent at `sent_s` was routed from `position_m` through cell `cell_id`."""
+        self._listeners[vehicle_id] = _Listener((float(position_m[0]), float(position_m[1])), float(speed_mps), int(cell_id),
+                                                float(sent_s))
 
     def listeners(self, cell_id: int) -> list[int]:
         """The vehicles a broadcast of `cell_id` goes to, by id."""
@@ -74,7 +81,10 @@ class CellBroadcasts:
 
     def send(self, size_bytes: int, *, sent_s: float) -> list[Broadcast]:
         """Broadcast a map update of `size_bytes` sent at `sent_s` in every cell that has listeners
-        (cells by id; one model call for every reception)."""
+        (cells by id; one model call for every reception). Vehicles not heard from for LISTENER_TIMEOUT_S
+        before `sent_s` are no longer listening."""
+        for vehicle in [v for v, listener in self._listeners.items() if listener.seen_s < sent_s - LISTENER_TIMEOUT_S]:
+            del self._listeners[vehicle]
         cells = sorted({listener.cell_id for listener in self._listeners.values()})
         audience = [(cell, v) for cell in cells for v in self.listeners(cell)]
         messages = [Message(ue_id=v, size_bytes=size_bytes, position_m=self._listeners[v].position_m,
