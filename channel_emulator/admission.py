@@ -14,7 +14,9 @@ The child admits the batches in the order sent, with an `Emulator` of the same c
 configuration; batches that waited while it was busy go through in one channel-model call,
 which routes them as admitting each in turn would, so the delays are what the loop would have
 given. It sends a call's reports back earliest due first, encoded, in chunks of CHUNK_REPORTS,
-and writes their log lines when no batch waits.
+and writes their log lines when no batch waits. With `[channel] downlink` the loop also sends it
+the edge's map updates, which it broadcasts (`Emulator.broadcast`) to the cells' vehicles it
+learnt from the reports; their broadcasts come back in the chunks like reports.
 
 The two ends speak over a socket pair with `multiprocessing.connection` (pickled objects, a
 length prefix each); the child exits when told to stop or when its end closes.
