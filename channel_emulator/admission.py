@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 from adamap.config import ChannelConfig
 from adamap.refusals import Refusals
-from channel_emulator.emulator import Emulator, make_emulator as _emulator
+from channel_emulator.emulator import Cast, Emulator, Routed, make_emulator as _emulator
 
 READY = "ready"
 """What the child sends once its model is built."""
@@ -182,16 +182,21 @@ def admit(emulator: Emulator, batches: list[tuple[int, list, list, list]], send)
     items = [item for _, batch, _, _ in batches for item in batch]
     fields = [f for _, _, batch, _ in batches for f in batch]
     routed = [r for r in emulator.admit_batch(items, fields=fields) if r is not None] if items else []
-    out = [(r.deliver_at_s, lambda r=r: Admitted(r.deliver_at_s, r.key, r.vehicle_id, emulator.finish(r), r.delivery.lost))
-           for r in routed]
-    for key, payload, sent_s in (update for _, _, _, updates in batches for update in updates):
-        for cast in emulator.broadcast(key, payload, sent_s=sent_s):
-            out.append((cast.deliver_at_s, lambda c=cast: Admitted(c.deliver_at_s, c.key, -1 - c.cell_id, c.wire, c.lost)))
-    out.sort(key=lambda entry: entry[0])
+    casts = [cast for _, _, _, updates in batches for key, payload, sent_s in updates
+             for cast in emulator.broadcast(key, payload, sent_s=sent_s)]
+    out = sorted([*routed, *casts], key=lambda entry: entry.deliver_at_s)
     for start in range(0, max(1, len(out)), CHUNK_REPORTS):
         last = start + CHUNK_REPORTS >= len(out)
-        send(Chunk(seq, [make() for _, make in out[start:start + CHUNK_REPORTS]], last, emulator.refusals.take() if last else []))
+        chunk = [_admitted(emulator, entry) for entry in out[start:start + CHUNK_REPORTS]]  # (encoded a chunk at a time)
+        send(Chunk(seq, chunk, last, emulator.refusals.take() if last else []))
     return routed
+
+
+def _admitted(emulator: Emulator, entry: Routed | Cast) -> Admitted:
+    """A routed report (encoded now) or a cell's broadcast as it goes back to the loop."""
+    if isinstance(entry, Cast):
+        return Admitted(entry.deliver_at_s, entry.key, -1 - entry.cell_id, entry.wire, entry.lost)
+    return Admitted(entry.deliver_at_s, entry.key, entry.vehicle_id, emulator.finish(entry), entry.delivery.lost)
 
 
 class Recorded(Refusals):

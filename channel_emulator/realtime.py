@@ -79,7 +79,6 @@ class RealTime:
         self._full_gc_s = clock_s()
         self._admit_s_per_report = 1e-4
         """Running estimate of the admission time of one report in a batch (there, and its first chunk back)."""
-        self._updates = None
 
     def serve(self, raw, ticks, *, poll_s: float, stopped, updates=None) -> None:
         """Serve until `stopped(ticks, refusals)`; reports still pending or held then are logged, not
@@ -89,9 +88,8 @@ class RealTime:
         if own:
             paths = [None if log is None else log.path for log in (self.emulator.messages, self.emulator.downlink_messages)]
             self.admissions_process = AdmissionProcess(self.emulator.model.config, messages_path=paths[0], downlink_path=paths[1])
-        self._updates = updates
         try:
-            self._serve(raw, ticks, poll_s=poll_s, stopped=stopped)
+            self._serve(raw, ticks, updates, poll_s=poll_s, stopped=stopped)
             self.admit()
             while self.admitting:
                 self.take_admitted(wait=True)
@@ -99,13 +97,13 @@ class RealTime:
             if own:
                 self.admissions_process.close()
 
-    def _serve(self, raw, ticks, *, poll_s: float, stopped) -> None:
+    def _serve(self, raw, ticks, updates, *, poll_s: float, stopped) -> None:
         while not stopped(ticks, self.emulator.refusals):
             self.take_admitted()
             self.put_due()
             self.hold(raw.drain())
-            if self._updates is not None and len(self._updates):
-                self.broadcast(self._updates.drain())
+            if updates is not None and len(updates):
+                self.broadcast(updates.drain())
             if self.pending and self.clock_s() >= self.admit_by_s():
                 self.admit()
                 continue

@@ -108,7 +108,7 @@ def test_the_emulator_carries_map_updates_to_the_cells(clock):
     if clock == "realtime":
         assert held_ms >= message.delay_ms * 0.9
     else:  # forwarded at its next look at the updates (the loop polls every 10 ms here): the delay travels with it
-        assert held_ms < 500 and message.delay_ms >= make_emulator(DOWNLINK, Refusals("e")).downlink.model.min_delay_ms(len(update)) - 1e-9
+        assert held_ms < 500 and message.delay_ms >= emulator.downlink.model.min_delay_ms(len(update)) - 1e-9
 
 
 def _delivered(update: bytes, *, cell: int, frame: int, ready_ns: int = 0, lost: bool = False) -> bytes:

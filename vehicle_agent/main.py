@@ -139,9 +139,10 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     """Serve ticks until a stop tick; returns the number of frames processed. `downlink`: the map
     updates come through the emulated downlink (`DeliveredUpdates`)."""
     ticks = bus.subscribe(keys.clock())
-    delivered = downlink and DeliveredUpdates(bus.subscribe(keys.all_delivered_map_updates()), refusals,
-                                              lockstep=clock == "lockstep")
-    updates = delivered or bus.subscribe(keys.map_updates())
+    delivered = None
+    if downlink:
+        delivered = DeliveredUpdates(bus.subscribe(keys.all_delivered_map_updates()), refusals, lockstep=clock == "lockstep")
+    updates = delivered if delivered is not None else bus.subscribe(keys.map_updates())
     edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
     for runtime in runtimes.values():
         runtime.warm_up()
@@ -159,7 +160,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             log.info("%s: an edge came up; asking it for a snapshot", agent)
             newest_update = max(newest_update, catch_up(bus, local_map, refusals))
             edge_back = True
-        newest_update = max(newest_update, apply_updates(updates, local_map, refusals), delivered.newest_arrived if delivered else -1)
+        newest_update = max(newest_update, apply_updates(updates, local_map, refusals), delivered.newest_arrived if delivered is not None else -1)
         if item is None:
             continue
         tick, stale = newest_tick([item, *ticks.drain()], refusals)
@@ -175,7 +176,7 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
         if clock == "lockstep" and newest_update >= tick.frame:
             log.warning("%s skips frame %d: its map update is already out (this agent was stalled)", agent, tick.frame)
             continue
-        if delivered and clock == "lockstep":  # the updates through the downlink by this frame's sensing time
+        if delivered is not None and clock == "lockstep":  # the updates through the downlink by this frame's sensing time
             delivered.now_ns = tick.stamp_ns
             if tick.frame > 0 and edge.live and not delivered.wait_for(tick.frame - 1, map_wait_s):
                 log.warning("no map update of frame %d within %.1f s", tick.frame - 1, map_wait_s)
