@@ -226,6 +226,10 @@ class ChannelConfig:
     """UE receiver noise figure, dB (TR 38.901 Table 7.8-1)."""
     downlink_access_delay_ms: float = 0.5
     """Downlink scheduling delay before the first slot (no request and grant), milliseconds."""
+    realtime_priority: int = 10
+    """SCHED_RR priority (1-99) a real-time emulator asks for, for itself, its admission process and
+    Zenoh's threads, so that it does not wait for a CPU behind the fleet (0: normal scheduling; see
+    `channel_emulator.scheduling`). Where that is not permitted it runs normally and logs so."""
 
 
 @dataclass

@@ -12,7 +12,8 @@ Each report's delivery comes from the seeded channel model; reports that arrive 
 through it in one batch. In lock-step the emulator forwards at once with the emulated delay
 attached; in real time it holds each message until its delivery time (per-UE order kept), counted
 from the report's arrival, the moment the Zenoh router took it in (see `RealTime`). It can be the
-Zenoh router itself (`--listen`). Every message is logged: vehicle, frame, bytes, SINR, rate,
+Zenoh router itself (`--listen`). In real time it asks for real-time CPU scheduling
+(`channel_emulator.scheduling`). Every message is logged: vehicle, frame, bytes, SINR, rate,
 delay parts, lost or not. With `[channel] downlink` it also carries each map update of the edge
 to the vehicles: one broadcast per cell (`adamap.channel.downlink`), forwarded at once with its
 delay in lock-step, held until it is through in real time, each logged.
@@ -33,6 +34,7 @@ from adamap.schema import Tick
 from channel_emulator.admission import AdmissionProcess
 from channel_emulator.emulator import Emulator, make_emulator
 from channel_emulator.realtime import RealTime
+from channel_emulator.scheduling import real_time
 
 __all__ = ["PORTS", "REALTIME_SUMMARY", "Emulator", "RealTime", "main", "run"]
 
@@ -41,7 +43,8 @@ log = logging.getLogger(__name__)
 DOWNLINK_MESSAGES = "emulator-downlink.jsonl"
 """File in the run folder where the emulator logs each map update's broadcast in each cell (`[channel] downlink`)."""
 REALTIME_SUMMARY = "emulator-realtime.json"
-"""File in the run folder where a real-time emulator writes `RealTime.lateness()` when it stops."""
+"""File in the run folder where a real-time emulator writes `RealTime.lateness()` and the CPU
+scheduling it ran under (`scheduling`) when it stops."""
 REALTIME_SWITCH_INTERVAL_S = 2e-4
 """The GIL switch interval of a real-time emulator process (Python's default is 5 ms): Zenoh's
 callback thread (the clock's ticks) gets the interpreter within this while the loop works."""
@@ -123,8 +126,10 @@ def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
     emulator = make_emulator(config.channel, refusals, None if realtime else messages_path, None if realtime else downlink_path)
     messages = emulator.messages  # (in real time, the admissions write the logs)
     with contextlib.ExitStack() as stack:
-        admissions = None
+        admissions, scheduling = None, None
         if realtime:  # (started before the transport, so that it is up before any report can arrive)
+            scheduling = real_time(config.channel.realtime_priority)  # (first: the admission process and Zenoh's threads inherit it)
+            log.info("real time: the emulator runs under %s scheduling", scheduling)
             admissions = stack.enter_context(AdmissionProcess(config.channel, messages_path=messages_path,
                                                               downlink_path=downlink_path))
             _realtime_process()
@@ -132,7 +137,7 @@ def main(config, transport, *, run_dir=None, clock: str = "lockstep") -> None:
         bus.declare_token(keys.records("emulator"))
         lateness = run(bus, emulator, clock=clock, admissions=admissions)
     if run_dir and lateness is not None:
-        Path(run_dir, REALTIME_SUMMARY).write_text(json.dumps(lateness))
+        Path(run_dir, REALTIME_SUMMARY).write_text(json.dumps({**lateness, "scheduling": scheduling}))
     for log_file in (messages, emulator.downlink_messages):
         if log_file is not None:
             log_file.close()

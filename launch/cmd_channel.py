@@ -54,7 +54,8 @@ def bench_channel(
     runs = PHASES if ue_phases == "both" else (ue_phases,)
     for phases in runs if emulator_seconds > 0 else ():
         name = "emulator" if phases == "independent" else "emulator_synchronous"
-        result[name] = measure_overhead(ues=ues, seconds=emulator_seconds, phases=phases)
+        result[name] = measure_overhead(ues=ues, seconds=emulator_seconds, phases=phases,
+                                        priority=load_config(config).channel.realtime_priority)
     if as_json:
         typer.echo(json.dumps(result))
         return
@@ -76,7 +77,8 @@ def _echo_emulator(emulator: dict | None) -> None:
     if emulator and emulator["overhead_ms"]:
         typer.echo("  real-time emulator, {phases} UE phases ({messages_delivered} of {messages_sent} messages delivered, {bytes_per_message} B), ".format(**emulator)
                    + "overhead from the second frame on: p50 {p50:.2f} ms, p99 {p99:.2f} ms".format(**emulator["overhead_ms"])
-                   + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator))
+                   + "; emulator CPU {emulator_cpu_us_per_message:.0f} us per message, load average {load_average_1min:.1f}".format(**emulator)
+                   + "; emulator under {emulator_scheduling}, this bench under {driver_scheduling} scheduling".format(**emulator))
         for name, what in (("uplink_hop_ms", "the hop to the emulator took"), ("emulator_late_ms", "the emulator put reports out late by")):
             if emulator.get(name):
                 typer.echo(f"  of which {what} " + "p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {max:.2f} ms".format(**emulator[name]))

@@ -20,6 +20,12 @@ a lock-step fleet would send in real time).
 emulator meets every UE for the first time (its channel state, its delivered key's publisher),
 is reported apart as `first_frame_overhead_ms`, and the hop is counted from the second frame on
 too; the emulator's lateness covers every frame (it is the emulator's own summary).
+
+The emulator asks for real-time scheduling as it does in a fleet (`[channel] realtime_priority`,
+see `channel_emulator.scheduling`); this process, which stands in for the fleet and the edge and
+stamps what comes back on Zenoh's thread, runs at one priority below it while it drives, so that
+the stamps measure the emulator and the transport rather than this process's own wait for a CPU.
+What each ran under is reported (`emulator_scheduling`, `driver_scheduling`).
 """
 
 from __future__ import annotations
@@ -35,13 +41,14 @@ from pathlib import Path
 import numpy as np
 
 from adamap import keys
-from adamap.config import TransportConfig
+from adamap.config import ChannelConfig, TransportConfig
 from adamap.records import percentiles, read_jsonl
 from adamap.schema import DeliveredReport, Tick
 from adamap.testing.messages import sample_report
 from adamap.testing.ports import loopback_endpoint
 from adamap.transport import Bus
 from channel_emulator.main import REALTIME_SUMMARY
+from channel_emulator.scheduling import normal, real_time
 
 
 PHASES = ("independent", "synchronous")
@@ -49,18 +56,22 @@ PHASES = ("independent", "synchronous")
 
 
 def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 5.0, objects: int = 7,
-                     phases: str = "independent") -> dict:
-    """Run an emulator process and measure its real-time overhead over `seconds` of traffic."""
+                     phases: str = "independent", priority: int | None = None) -> dict:
+    """Run an emulator process and measure its real-time overhead over `seconds` of traffic;
+    `priority` is its `[channel] realtime_priority` (None: the default)."""
     if phases not in PHASES:
         raise ValueError(f"phases {phases!r}: choose one of {', '.join(PHASES)}")
+    priority = ChannelConfig().realtime_priority if priority is None else priority
     endpoint = loopback_endpoint()
     with tempfile.TemporaryDirectory() as folder:
+        config = Path(folder, "emulator.toml")
+        config.write_text(f"[channel]\nrealtime_priority = {int(priority)}\n")
         proc = subprocess.Popen([sys.executable, "-m", "launch", "emulator", "--listen", endpoint, "--clock", "realtime",
-                                 "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                 "--config", str(config), "--run-dir", folder], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
             result, sent_ns = _drive(endpoint, ues=ues, rate_hz=rate_hz, seconds=seconds, objects=objects, emulator=proc,
-                                     phases=phases)
+                                     phases=phases, priority=max(0, priority - 1))
         finally:
             if proc.poll() is None:
                 proc.terminate()
@@ -68,6 +79,7 @@ def measure_overhead(*, ues: int = 150, rate_hz: float = 10.0, seconds: float = 
         summary = Path(folder, REALTIME_SUMMARY)
         lateness = json.loads(summary.read_text()) if summary.exists() else {}
         result["emulator_late_ms"] = lateness.get("late_ms")
+        result["emulator_scheduling"] = lateness.get("scheduling")
         result["emulator_reports_per_admission"] = lateness.get("reports_per_admission")
         result["uplink_hop_ms"] = _uplink_hop_ms(Path(folder, "emulator-messages.jsonl"), sent_ns)
         return result
@@ -132,7 +144,7 @@ def _process_tree(pid: int) -> list[int]:
 
 
 def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: int, emulator: subprocess.Popen,
-           phases: str) -> tuple[dict, dict]:
+           phases: str, priority: int) -> tuple[dict, dict]:
     """Publish the reports at `rate_hz`, receive what is delivered and stop the emulator; (figures, send
     stamps by (vehicle, frame))."""
     emulator_pid = emulator.pid
@@ -145,6 +157,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
     sent_ns: dict[tuple[int, int], int] = {}
     switch_s = sys.getswitchinterval()
     sys.setswitchinterval(2e-4)  # what comes back is stamped on Zenoh's thread: not up to 5 ms behind the puts
+    scheduling = real_time(priority)  # (before the Bus: Zenoh's threads inherit it)
     try:
         with Bus(TransportConfig(mode="client", connect=(endpoint,))) as bus:
             delivered = bus.subscribe(keys.all_delivered_uplink())
@@ -172,6 +185,7 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
             _stop(bus, emulator)
     finally:
         sys.setswitchinterval(switch_s)
+        normal()
     steady = [x for frame, values in overheads.items() if frame > 0 for x in values]
     first = overheads.get(0, [])
     return {
@@ -182,4 +196,5 @@ def _drive(endpoint: str, *, ues: int, rate_hz: float, seconds: float, objects: 
         "emulator_cpu_us_per_message": emulator_cpu_s / max(1, len(sent_ns)) * 1e6,
         "driver_cpu_us_per_message": driver_cpu_s / max(1, len(sent_ns)) * 1e6,
         "load_average_1min": load_average,
+        "driver_scheduling": scheduling,
     }, sent_ns

@@ -256,3 +256,5 @@ def test_a_realtime_emulator_process_delivers_each_report_no_earlier_than_its_de
     assert result["overhead_ms"]["min"] >= -0.5  # realtime against monotonic, converted once per pull
     assert result["uplink_hop_ms"]["p50"] >= -0.5  # the router stamps a report after it was put
     assert result["emulator_late_ms"]["p50"] is not None  # the emulator wrote its real-time summary
+    for who in ("emulator_scheduling", "driver_scheduling"):  # (what each ran under, whether permitted or not)
+        assert result[who].startswith(("SCHED_RR", "normal (SCHED_RR")), result[who]

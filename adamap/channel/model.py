@@ -319,6 +319,7 @@ def validate(config: ChannelConfig) -> None:
         (len(config.bs_positions) >= 1, "bs_positions needs at least one base station"),
         (config.max_harq >= 0, "max_harq must be >= 0"),
         (config.pf_window_slots >= 1, "pf_window_slots must be >= 1"),
+        (0 <= config.realtime_priority <= 99, f"realtime_priority must be 0 (off) to 99, got {config.realtime_priority}"),
         (min(config.los_corr_m, config.sf_corr_los_m, config.sf_corr_nlos_m) > 0, "correlation distances must be > 0"),
     ]
     for ok, message in checks:
