@@ -3,9 +3,10 @@
 A real-time emulator holds each report until its delivery time, so every millisecond it waits
 for a CPU is a millisecond the report goes out late. On the shared 2-core machine here, with
 the vehicles and the edge (or the bench's stand-in for them) busy beside it, that wait was most
-of its lateness: `adamap bench channel`, 150 UEs at 10 Hz, back to back, put reports out late
-by p99 0.86 ms at normal priority and 0.24 ms under SCHED_RR (independent phases), and by p99
-11.6 against 2.4 ms when all UEs send at the frame start. So a real-time emulator asks for
+of its lateness: in `adamap bench channel` (150 UEs at 10 Hz, runs alternating) it put reports
+out late by p99 1.0 to 1.2 ms at normal priority and 0.25 to 0.27 ms under SCHED_RR when the UEs
+send at independent phases, and by p99 11 to 12 against 2.8 to 3.2 ms when they all send at the
+frame start. So a real-time emulator asks for
 round-robin real-time scheduling (`[channel] realtime_priority`) before it starts its admission
 process and opens Zenoh: both inherit it, the admission process and Zenoh's threads.
 
