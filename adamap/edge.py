@@ -77,7 +77,8 @@ class EdgeRuntime:
         """Pay what the first frames would otherwise pay for (first calls into the decoder at
         every RF and precision, the matching, fusion and the map's publishing) without touching
         this runtime's state: a scratch runtime sharing the decoder processes a few frames of
-        made-up reports and is dropped."""
+        made-up reports and is dropped; and the map's shape grids are written once (`ShapeGrids.prefault`)."""
+        self.map.grids.prefault()
         scratch = EdgeRuntime(self.config, decoder=self.decoder, cell_id=self.cell_id, refusals=Refusals("edge-warm-up"))
         for frame in range(frames):
             stamp_ns = (frame + 1) * 100_000_000

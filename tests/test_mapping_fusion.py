@@ -80,3 +80,18 @@ def test_the_view_budget_is_per_frame_across_micro_batches():
                                 np.zeros(3)) for v in range(2)]
     fused.append(gmap.ingest(frame=1, stamp_ns=frame_stamp_ns(1), observations=observations).clouds_fused)
     assert fused == [2, 0, 0, 2]
+
+
+
+def test_prefault_keeps_the_slots_in_use_and_leaves_the_free_ones_empty():
+    """`prefault` (the edge's warm-up writes the free slots once, so that the first frame does not
+    page-fault them in) changes no slot in use, and a slot allocated after it starts empty."""
+    grids = ShapeGrids(grid=20, budget_points=2048, capacity=4)
+    used = grids.allocate()
+    cloud = np.random.default_rng(0).uniform(-1, 1, (500, 3)).astype(np.float32)
+    grids.add(np.array([used]), [cloud], points_per_view=500)
+    before = grids.cloud(used)
+    grids.prefault()
+    np.testing.assert_array_equal(grids.cloud(used), before)
+    fresh = [grids.allocate() for _ in range(5)]  # (the fifth grows the pool)
+    assert all(grids.occupied(slot) == 0 and not grids.sums[:, slot].any() for slot in fresh)

@@ -43,6 +43,15 @@ class ShapeGrids:
             self._grow()
         return self._free.pop()
 
+    def prefault(self) -> None:
+        """Write the free slots' memory once. `np.zeros` maps its pages lazily, so otherwise the
+        first frame of a fleet, which creates every object it sees, pays a page fault for each 4
+        KiB of their grids as it fuses them: at 150 CAVs, 66 of that frame's 201 ms of edge work
+        here (6 in a later frame)."""
+        free = np.array(self._free, np.int64)
+        self.counts[free] = 0.0
+        self.sums[:, free] = 0.0
+
     def release(self, slot: int) -> None:
         """Empty `slot` and give it back to the pool."""
         self.counts[slot] = 0
