@@ -22,7 +22,7 @@ def _position(text: str | None) -> tuple[float, float] | None:
 
 
 def evaluate(
-    preset: str = typer.Option("quick", "--preset", help="quick (a few minutes, CI) or paper (150 CAVs x 100 frames; hours)."),
+    preset: str = typer.Option("quick", "--preset", help="quick (a few minutes, CI) or paper (150 CAVs x 60 frames; hours)."),
     out: str = typer.Option(..., "--out", help="Folder of the evaluation: runs/, results.json, report.html and its PNGs."),
     cavs: int = typer.Option(None, "--cavs", min=1, help="CAVs of the base point (the CAV sweep scales with it)."),
     frames: int = typer.Option(None, "--frames", min=1, help="Frames of every run."),

@@ -64,7 +64,8 @@ def _positions(frame):
 
 TINY = Preset(name="tiny", cavs=2, frames=3, cavs_fractions=(0.5, 1.0), cavs_systems=("adamap",),
               budgets_ms=(50.0,), bandwidth_factors=(1.0, 1.5), bandwidth_systems=("adamap", "vips"),
-              bs_offsets_m=((0.0, 0.0), (100.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1))
+              bs_offsets_m=((0.0, 0.0), (100.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1),
+              distance_bins_m=(0.0, 5.0))
 
 
 def test_metrics_of_a_run_folder(tmp_path):
@@ -106,7 +107,7 @@ def test_the_base_point_is_shared_by_every_sweep():
         (points,) = [points for value, points in plan.sweeps[sweep] if value == x]
         assert all(point == base[point.system] for point in points)
     names = [p.name for p in plan.points()]
-    assert len(names) == len(set(names)) == 9 + 4 * 2 + 4 + 4 + 4 * 2 + 2
+    assert len(names) == len(set(names)) == 9 + 4 * 2 + 4 + 4 + 2 + 2  # (the moved BS: AdaMap only)
 
 
 def test_overrides_move_the_whole_plan():
@@ -180,7 +181,7 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     assert sorted(result.failed) == sorted(p for p in result.failed if p.startswith("vips")) and len(result.failed) == 2
     results = json.loads(result.results_path.read_text())
     assert set(results["systems"]) == set(ALL_SYSTEMS) - {"vips"}
-    assert set(results["sweeps"]) == {"cavs", "budget", "bandwidth", "distance", "seed"}
+    assert set(results["sweeps"]) == {"cavs", "budget", "bandwidth", "distance", "seed", "bs_distance"}
     for entries in results["sweeps"].values():
         for entry in entries:
             assert "x" in entry and entry["systems"]
@@ -190,6 +191,12 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     assert [e["x"] for e in results["sweeps"]["bandwidth"]] == [200, 300]
     near, far = results["sweeps"]["distance"]
     assert far["x"] > near["x"]
+    # the base point's CAV-frames by distance: CAV 0 is 0-2 m from the BS, CAV 1 10-12 m (`_positions`)
+    close, away = results["sweeps"]["bs_distance"]
+    assert (close["bin_m"], away["bin_m"]) == ([0.0, 5.0], [5.0, None])
+    assert close["x"] == pytest.approx(1.0) and away["x"] == pytest.approx(11.0)
+    assert set(close["systems"]) == set(away["systems"]) == {"adamap", "adamap-lite", "where2comm"}  # (vips failed)
+    assert all(metrics["records"] == 3 for row in (close, away) for metrics in row["systems"].values())
     html = result.report_path.read_text()
     images = [part.split("'")[0] for part in html.split("<img src='")[1:]]
     assert len(images) >= 10 and all((tmp_path / name).is_file() for name in images)

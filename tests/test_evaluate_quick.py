@@ -28,6 +28,9 @@ def test_quick_preset_writes_results_and_report(tmp_path):
     for sweep in ("cavs", "budget", "bandwidth", "distance", "seed"):
         entries = results["sweeps"][sweep]
         assert len(entries) >= 2 and all(entry["systems"] and entry["x"] is not None for entry in entries)
+    binned = results["sweeps"]["bs_distance"]  # (the base point's CAV-frames by distance: every CAV-frame in one bin)
+    assert binned and sum(row["systems"]["adamap"]["records"] for row in binned if "adamap" in row["systems"]) == \
+        results["systems"]["adamap"]["records"]
     html = (out / "report.html").read_text()
     images = [part.split("'")[0] for part in html.split("<img src='")[1:]]
     assert len(images) >= 12 and all((out / name).is_file() for name in images)

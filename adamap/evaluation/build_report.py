@@ -124,6 +124,20 @@ def sweep_sections(results: dict, *, scenario: Scenario, out_dir: Path) -> list[
                              paper_note=f"paper: mean RF {b['adamap_rf_mean_200khz']} at 200 kHz, {b['adamap_rf_mean_300khz']} at 300 kHz")
         sections.append(Section(title="Adaptability: bandwidth", figures=[f1.name, f2.name],
                                 tables=[("bandwidth sweep", tables.sweep_table(bandwidth, x_label="kHz"))]))
+    binned = sweeps.get("bs_distance", [])
+    if binned:
+        xs, loss = _series(binned, _cd)
+        _, lat = _series(binned, _p99)
+        f1 = figures.sweep_lines(xs, loss, xlabel="vehicle-to-BS distance (m, mean of the bin)", ylabel="mean reconstruction CD-L1 (m)",
+                                 path=out_dir / "loss_vs_bs_distance.png",
+                                 paper_note="paper: AdaMap keeps the latency and pays in loss as the BS moves away")
+        f2 = figures.sweep_lines(xs, lat, xlabel="vehicle-to-BS distance (m, mean of the bin)", ylabel="p99 end-to-end latency (ms)",
+                                 log_y=True, budget_ms=h, path=out_dir / "latency_vs_bs_distance.png")
+        bins = ", ".join(f"{lo:g}-{hi:g} m" if hi is not None else f"{lo:g} m and more" for lo, hi in (row["bin_m"] for row in binned))
+        sections.append(Section(title="Adaptability: vehicle-to-BS distance",
+                                text="The base point's CAV-frames binned by their CAV's distance to the base station "
+                                     f"({bins}; from the source's ground-truth poses); x is the bin's mean distance.",
+                                figures=[f1.name, f2.name], tables=[("by distance", tables.sweep_table(binned, x_label="distance m"))]))
     distance = [row for row in sweeps.get("distance", []) if row["x"] is not None]
     if distance:
         xs, loss = _series(distance, _cd)
@@ -133,7 +147,7 @@ def sweep_sections(results: dict, *, scenario: Scenario, out_dir: Path) -> list[
                                  paper_note="paper: AdaMap keeps the latency and pays in loss as the BS moves away")
         f2 = figures.sweep_lines(xs, lat, xlabel="mean vehicle-to-BS distance (m)", ylabel="p99 end-to-end latency (ms)",
                                  log_y=True, budget_ms=h, path=out_dir / "latency_vs_distance.png")
-        sections.append(Section(title="Adaptability: vehicle-to-BS distance",
+        sections.append(Section(title="Moved base station",
                                 text="The base station is moved by the preset's offsets; x is the mean distance of the "
                                      "CAVs to it over the run, from the source's ground-truth poses.",
                                 figures=[f1.name, f2.name], tables=[("distance sweep", tables.sweep_table(distance, x_label="distance m"))]))

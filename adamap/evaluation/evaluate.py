@@ -3,7 +3,9 @@ results.json and report.html from the run folders."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -118,8 +120,32 @@ def mean_distance_m(run: m.RunData, positions=None) -> float | None:
     return float(np.mean(distances))
 
 
-def results_of(plan: Plan, runs: Runs, *, positions=None) -> dict:
-    """results.json: {"systems": {NAME: METRICS}, "sweeps": {SWEEP: [{"x", "systems"}]}}."""
+def binned_by_distance(plan: Plan, runs: Runs, *, edges_m, systems, positions=None) -> list[dict]:
+    """The base point's runs of `systems`, their CAV-frames binned by the CAV's distance to its
+    nearest base station (lower edges `edges_m`, the last bin open): one row per bin with records,
+    {"x": the mean distance of its CAV-frames, "bin_m": [low, high or None], "systems": {NAME:
+    METRICS of the bin's CAV-frames}} (no map completeness: the map is the whole run's)."""
+    runs_of = {p.system: runs.data(p) for p in plan.base if p.system in systems and runs.data(p) is not None}
+    distances = {name: m.distances_m(run, positions or m.source_positions(run.config)) for name, run in runs_of.items()}
+    rows = []
+    for low, high in zip(edges_m, [*edges_m[1:], math.inf]):
+        found, inside_m = {}, []
+        for name, run in runs_of.items():
+            inside = (distances[name] >= low) & (distances[name] < high)
+            if inside.any():
+                subset = dataclasses.replace(run, records=[r for r, keep in zip(run.records, inside.tolist()) if keep], quality=[])
+                found[name] = m.system_metrics(subset)
+                inside_m.extend(distances[name][inside].tolist())
+        if found:
+            rows.append({"x": float(np.mean(inside_m)), "bin_m": [float(low), None if math.isinf(high) else float(high)],
+                         "systems": found})
+    return rows
+
+
+def results_of(plan: Plan, runs: Runs, *, positions=None, distance_bins_m=(), binned_systems=()) -> dict:
+    """results.json: {"systems": {NAME: METRICS}, "sweeps": {SWEEP: [{"x", "systems"}]}}; with
+    `distance_bins_m`, the sweep `bs_distance` bins the base point's CAV-frames of `binned_systems`
+    by distance (`binned_by_distance`)."""
     systems = {p.system: runs.metrics(p) for p in plan.base if runs.metrics(p) is not None}
     sweeps = {}
     for sweep, entries in plan.sweeps.items():
@@ -134,6 +160,8 @@ def results_of(plan: Plan, runs: Runs, *, positions=None) -> dict:
                 row["x"] = mean_distance_m(first, positions) if first is not None else None
             rows.append(row)
         sweeps[sweep] = rows
+    if distance_bins_m:
+        sweeps["bs_distance"] = binned_by_distance(plan, runs, edges_m=distance_bins_m, systems=binned_systems, positions=positions)
     return {"systems": systems, "sweeps": sweeps}
 
 
@@ -156,7 +184,8 @@ def evaluate(preset: Preset, *, out_dir: str | Path, runner: FleetRunner, overri
     run_points(plan.points(), base=base, runs_dir=out_dir / "runs", runner=runner, console=console, result=result,
                jobs=jobs or preset.jobs)
     runs = Runs(result.run_dirs)
-    results = results_of(plan, runs, positions=positions)
+    results = results_of(plan, runs, positions=positions, distance_bins_m=preset.distance_bins_m,
+                         binned_systems=preset.binned_systems)
     results["meta"] = {"preset": preset.name, "scenario": scenario.__dict__, "failed": result.failed,
                        "computed": result.computed, "reused": result.reused}
     build_report(results, plan=plan, runs=runs, preset=preset, scenario=scenario, base=base, out_dir=out_dir,

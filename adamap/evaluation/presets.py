@@ -1,11 +1,12 @@
 """The evaluation presets: which systems run at the base point, and which sweeps run around it.
 
-The base point is the paper's scenario (150 CAVs, 100 frames, 200 kHz, base station in the
+The base point is the paper's scenario (150 CAVs, 60 frames, 200 kHz, base station in the
 centre, H = 100 ms). Sweeps are given relative to the base, so that `--cavs`, `--bandwidth-khz`
 and `--bs-position` move the whole evaluation: the CAV sweep is a fraction of the base CAVs
 (50, 100, 150 of 150), the bandwidth sweep a factor of the base bandwidth (200, 300 kHz), the
-distance sweep offsets of the base station from the base position, the seed sweep offsets of the
-base seed.
+moved-BS sweep offsets of the base station from the base position, the seed sweep offsets of the
+base seed. Loss and latency against the vehicle-to-BS distance come from the base point itself,
+its CAV-frames binned by distance (`distance_bins_m`).
 """
 
 from __future__ import annotations
@@ -42,8 +43,14 @@ class Preset:
     bandwidth_factors: tuple[float, ...] = (1.0, 1.5)
     bandwidth_systems: tuple[str, ...] = BASELINES
     bs_offsets_m: tuple[tuple[float, float], ...] = ((0.0, 0.0), (100.0, 0.0), (200.0, 0.0))
-    """Base-station offsets from the base position for the vehicle-to-BS distance sweep."""
-    distance_systems: tuple[str, ...] = BASELINES
+    """Base-station offsets from the base position of the moved-BS sweep (the targets must hold
+    wherever the base station stands)."""
+    distance_systems: tuple[str, ...] = ("adamap",)
+    distance_bins_m: tuple[float, ...] = (0.0, 50.0, 100.0, 150.0, 200.0)
+    """Lower edges of the vehicle-to-BS distance bins (the last one open): the base point's CAV-frames
+    of `binned_systems`, binned by their CAV's distance to the base station (`bs_distance` in
+    results.json), give loss and latency against the distance without more fleets."""
+    binned_systems: tuple[str, ...] = BASELINES
     seed_offsets: tuple[int, ...] = (0, 1, 2)
     """Seeds of the seed sweep, as offsets from the base seed (town, traffic and channel all change)."""
     seed_systems: tuple[str, ...] = ("adamap",)
@@ -71,7 +78,7 @@ class Overrides:
 
 
 PRESETS: dict[str, Preset] = {
-    "paper": Preset(name="paper", cavs=150, frames=100),
+    "paper": Preset(name="paper", cavs=150, frames=60),
     "quick": Preset(
         name="quick", cavs=4, frames=6,
         cavs_fractions=(0.5, 1.0), cavs_systems=("adamap",),
@@ -81,7 +88,10 @@ PRESETS: dict[str, Preset] = {
         localization_cavs=2, localization_frames=4, vehicles_per_process=10, jobs=2,
     ),
 }
-"""The presets by name: `paper` (hours; resumable) and `quick` (CI, a few minutes)."""
+"""The presets by name: `paper` (hours; resumable) and `quick` (CI, a few minutes). The paper
+preset runs 60 frames (6 s of traffic, 9,000 CAV-frames a point at 150 CAVs, so that the p99
+rests on 90 of them), which lets its 29 fleets run within a working session on a 2-core machine;
+`--frames` sets any other length."""
 
 
 @dataclass(frozen=True)

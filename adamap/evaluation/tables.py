@@ -101,12 +101,12 @@ def module_table(times: dict[str, np.ndarray]) -> Table:
 
 def sweep_table(sweep: list[dict], *, x_label: str) -> Table:
     """One row per (x, system) of a sweep."""
-    headers = [x_label, "system", "mean ms", "p99 ms", "within H", "CD mean m", "mean RF", "B / CAV-frame"]
+    headers = [x_label, "system", "CAV-frames", "mean ms", "p99 ms", "within H", "CD mean m", "mean RF", "B / CAV-frame"]
     rows = []
     for entry in sweep:
         for name, m in entry["systems"].items():
             lat = m["latency_ms"] or {}
-            rows.append([fmt(entry["x"], 1) if isinstance(entry["x"], float) else str(entry["x"]), name,
+            rows.append([fmt(entry["x"], 1) if isinstance(entry["x"], float) else str(entry["x"]), name, str(m.get("records", "-")),
                          fmt(lat.get("mean")), fmt(lat.get("p99")), pct(m["within_h"]), fmt(m["loss"]["cd_m_mean"], 4),
                          fmt(m.get("rf_mean"), 1), fmt(m["bytes_per_cav_frame_mean"], 0)])
     return headers, rows
