@@ -70,6 +70,18 @@ def _reuse_note() -> str:
             f"(-{100 * (1 - implied):.1f} %), not the -{100 * t['reuse_reduction_vs_adamap']:.1f} % it states.")
 
 
+def _distance_section(rows: list[dict], *, out_dir: Path, h: float, name: str, xlabel: str, title: str, table: str,
+                      text: str) -> Section:
+    """Mean loss and p99 latency against a distance (`loss_vs_{name}.png`, `latency_vs_{name}.png`) with its table."""
+    xs, loss = _series(rows, _cd)
+    _, lat = _series(rows, _p99)
+    f1 = figures.sweep_lines(xs, loss, xlabel=xlabel, ylabel="mean reconstruction CD-L1 (m)", path=out_dir / f"loss_vs_{name}.png",
+                             paper_note="paper: AdaMap keeps the latency and pays in loss as the BS moves away")
+    f2 = figures.sweep_lines(xs, lat, xlabel=xlabel, ylabel="p99 end-to-end latency (ms)", log_y=True, budget_ms=h,
+                             path=out_dir / f"latency_vs_{name}.png")
+    return Section(title=title, text=text, figures=[f1.name, f2.name], tables=[(table, tables.sweep_table(rows, x_label="distance m"))])
+
+
 def _series(sweep: list[dict], key) -> tuple[list, dict[str, list]]:
     xs = [row["x"] for row in sweep]
     names = sorted({n for row in sweep for n in row["systems"]})
@@ -126,31 +138,19 @@ def sweep_sections(results: dict, *, scenario: Scenario, out_dir: Path) -> list[
                                 tables=[("bandwidth sweep", tables.sweep_table(bandwidth, x_label="kHz"))]))
     binned = sweeps.get("bs_distance", [])
     if binned:
-        xs, loss = _series(binned, _cd)
-        _, lat = _series(binned, _p99)
-        f1 = figures.sweep_lines(xs, loss, xlabel="vehicle-to-BS distance (m, mean of the bin)", ylabel="mean reconstruction CD-L1 (m)",
-                                 path=out_dir / "loss_vs_bs_distance.png",
-                                 paper_note="paper: AdaMap keeps the latency and pays in loss as the BS moves away")
-        f2 = figures.sweep_lines(xs, lat, xlabel="vehicle-to-BS distance (m, mean of the bin)", ylabel="p99 end-to-end latency (ms)",
-                                 log_y=True, budget_ms=h, path=out_dir / "latency_vs_bs_distance.png")
         bins = ", ".join(f"{lo:g}-{hi:g} m" if hi is not None else f"{lo:g} m and more" for lo, hi in (row["bin_m"] for row in binned))
-        sections.append(Section(title="Adaptability: vehicle-to-BS distance",
-                                text="The base point's CAV-frames binned by their CAV's distance to the base station "
-                                     f"({bins}; from the source's ground-truth poses); x is the bin's mean distance.",
-                                figures=[f1.name, f2.name], tables=[("by distance", tables.sweep_table(binned, x_label="distance m"))]))
+        sections.append(_distance_section(
+            binned, out_dir=out_dir, h=h, name="bs_distance", xlabel="vehicle-to-BS distance (m, mean of the bin)",
+            title="Adaptability: vehicle-to-BS distance", table="by distance",
+            text=f"The base point's CAV-frames binned by their CAV's distance to the base station ({bins}; from the "
+                 "source's ground-truth poses); x is the bin's mean distance."))
     distance = [row for row in sweeps.get("distance", []) if row["x"] is not None]
     if distance:
-        xs, loss = _series(distance, _cd)
-        _, lat = _series(distance, _p99)
-        f1 = figures.sweep_lines(xs, loss, xlabel="mean vehicle-to-BS distance (m)", ylabel="mean reconstruction CD-L1 (m)",
-                                 path=out_dir / "loss_vs_distance.png",
-                                 paper_note="paper: AdaMap keeps the latency and pays in loss as the BS moves away")
-        f2 = figures.sweep_lines(xs, lat, xlabel="mean vehicle-to-BS distance (m)", ylabel="p99 end-to-end latency (ms)",
-                                 log_y=True, budget_ms=h, path=out_dir / "latency_vs_distance.png")
-        sections.append(Section(title="Moved base station",
-                                text="The base station is moved by the preset's offsets; x is the mean distance of the "
-                                     "CAVs to it over the run, from the source's ground-truth poses.",
-                                figures=[f1.name, f2.name], tables=[("distance sweep", tables.sweep_table(distance, x_label="distance m"))]))
+        sections.append(_distance_section(
+            distance, out_dir=out_dir, h=h, name="distance", xlabel="mean vehicle-to-BS distance (m)",
+            title="Moved base station", table="distance sweep",
+            text="The base station is moved by the preset's offsets; x is the mean distance of the CAVs to it over the "
+                 "run, from the source's ground-truth poses."))
     seeds = sweeps.get("seed", [])
     if len(seeds) > 1:
         sections.append(Section(title="Robustness: seed",
