@@ -310,7 +310,13 @@ class MappingConfig:
     reuse_refresh_s: float = 0.25
     """AdaMap-Reuse sends nothing of an object the map saw less than this ago and already predicts
     within `reuse_position_m` and `reuse_speed_mps` of what the CAV sees (and whose shape it
-    holds); below `lost_after_s`, so that such an object stays confirmed."""
+    holds); below `lost_after_s`, so that such an object stays confirmed. Past it, only the
+    object's designated viewer (the lowest vehicle id of those that last reported it) re-sends
+    its box..."""
+    reuse_refresh_range_m: float = 40.0
+    """...and any other CAV too when the designated one is farther than this from the object..."""
+    reuse_backup_s: float = 0.35
+    """...or when the object has gone unseen this long (the designated viewer lost it)."""
     reuse_position_m: float = 0.5
     """... the largest XY distance between the map's dead-reckoned centre and the CAV's (the
     paper's RLE switch threshold)."""
@@ -318,8 +324,13 @@ class MappingConfig:
     """... the largest difference between the map's velocity and the CAV's."""
     reuse_min_points: int = 512
     """Fused points (occupied cells of the fusion grid) an object needs before its shape counts as
-    good. The shipped decoder keeps its points inside the box, so a car's fused cloud fills about
-    500 to 1,000 cells of the 20^3 grid after a few frames."""
+    good whatever a CAV sees of it. The shipped decoder keeps its points inside the box, so a
+    car's fused cloud fills about 500 to 1,000 cells of the 20^3 grid after a few frames."""
+    reuse_view_gain: float = 2.0
+    """Below `reuse_min_points`, a shape is reused too unless the CAV's view of the object has at
+    least this many times the raw points of the best view fused into it (the map's
+    `shape_view_points`): each object's shape is sent once and again only for a much better view,
+    not every frame while it stays small."""
     process_noise_mps2: float = 2.0
     """Standard deviation of the white-noise acceleration of the constant-velocity model, m/s^2."""
     min_position_std_m: float = 0.1
