@@ -376,6 +376,10 @@ class MappingConfig:
     """Map quality counts the vehicles within this distance of any CAV, metres."""
     quality_match_m: float = 1.0
     """A vehicle counts as in the map when an object lies within this distance, metres."""
+    quality_shape_every_frames: int = 10
+    """Every this many frames (0: never) map quality also scores the shapes: the CD-L1 between
+    each matched object's downlink shape and the vehicle's true outer surface (town source and
+    lock-step only: it takes the edge a few hundred ms)."""
 
 
 @dataclass

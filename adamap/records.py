@@ -206,4 +206,8 @@ def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality
         errors = [q["position_error_mean_m"] for q in quality if q.get("position_error_mean_m") is not None]
         summary["map_completeness"] = float(np.mean(completeness)) if completeness else None
         summary["map_position_error_m_mean"] = float(np.mean(errors)) if errors else None
+        for key, name in (("shape_cd_l1_m_mean", "map_shape_cd_m_mean"), ("shape_cd_l1_true_box_m_mean", "map_shape_cd_true_box_m_mean")):
+            scored = [(q[key], q["shapes_scored"]) for q in quality if q.get(key) is not None and q.get("shapes_scored")]
+            if scored:
+                summary[name] = float(np.average([v for v, _ in scored], weights=[n for _, n in scored]))
     return summary

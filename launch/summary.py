@@ -36,6 +36,7 @@ def print_summary(run_dir: Path, *, json_out: bool = False) -> dict:
         ("mean bytes per CAV per frame", _fmt(summary.get("bytes_per_cav_frame_mean"), " B", 0)),
         ("... of which shapes (point-cloud payload)", _fmt(summary.get("shape_bytes_per_cav_frame_mean"), " B", 0)),
         ("mean reconstruction CD", _fmt((summary.get("loss") or {}).get("cd_m_mean"), " m", 4)),
+        ("map shapes' CD to the true surfaces", _fmt(summary.get("map_shape_cd_m_mean"), " m", 4)),
         ("selected share of detected objects", _fmt(100 * summary["selected_share"], " %") if summary.get("selected_share") is not None else "-"),
         ("RF histogram", " ".join(f"{k}:{v}" for k, v in (summary.get("rf_histogram") or {}).items()) or "-"),
         ("map completeness", _fmt(100 * summary["map_completeness"], " %") if summary.get("map_completeness") is not None else "-"),

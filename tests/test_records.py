@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from adamap.records import LatencyRecord, join_diagnostics, vehicle_diagnostics
 
 
@@ -20,3 +22,16 @@ def test_stage_times_and_fidelity_come_from_the_vehicle_diagnostics(tmp_path):
     assert records[0].cd_m_mean == 0.12 and records[0].vehicle_parts_ms == {"localize_ms": 8.0, "compute_ms": 20.0}
     assert records[1].cd_m_mean is None and records[1].vehicle_parts_ms == {"compute_ms": 20.0}  # kept what it had
     assert records[2].cd_m_mean is None
+
+
+def test_the_map_shape_cd_is_the_mean_over_the_shapes_scored():
+    from adamap.records import summarize
+
+    quality = [{"completeness": 1.0, "position_error_mean_m": 0.2},
+               {"completeness": 1.0, "position_error_mean_m": 0.2, "shapes_scored": 3, "shape_cd_l1_m_mean": 0.4,
+                "shape_cd_l1_true_box_m_mean": 0.3},
+               {"completeness": 1.0, "position_error_mean_m": 0.2, "shapes_scored": 1, "shape_cd_l1_m_mean": 0.8,
+                "shape_cd_l1_true_box_m_mean": 0.7}]
+    summary = summarize([_record(1, 0)], quality=quality)
+    assert summary["map_shape_cd_m_mean"] == pytest.approx(0.5) and summary["map_shape_cd_true_box_m_mean"] == pytest.approx(0.4)
+    assert "map_shape_cd_m_mean" not in summarize([_record(1, 0)], quality=quality[:1])

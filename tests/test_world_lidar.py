@@ -311,3 +311,32 @@ def test_two_processes_produce_identical_frames(town):
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
                             cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
     assert result.stdout.split() == [_digest(town.frame(3, 12)), _digest(town.frame(17, 29))]
+
+
+def test_a_vehicles_true_surface_is_its_outside(town):
+    """`surface_box_frame`: the outer surface in the box frame, where the LiDAR's hits of it lie."""
+    from scipy.spatial import cKDTree
+
+    from adamap.mapping.quality import box_to_world
+    from adamap.world.meshes import box, merge, visible_surface
+
+    body = merge([box(-2, 2, -1, 1, 0, 1, reflectivity=0.5), box(-1, 1, -0.8, 0.8, 0.9, 1.5, reflectivity=0.5)])
+    outside = visible_surface(body, points=4000, rng=np.random.default_rng(0))
+    assert 1500 < len(outside) < 4000
+    assert not np.any(np.abs(outside[:, 2]) < 1e-6)  # no underside
+    covered = (np.abs(outside[:, 0]) < 0.99) & (np.abs(outside[:, 1]) < 0.79) & (np.abs(outside[:, 2] - 1.0) < 1e-6)
+    inside = (np.abs(outside[:, 0]) < 0.999) & (np.abs(outside[:, 1]) < 0.799) & (outside[:, 2] > 0.901) & (outside[:, 2] < 1.499)
+    assert not covered.any() and not inside.any()  # the body's top under the cabin, the cabin's bottom
+    checked = 0
+    frame = town.frame(town.cav_ids[0], 5)
+    world = transform_points(frame.world_from_lidar, frame.points_in_lidar[:, :3])
+    for k, other in enumerate(frame.truth.vehicle_ids):
+        rows = frame.points_of(other)
+        if len(rows) < 50:
+            continue
+        unit = town.surface_box_frame(int(other))
+        assert np.abs(unit).max() <= 1.0 + 1e-9 and len(unit) > 2000
+        surface = box_to_world(unit, center_m=frame.truth.centers[k], yaw_rad=float(frame.truth.yaws[k]), size_m=frame.truth.sizes[k])
+        assert cKDTree(surface).query(world[rows])[0].mean() < 0.1
+        checked += 1
+    assert checked >= 2

@@ -83,6 +83,7 @@ def system_metrics(run: RunData) -> dict:
         "bytes_per_frame_mean": float(np.mean(list(bytes_per_frame(run).values()))) if run.records else None,
         "area_points_per_cav_frame_mean": float(np.mean([r.area_points for r in run.records])) if run.records else None,
         "shape_bytes_per_cav_frame_mean": summary.get("shape_bytes_per_cav_frame_mean"),
+        "map_shape_cd_m_mean": summary.get("map_shape_cd_m_mean"),
         "rf_mean": rf_mean(metrics["rf_histogram"] or {}),
         "parts_ms_mean": summary.get("parts_ms_mean"),
         "tracking_share": summary.get("tracking_share"),

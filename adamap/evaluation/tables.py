@@ -38,14 +38,14 @@ PAPER_SYSTEM = {
 def systems_table(metrics: dict[str, dict]) -> Table:
     """Every system at the base point: latency, share within H, bytes, selection, RF, loss, map."""
     headers = ["system", "mean ms", "p50 ms", "p90 ms", "p99 ms", "within H", "B / CAV-frame", "shape B / CAV-frame",
-               "selected", "mean RF", "CD mean m", "CD p95 m", "map completeness", "lost", "paper"]
+               "selected", "mean RF", "CD mean m", "CD p95 m", "map shape CD m", "map completeness", "lost", "paper"]
     rows = []
     for name, m in metrics.items():
         lat = m["latency_ms"] or {}
         rows.append([name, fmt(lat.get("mean")), fmt(lat.get("p50")), fmt(lat.get("p90")), fmt(lat.get("p99")),
                      pct(m["within_h"]), fmt(m["bytes_per_cav_frame_mean"], 0), fmt(m.get("shape_bytes_per_cav_frame_mean"), 0),
                      pct(m["selected_share"]), fmt(m.get("rf_mean"), 1), fmt(m["loss"]["cd_m_mean"], 4), fmt(m["loss"]["cd_m_p95"], 4),
-                     pct(m["map_completeness"]), str(m.get("lost", 0)), PAPER_SYSTEM.get(name, "")])
+                     fmt(m.get("map_shape_cd_m_mean"), 4), pct(m["map_completeness"]), str(m.get("lost", 0)), PAPER_SYSTEM.get(name, "")])
     return headers, rows
 
 

@@ -144,3 +144,35 @@ def diamond(center: np.ndarray, radius_xy: float, radius_z: float, *, reflectivi
     ])
     triangles = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4], [1, 0, 5], [2, 1, 5], [3, 2, 5], [0, 3, 5]])
     return vertices, triangles, np.full(8, reflectivity, np.float32)
+
+
+def visible_surface(mesh: Mesh, *, points: int, rng: np.random.Generator, directions: int = 32) -> np.ndarray:
+    """(N <= points, 3) points of `mesh`'s outer surface, as a LiDAR around it could see them.
+
+    Points are sampled on the triangles by area; a point is kept when a ray from it leaves the
+    mesh unhit in at least one of `directions` directions of the upper hemisphere and the
+    horizon (so faces inside the body, where its parts overlap, and the underside drop out).
+    """
+    import open3d as o3d
+
+    vertices, triangles, _ = mesh
+    corners = vertices[triangles]
+    areas = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1) / 2
+    chosen = rng.choice(len(triangles), size=points, p=areas / areas.sum())
+    u, v = rng.random(points), rng.random(points)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    c = corners[chosen]
+    samples = c[:, 0] + u[:, None] * (c[:, 1] - c[:, 0]) + v[:, None] * (c[:, 2] - c[:, 0])
+    golden = np.pi * (3 - np.sqrt(5))
+    k = np.arange(directions)
+    z = k / directions  # elevations from the horizon up, evenly spread on the hemisphere
+    ring = np.sqrt(1 - z**2)
+    rays_dir = np.stack([ring * np.cos(golden * k), ring * np.sin(golden * k), z], axis=1)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(triangles, np.uint32)))
+    origins = np.repeat(samples, directions, axis=0) + np.tile(rays_dir, (points, 1)) * 1e-3
+    rays = np.concatenate([origins, np.tile(rays_dir, (points, 1))], axis=1).astype(np.float32)
+    hit = np.isfinite(scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy()).reshape(points, directions)
+    return samples[~hit.all(axis=1)]

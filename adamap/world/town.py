@@ -34,7 +34,7 @@ from adamap.world.lidar import (
     ray_pattern,
     retain_freed_memory,
 )
-from adamap.world.meshes import vehicle_mesh
+from adamap.world.meshes import vehicle_mesh, visible_surface
 from adamap.world.scenery import (
     KINDS,
     StaticBoxes,
@@ -121,6 +121,7 @@ class TownSource:
         self._background = TownBackground(self.layout, self.scenery)
         self._poses: dict[int, VehiclePoses] = {}
         self._sizes = np.array([spec.size for spec in self.specs])
+        self._surfaces: dict[tuple[int, int], np.ndarray] = {}
 
     def _choose_cavs(self, cavs) -> list[int]:
         driving = [spec.vehicle_id for spec in self.specs[: self.town.num_vehicles]]
@@ -147,6 +148,19 @@ class TownSource:
     @property
     def rate_hz(self) -> float:
         return float(self.town.rate_hz)
+
+    def surface_box_frame(self, vehicle_id: int, *, points: int = 8192) -> np.ndarray:
+        """(N, 3) the outer surface of vehicle `vehicle_id` in its box frame (unit half-sizes),
+        about `points` points (`meshes.visible_surface`, seeded by the vehicle id; cached): the
+        true shape that map shapes are scored against."""
+        cached = self._surfaces.get((vehicle_id, points))
+        if cached is None:
+            spec = self.specs[self._row_of[vehicle_id]]
+            body = visible_surface(self._templates[self._row_of[vehicle_id]], points=points,
+                                   rng=np.random.default_rng(vehicle_id))
+            half = np.array([spec.length_m, spec.width_m, spec.height_m]) / 2
+            cached = self._surfaces[(vehicle_id, points)] = (body - [0.0, 0.0, half[2]]) / half
+        return cached
 
     @property
     def vehicle_ids(self) -> list[int]:

@@ -60,4 +60,8 @@ def test_run_folder_has_config_summary_and_quality(run_dir):
     assert len(speed["during"]) == 1 and speed["during"][0] > 0 and speed["during_median"] == speed["during"][0]
     quality = read_jsonl(run_dir / "quality.jsonl")
     assert len(quality) == FRAMES and all(0.0 <= q["completeness"] <= 1.0 for q in quality)
+    shapes = [q for q in quality if "shapes_scored" in q]  # every 10th frame: the map's shapes against the true surfaces
+    assert [q["frame"] for q in shapes] == [9] and shapes[0]["shapes_scored"] > 0
+    assert 0.0 < shapes[0]["shape_cd_l1_true_box_m_mean"] < 1.0
+    assert summary["map_shape_cd_m_mean"] == pytest.approx(shapes[0]["shape_cd_l1_m_mean"])
     assert not (run_dir / "refused.jsonl").exists() or not read_jsonl(run_dir / "refused.jsonl")
