@@ -310,13 +310,7 @@ class MappingConfig:
     reuse_refresh_s: float = 0.25
     """AdaMap-Reuse sends nothing of an object the map saw less than this ago and already predicts
     within `reuse_position_m` and `reuse_speed_mps` of what the CAV sees (and whose shape it
-    holds); below `lost_after_s`, so that such an object stays confirmed. Past it, only the
-    object's designated viewer (the lowest vehicle id of those that last reported it) re-sends
-    its box..."""
-    reuse_refresh_range_m: float = 40.0
-    """...and any other CAV too when the designated one is farther than this from the object..."""
-    reuse_backup_s: float = 0.35
-    """...or when the object has gone unseen this long (the designated viewer lost it)."""
+    holds); below `lost_after_s`, so that such an object stays confirmed."""
     reuse_position_m: float = 0.5
     """... the largest XY distance between the map's dead-reckoned centre and the CAV's (the
     paper's RLE switch threshold)."""
@@ -326,11 +320,11 @@ class MappingConfig:
     """Fused points (occupied cells of the fusion grid) an object needs before its shape counts as
     good whatever a CAV sees of it. The shipped decoder keeps its points inside the box, so a
     car's fused cloud fills about 500 to 1,000 cells of the 20^3 grid after a few frames."""
-    reuse_view_gain: float = 2.0
-    """Below `reuse_min_points`, a shape is reused too unless the CAV's view of the object has at
-    least this many times the raw points of the best view fused into it (the map's
-    `shape_view_points`): each object's shape is sent once and again only for a much better view,
-    not every frame while it stays small."""
+    reuse_novel_share: float = 0.5
+    """A smaller shape is reused too unless at least this share of the CAV's view of the object
+    lies farther than `reuse_novel_m` from it (a side the map has not seen); 0 turns that off."""
+    reuse_novel_m: float = 1.0
+    """...metres, both placed in the CAV's box of the object."""
     process_noise_mps2: float = 2.0
     """Standard deviation of the white-noise acceleration of the constant-velocity model, m/s^2."""
     min_position_std_m: float = 0.1

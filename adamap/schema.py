@@ -915,9 +915,7 @@ class DeliveredReport(Envelope):
 class MapObject(Message):
     """One object of the global map. In a delta only `object_id` and the changed fields are set.
 
-    `shape_points` (N, 3) float16 is the fused cloud in the box frame (unit half-sizes), with
-    `shape_quality` its fused point count when it was made, `shape_stamp_ns` when the shape last
-    took in a view and `shape_view_points` the most raw points of one view fused into it;
+    `shape_points` (N, 3) float16 is the fused cloud in the box frame (unit half-sizes);
     `viewers` the vehicle ids that reported it in the last frame it was seen.
     """
 
@@ -936,7 +934,6 @@ class MapObject(Message):
     shape_points: np.ndarray | None = None
     shape_quality: int | None = None
     shape_stamp_ns: int | None = None
-    shape_view_points: int | None = None
 
     SPEC: ClassVar = {
         "object_id": Num(0, 2**62, integer=True),
@@ -954,7 +951,6 @@ class MapObject(Message):
         "shape_points": Arr((None, 3), ("float16", "float32"), -100.0, 100.0, MAX_POINTS),
         "shape_quality": Num(0, 10_000_000, integer=True),
         "shape_stamp_ns": Num(0, MAX_STAMP_NS, integer=True),
-        "shape_view_points": Num(0, 10_000_000, integer=True),
     }
     OPTIONAL: ClassVar = frozenset(SPEC) - {"object_id"}
 

@@ -17,10 +17,12 @@ import numpy as np
 from adamap.channel.model import ChannelModel
 from adamap.config import AdaMapConfig
 from adamap.mapping.local_map import LocalMap
+from adamap.mapping.reuse import view_novelty
 from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
 from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
+from adamap.representation.frames import to_box_frame
 from adamap.schema import LABELS, ObjectDescriptor, VehicleReport
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
@@ -180,6 +182,7 @@ class VehicleRuntime:
         scan_lidar, scan_xy = _scan_outside_objects(frame, objects) if self.policy.wants_scan else (None, None)
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]
+        reuse = getattr(self.policy, "reuse", False)
         context = DecisionContext(
             vehicle_id=self.vehicle_id,
             lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
@@ -187,9 +190,8 @@ class VehicleRuntime:
             occluders=occluders,
             num_points=np.array([len(o.point_indices) for o in objects], dtype=np.int64),
             viewers=_viewers(local_map, exclude=self.vehicle_id),
-            has_good_shape=_good_shapes(local_map, map_ids, [len(o.point_indices) for o in objects], stamp_ns, self.config),
-            map_agrees=(_map_agrees(local_map, map_ids, objects, stamp_ns, self.config, vehicle_id=self.vehicle_id)
-                        if getattr(self.policy, "reuse", False) else None),
+            has_good_shape=_good_shapes(local_map, map_ids, objects, frame, stamp_ns, self.config) if reuse else None,
+            map_agrees=_map_agrees(local_map, map_ids, objects, stamp_ns, self.config) if reuse else None,
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
@@ -305,11 +307,10 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
     return ObjectBoxes(centers, sizes, yaws), occluders, ids
 
 
-def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig, *,
-                vehicle_id: int) -> np.ndarray:
-    """(K,) whether the map dead-reckons each detected object to within `reuse_position_m` (XY)
-    and `reuse_speed_mps` of this CAV's estimate and needs no refresh of it from this CAV
-    (`_refreshes`): what it would learn from this report is already in it (AdaMap-Reuse)."""
+def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
+    """(K,) whether the map saw each detected object less than `reuse_refresh_s` ago and
+    dead-reckons it to within `reuse_position_m` (XY) and `reuse_speed_mps` of this CAV's
+    estimate: what it would learn from this report is already in it (AdaMap-Reuse)."""
     mapping = config.mapping
     agrees = np.zeros(len(ids), dtype=bool)
     if len(ids) == 0 or not np.any(ids >= 0):
@@ -324,35 +325,29 @@ def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, co
         age_s = (stamp_ns - int(columns.last_seen_ns[row])) / 1e9
         offset_m = np.hypot(*(predicted[row, :2] - np.asarray(objects[k].center_m, float)[:2]))
         speed_gap = np.hypot(*(columns.kalman_state[row, 2:] - np.asarray(objects[k].velocity_mps, float)[:2]))
-        agrees[k] = (offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps
-                     and not _refreshes(local_map, object_id, predicted[row], age_s, mapping, vehicle_id=vehicle_id))
+        agrees[k] = (age_s < mapping.reuse_refresh_s and offset_m <= mapping.reuse_position_m
+                     and speed_gap <= mapping.reuse_speed_mps)
     return agrees
 
 
-def _refreshes(local_map: LocalMap, object_id: int, center_m: np.ndarray, age_s: float, mapping, *, vehicle_id: int) -> bool:
-    """Whether this CAV re-sends the box of an object the map already predicts well, so that the
-    map keeps seeing it: once it has gone unseen `reuse_refresh_s`, by its designated viewer (the
-    lowest vehicle id among those that last reported it, the same for every CAV), or by any CAV
-    when that one is farther than `reuse_refresh_range_m` from it (or unknown) or the object has
-    gone unseen `reuse_backup_s`. One CAV refreshes an object where all that see it did."""
-    if age_s < mapping.reuse_refresh_s:
-        return False
-    viewers = local_map.object(object_id).viewers or []
-    if not viewers or vehicle_id == min(viewers) or age_s >= mapping.reuse_backup_s:
-        return True
-    designated = local_map.vehicle(min(viewers))
-    return designated is None or float(np.hypot(*(designated.pose[:2] - center_m[:2]))) > mapping.reuse_refresh_range_m
-
-
-def _good_shapes(local_map: LocalMap, ids: np.ndarray, num_points: list[int], stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
-    """(K,) whether the map already holds a fresh shape of each detected object that this CAV's
-    view (`num_points` raw points each) would not improve (`LocalMap.has_good_shape`)."""
-    if len(ids) == 0:
-        return np.zeros(0, bool)
+def _good_shapes(local_map: LocalMap, ids: np.ndarray, objects, frame: SensorFrame, stamp_ns: int,
+                 config: AdaMapConfig) -> np.ndarray:
+    """(K,) whether the map already holds a fresh shape of each detected object that is good
+    (`reuse_min_points`) or that this CAV's view would add no new side to (`view_novelty` of its
+    points, in its box, under `reuse_novel_share`; a frame the tracker predicted adds nothing)."""
     mapping = config.mapping
-    return np.array([
-        object_id >= 0 and local_map.has_good_shape(int(object_id), now_ns=stamp_ns, max_age_s=mapping.reuse_max_age_s,
-                                                    min_points=mapping.reuse_min_points, num_points=int(points),
-                                                    view_gain=mapping.reuse_view_gain)
-        for object_id, points in zip(ids, num_points)
-    ], dtype=bool)
+    good = np.zeros(len(ids), dtype=bool)
+    for k, object_id in enumerate(np.asarray(ids).tolist()):
+        if object_id < 0 or not local_map.has_good_shape(int(object_id), now_ns=stamp_ns, max_age_s=mapping.reuse_max_age_s,
+                                                         min_points=1):
+            continue
+        shape = local_map.object(int(object_id))
+        if shape.shape_quality >= mapping.reuse_min_points:
+            good[k] = True
+        elif mapping.reuse_novel_share > 0 and shape.shape_points is not None:
+            obj = objects[k]
+            half = np.asarray(obj.size_m, np.float64) / 2
+            view = to_box_frame(obj.points_in_world(frame), center=obj.center_m, size=obj.size_m, yaw=obj.yaw_rad) * half
+            novel = view_novelty(view, np.asarray(shape.shape_points, np.float64) * half, distance_m=mapping.reuse_novel_m)
+            good[k] = novel < mapping.reuse_novel_share
+    return good

@@ -116,36 +116,10 @@ def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
     now_ns = seen_ns + 100_000_000  # 0.1 s later the map dead-reckons every object 1 m along x
     seen = [Seen(1.2), Seen(22.0), Seen(41.0, vx=13.0), Seen(-5.0)]
     ids = np.array([0, 1, 2, -1])
-    assert _map_agrees(local_map, ids, seen, now_ns, config, vehicle_id=3).tolist() == [True, False, False, False]
+    assert _map_agrees(local_map, ids, seen, now_ns, config).tolist() == [True, False, False, False]
     stale_ns = seen_ns + int(config.mapping.reuse_refresh_s * 1e9) + 1
     assert not _map_agrees(local_map, ids, [Seen(x + 10.0 * (stale_ns - seen_ns) / 1e9) for x in (0.0, 20.0, 40.0, 60.0)],
-                           stale_ns, config, vehicle_id=3).any()
-
-
-def test_one_viewer_refreshes_a_reused_object():
-    """`_refreshes`: once an object is due, its designated viewer (lowest id of its last viewers)
-    re-sends its box; another CAV only when that one is far from it or the object is overdue."""
-    from adamap.vehicle import _refreshes
-
-    mapping = AdaMapConfig().mapping
-    local_map = LocalMap()
-    near, far = np.array([5.0, 0.0, 1.6, 0, 0, 0]), np.array([500.0, 0.0, 1.6, 0, 0, 0])
-    states = [VehicleState(vehicle_id=v, pose=pose, frame=0, transmission_ms=10.0, edge_ms=5.0, size_bytes=100, rate_bps=1e6)
-              for v, pose in ((2, near), (7, near), (4, far))]
-    objects = [MapObject(object_id=0, center_m=np.array([0.0, 0.0, 0.8]), viewers=[2, 7]),
-               MapObject(object_id=1, center_m=np.array([0.0, 0.0, 0.8]), viewers=[4, 7]),
-               MapObject(object_id=2, center_m=np.array([0.0, 0.0, 0.8]), viewers=[])]
-    local_map.apply(MapUpdate(frame=0, stamp_ns=0, kind="snapshot", cell_id=0, objects=objects, removed=[], vehicles=states))
-    center, due, overdue = np.zeros(3), mapping.reuse_refresh_s + 0.01, mapping.reuse_backup_s + 0.01
-
-    def refreshes(object_id, vehicle_id, age_s):
-        return _refreshes(local_map, object_id, center, age_s, mapping, vehicle_id=vehicle_id)
-
-    assert not refreshes(0, 2, mapping.reuse_refresh_s - 0.01)  # not due yet, even for the designated viewer
-    assert refreshes(0, 2, due) and not refreshes(0, 7, due)  # vehicle 2 is designated and near
-    assert refreshes(0, 7, overdue)  # vehicle 2 has not refreshed it: anyone does
-    assert refreshes(1, 7, due)  # designated vehicle 4 is 500 m away
-    assert refreshes(2, 7, due)  # nobody is known to see it
+                           stale_ns, config).any()
 
 
 def test_before_any_measured_rate_a_cav_starts_from_the_median_link_at_its_position(runtime_parts):
@@ -166,3 +140,40 @@ def test_before_any_measured_rate_a_cav_starts_from_the_median_link_at_its_posit
                               representation=runtime.representation)
     constant.step(0, stamp_ns=0, local_map=LocalMap())
     assert constant.rates.log_rate()[0] == pytest.approx(math.log(runtime.config.control.rate_prior_bps))
+
+
+def test_reuse_keeps_a_small_shape_unless_the_view_shows_a_new_side():
+    """`_good_shapes`: a shape under `reuse_min_points` is reused for a view of the sides it has,
+    not for one of a side it lacks; one with `reuse_min_points` always; a predicted frame adds nothing."""
+    from adamap.mapping.synthetic import box_surface_cloud
+    from adamap.representation.frames import from_box_frame
+    from adamap.vehicle import _good_shapes
+
+    config = AdaMapConfig()
+    rng = np.random.default_rng(4)
+    size = np.array([4.5, 1.8, 1.5])
+    front = box_surface_cloud(rng, viewpoint_box=np.array([4.0, 0.0, 0.0]), points=300).astype(np.float16)
+    seen_ns = 1_000_000_000
+    objects = [MapObject(object_id=i, center_m=np.array([10.0 * i, 0.0, 0.8]), yaw_rad=0.0, size_m=size,
+                         shape_points=front, shape_quality=quality, shape_stamp_ns=seen_ns)
+               for i, quality in enumerate([200, 200, 200, config.mapping.reuse_min_points])]
+    local_map = LocalMap()
+    local_map.apply(MapUpdate(frame=0, stamp_ns=seen_ns, kind="snapshot", cell_id=0, objects=objects, removed=[], vehicles=[]))
+
+    class Track:
+        def __init__(self, x, side):
+            self.center_m, self.size_m, self.yaw_rad = np.array([x, 0.0, 0.8]), size, 0.0
+            self._world = np.zeros((0, 3)) if side is None else from_box_frame(
+                box_surface_cloud(rng, viewpoint_box=np.array([4.0 * side, 0.0, 0.0]), points=200),
+                center=self.center_m, size=size, yaw=0.0)
+            self.point_indices = np.arange(len(self._world))
+
+        def points_in_world(self, frame):
+            return self._world
+
+    tracks = [Track(0.0, +1), Track(10.0, -1), Track(20.0, None), Track(30.0, -1), Track(40.0, +1)]
+    ids = np.array([0, 1, 2, 3, -1])
+    now_ns = seen_ns + 100_000_000
+    assert _good_shapes(local_map, ids, tracks, None, now_ns, config).tolist() == [True, False, True, True, False]
+    stale_ns = seen_ns + int(config.mapping.reuse_max_age_s * 1e9) + 1
+    assert not _good_shapes(local_map, ids, tracks, None, stale_ns, config).any()

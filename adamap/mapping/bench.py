@@ -144,8 +144,7 @@ def _reuse_figures(gmap, delivered, *, now_ns: int, config: MappingConfig) -> di
         if not descriptors:
             continue
         centers = np.array([d.center_m for d in descriptors])
-        mask = reuse_mask(local, centers, now_ns, config, num_points=np.array([d.num_points for d in descriptors]))
-        saving = reuse_saving(descriptors, mask)
+        saving = reuse_saving(descriptors, reuse_mask(local, centers, now_ns, config))
         with_reuse += saving["bytes_with_reuse"]
         without += saving["bytes_without_reuse"]
         reused += saving["reused"]

@@ -85,7 +85,6 @@ class _Batch:
     label_probability: np.ndarray
     rf: np.ndarray
     has_shape: np.ndarray
-    num_points: np.ndarray
 
 
 class GlobalMap:
@@ -251,7 +250,6 @@ class GlobalMap:
                        points_per_view=self.config.fuse_points_per_view, offset=self._fusions)
         self._fusions += 1
         self.table.shape_stamp_ns[np.unique(cloud_rows)] = stamp_ns
-        np.maximum.at(self.table.shape_view_points, cloud_rows, batch.num_points[chosen[keep]])
         return len(keep), decode_ms
 
     def _merge_duplicates(self, touched: np.ndarray) -> int:
@@ -270,7 +268,6 @@ class GlobalMap:
             self.grids.merge(int(table.slot[older]), int(table.slot[younger]))
             table.viewers[older] = sorted(set(table.viewers[older]) | set(table.viewers[younger]))
             table.shape_stamp_ns[older] = max(table.shape_stamp_ns[older], table.shape_stamp_ns[younger])
-            table.shape_view_points[older] = max(table.shape_view_points[older], table.shape_view_points[younger])
             gone.add(younger)
         self._drop(np.isin(np.arange(len(table)), list(gone)))
         return len(gone)
@@ -351,7 +348,6 @@ class GlobalMap:
             shape_points=shapes,
             shape_quality=qualities,
             shape_stamp_ns=table.shape_stamp_ns.tolist(),
-            shape_view_points=table.shape_view_points.tolist(),
         )
 
     def _downlink_shape(self, row: int, quality: int, *, may_resend: bool = False) -> np.ndarray | None:
@@ -441,14 +437,12 @@ def _batch(columns: DescriptorColumns, *, stamp_ns: int, config: MappingConfig) 
         label_probability=columns.label_probability,
         rf=columns.rf,
         has_shape=columns.has_shape,
-        num_points=columns.num_points,
     )
 
 
 
 ALL_FIELDS = ("center_m", "yaw_rad", "size_m", "label", "existence_probability", "velocity_mps", "kalman_state",
-              "kalman_covariance", "state", "last_seen_ns", "viewers", "shape_points", "shape_quality", "shape_stamp_ns",
-              "shape_view_points")
+              "kalman_covariance", "state", "last_seen_ns", "viewers", "shape_points", "shape_quality", "shape_stamp_ns")
 """A map object's attributes besides its id, in `MapObject`'s order."""
 
 
@@ -472,7 +466,6 @@ class _Current:
     shape_points: list
     shape_quality: np.ndarray
     shape_stamp_ns: list
-    shape_view_points: list
 
     def object(self, row: int, names) -> MapObject:
         """The `MapObject` of `row` with the attributes `names` set (shape tags only with a shape)."""
@@ -485,7 +478,6 @@ class _Current:
             "last_seen_ns": self.last_seen_ns[row], "viewers": list(self.viewers[row]),
             "shape_points": self.shape_points[row], "shape_quality": quality or None,
             "shape_stamp_ns": self.shape_stamp_ns[row] if quality else None,
-            "shape_view_points": self.shape_view_points[row] if quality else None,
         }
         return MapObject(object_id=self.object_id[row], **{name: values[name] for name in names})
 
@@ -548,9 +540,8 @@ def _changed_fields(current: _Current, published: list, *, now_ns: int, config: 
         if kinematics[row]:
             names += ["center_m", "velocity_mps", "kalman_state", "last_seen_ns"]
         if current.shape_quality[row] and ("shape_points" in names or obj.shape_stamp_ns is None
-                                           or current.shape_stamp_ns[row] - obj.shape_stamp_ns >= config.delta_shape_stamp_s * 1e9
-                                           or current.shape_view_points[row] != obj.shape_view_points):
-            names += ["shape_quality", "shape_stamp_ns", "shape_view_points"]
+                                           or current.shape_stamp_ns[row] - obj.shape_stamp_ns >= config.delta_shape_stamp_s * 1e9):
+            names += ["shape_quality", "shape_stamp_ns"]
         out.append(tuple(name for name in ALL_FIELDS if name in names))
     return out
 

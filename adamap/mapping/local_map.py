@@ -100,20 +100,13 @@ class LocalMap:
         result[rows[ok]] = ids[cols[ok]]
         return result
 
-    def has_good_shape(self, object_id: int, *, now_ns: int, max_age_s: float, min_points: int,
-                       num_points: int | None = None, view_gain: float = 2.0) -> bool:
-        """Whether the edge holds a fused shape of `object_id` good enough to reuse (AdaMap-Reuse):
-        one that took in a view less than `max_age_s` ago and has `min_points` fused points, or,
-        given the raw points `num_points` of a CAV's view of it, whose best fused view had more
-        than 1 / `view_gain` of them (a view with `view_gain` times the points is worth sending)."""
+    def has_good_shape(self, object_id: int, *, now_ns: int, max_age_s: float, min_points: int) -> bool:
+        """Whether the edge holds a fused shape of `object_id` good enough to reuse (AdaMap-Reuse)."""
         obj = self._objects.get(object_id)
         if obj is None or obj.shape_quality is None or obj.shape_stamp_ns is None:
             return False
-        if (now_ns - obj.shape_stamp_ns) / 1e9 > max_age_s:
-            return False
-        if obj.shape_quality >= min_points:
-            return True
-        return num_points is not None and obj.shape_view_points is not None and num_points < view_gain * obj.shape_view_points
+        age_s = (now_ns - obj.shape_stamp_ns) / 1e9
+        return obj.shape_quality >= min_points and age_s <= max_age_s
 
     def state(self) -> dict:
         """The whole state as plain comparable values (arrays as dtype, shape and bytes)."""

@@ -1,10 +1,10 @@
 """AdaMap-Reuse: skip the latent of an object whose fused shape the edge already holds.
 
-The map tells vehicles, per object, the fused point count (`shape_quality`), when it last took in
-a view (`shape_stamp_ns`) and the most raw points of one view fused into it (`shape_view_points`).
-A vehicle matches its tracks to the local map and, for a track whose object has a fresh shape
-that is good or that its own view would not improve (`LocalMap.has_good_shape`), sends only the
-box and kinematics (codec "none", no latent).
+The map tells vehicles, per object, its shape (`shape_points`), the fused point count
+(`shape_quality`) and when it last grew (`shape_stamp_ns`). A vehicle matches its tracks to the
+local map and, for a track whose object has a fresh shape that is good (`reuse_mask`) or that
+its own view would add no new side to (`view_novelty`), sends only the box and kinematics
+(codec "none", no latent): each object's cloud goes up about once, and again for a new side.
 The policy also leaves out entirely an object the map already predicts where the CAV sees it
 (`adamap.vehicle._map_agrees`); these helpers count the latent savings only.
 """
@@ -14,29 +14,35 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from adamap.config import MappingConfig
 from adamap.mapping.local_map import LocalMap
 from adamap.schema import ObjectDescriptor, VehicleReport
 
 
-def reuse_mask(local_map: LocalMap, centers_m: np.ndarray, now_ns: int, config: MappingConfig,
-               num_points: np.ndarray | None = None) -> np.ndarray:
-    """(K,) True for each track centre (K, 3) whose map object has a shape good enough to reuse;
-    with `num_points` (K,), the raw points of each track's view, also where that view would not
-    improve the map's shape."""
+def reuse_mask(local_map: LocalMap, centers_m: np.ndarray, now_ns: int, config: MappingConfig) -> np.ndarray:
+    """(K,) True for each track centre (K, 3) whose map object has a shape good enough to reuse."""
     object_ids = local_map.match(centers_m, gate_m=config.match_gate_m, now_ns=now_ns)
-    points = [None] * len(object_ids) if num_points is None else [int(n) for n in num_points]
     return np.array(
         [
             object_id >= 0
             and local_map.has_good_shape(int(object_id), now_ns=now_ns, max_age_s=config.reuse_max_age_s,
-                                         min_points=config.reuse_min_points, num_points=count,
-                                         view_gain=config.reuse_view_gain)
-            for object_id, count in zip(object_ids, points)
+                                         min_points=config.reuse_min_points)
+            for object_id in object_ids
         ],
         dtype=bool,
     )
+
+
+def view_novelty(view_m: np.ndarray, shape_m: np.ndarray, *, distance_m: float) -> float:
+    """Share of a CAV's view of an object (N, 3) that lies farther than `distance_m` from the
+    map's shape of it (M, 3), both in metres in the same box frame: what the view would add."""
+    if len(view_m) == 0:
+        return 0.0
+    if len(shape_m) == 0:
+        return 1.0
+    return float(np.mean(cKDTree(shape_m).query(view_m, distance_upper_bound=distance_m)[0] > distance_m))
 
 
 def without_shape(descriptor: ObjectDescriptor) -> ObjectDescriptor:

@@ -142,14 +142,13 @@ def frame_stamp_ns(frame: int) -> int:
 
 
 def descriptor_at(x: float, y: float, *, vx: float = 0.0, vy: float = 0.0, stamp_ns: int = FRAME_NS,
-                  codec: str = "vae-float16", yaw_rad: float = 0.0, track_id: int = 1, num_points: int = 300) -> ObjectDescriptor:
-    """A sedan's descriptor at (x, y) moving at (vx, vy), with an RF 64 latent unless codec is
-    "none", from a view of `num_points` raw points."""
+                  codec: str = "vae-float16", yaw_rad: float = 0.0, track_id: int = 1) -> ObjectDescriptor:
+    """A sedan's descriptor at (x, y) moving at (vx, vy), with an RF 64 latent unless codec is "none"."""
     return ObjectDescriptor(
         track_id=track_id, center_m=np.array([x, y, 0.8]), yaw_rad=yaw_rad, size_m=np.array([4.5, 1.8, 1.5]),
         label="sedan", label_probability=0.9, existence_probability=0.9, velocity_mps=np.array([vx, vy, 0.0]),
         kalman_covariance=np.diag([0.04, 0.04, 0.25, 0.25]), shape_codec=codec, rf=0 if codec == "none" else 64,
-        shape=b"" if codec == "none" else np.zeros(16, "<f2").tobytes(), num_points=num_points, stamp_ns=stamp_ns,
+        shape=b"" if codec == "none" else np.zeros(16, "<f2").tobytes(), num_points=300, stamp_ns=stamp_ns,
     )
 
 

@@ -15,9 +15,8 @@ class ObjectTable:
 
     Attributes: `z_m` (M,) centre height, `yaw_rad` (M,), `size_m` (M, 3), `existence` (M,),
     `label_votes` (M, len(LABELS)), `hits` (M,) frames seen, `state` (M,) TENTATIVE/CONFIRMED/LOST,
-    `first_seen_ns`, `last_seen_ns`, `shape_stamp_ns` (M,) (0 = no shape yet), `shape_view_points`
-    (M,) the most raw points of one view fused into the shape, `slot` (M,) the object's grid in
-    `ShapeGrids`, `object_id` (M,); `viewers` a list of vehicle-id lists.
+    `first_seen_ns`, `last_seen_ns`, `shape_stamp_ns` (M,) (0 = no shape yet), `slot` (M,) the
+    object's grid in `ShapeGrids`, `object_id` (M,); `viewers` a list of vehicle-id lists.
     """
 
     COLUMNS = {
@@ -26,7 +25,7 @@ class ObjectTable:
         "size_m": ((3,), np.float64), "existence": ((), np.float64),
         "label_votes": ((len(LABELS),), np.float64), "hits": ((), np.int64), "state": ((), np.int8),
         "first_seen_ns": ((), np.int64), "last_seen_ns": ((), np.int64),
-        "shape_stamp_ns": ((), np.int64), "shape_view_points": ((), np.int64), "slot": ((), np.int64),
+        "shape_stamp_ns": ((), np.int64), "slot": ((), np.int64),
     }
 
     def __init__(self):

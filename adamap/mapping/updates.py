@@ -5,9 +5,8 @@ mirror `LocalMap`), with small tolerances, and carries only the attributes that 
 Kinematics (centre, velocity, Kalman state, `last_seen_ns`) travel together and only when the
 published state, dead-reckoned to now, has drifted from the current one by more than the
 tolerance: an object driving at constant velocity costs nothing. The covariance travels on its
-own, when its relative change passes `delta_covariance_rel`. The shape's quality, stamp and best
-view go with its points, or alone when the stamp has aged `delta_shape_stamp_s` or the best view
-grew (AdaMap-Reuse reads them).
+own, when its relative change passes `delta_covariance_rel`. The shape's quality and stamp go
+with its points, or alone when the stamp has aged `delta_shape_stamp_s` (AdaMap-Reuse reads it).
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ from adamap.schema import MapObject, VehicleState
 KINEMATICS = ("center_m", "velocity_mps", "kalman_state", "last_seen_ns")
 OTHERS = ("kalman_covariance", "yaw_rad", "size_m", "label", "existence_probability", "state", "viewers",
           "shape_points")
-SHAPE_TAGS = ("shape_quality", "shape_stamp_ns", "shape_view_points")
+SHAPE_TAGS = ("shape_quality", "shape_stamp_ns")
 
 
 def object_delta(current: MapObject, published: MapObject | None, *, now_ns: int, config: MappingConfig) -> MapObject | None:
@@ -41,7 +40,6 @@ def object_delta(current: MapObject, published: MapObject | None, *, now_ns: int
     if current.shape_stamp_ns is not None and (
         "shape_points" in changed or published.shape_stamp_ns is None
         or current.shape_stamp_ns - published.shape_stamp_ns >= config.delta_shape_stamp_s * 1e9
-        or current.shape_view_points != published.shape_view_points
     ):
         changed.update({name: getattr(current, name) for name in SHAPE_TAGS if getattr(current, name) is not None})
     return MapObject(object_id=current.object_id, **changed) if changed else None
