@@ -150,9 +150,10 @@ class TownSource:
         return float(self.town.rate_hz)
 
     def surface_box_frame(self, vehicle_id: int, *, points: int = 8192) -> np.ndarray:
-        """(N, 3) the outer surface of vehicle `vehicle_id` in its box frame (unit half-sizes),
-        about `points` points (`meshes.visible_surface`, seeded by the vehicle id; cached): the
-        true shape that map shapes are scored against."""
+        """(N, 3) the outer surface of vehicle `vehicle_id` in its box frame (unit half-sizes): of
+        `points` points sampled on its mesh, the ones a LiDAR could see, about half
+        (`meshes.visible_surface`, seeded by the vehicle id; cached). The true shape that map
+        shapes are scored against."""
         cached = self._surfaces.get((vehicle_id, points))
         if cached is None:
             spec = self.specs[self._row_of[vehicle_id]]
