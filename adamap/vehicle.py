@@ -22,7 +22,7 @@ from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
 from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
-from adamap.representation.frames import to_box_frame
+from adamap.representation.frames import to_box_frame, to_metric_box_frame
 from adamap.schema import LABELS, ObjectDescriptor, VehicleReport
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
@@ -234,7 +234,6 @@ class VehicleRuntime:
         larger clouds: the cost of the nearest-neighbour queries grows with the raw points, and a
         subset makes the reconstruction-to-input direction, if anything, larger)."""
         from adamap.representation.codec import decode_latent
-        from adamap.representation.frames import to_box_frame, to_metric_box_frame
         from adamap.representation.losses import cd_l1
 
         by_track = {o.track_id: o for o in localized.objects}
@@ -346,8 +345,8 @@ def _good_shapes(local_map: LocalMap, ids: np.ndarray, objects, frame: SensorFra
             good[k] = True
         elif mapping.reuse_novel_share > 0 and shape.shape_points is not None:
             obj = objects[k]
-            half = np.asarray(obj.size_m, np.float64) / 2
-            view = to_box_frame(obj.points_in_world(frame), center=obj.center_m, size=obj.size_m, yaw=obj.yaw_rad) * half
-            novel = view_novelty(view, np.asarray(shape.shape_points, np.float64) * half, distance_m=mapping.reuse_novel_m)
+            view = to_box_frame(obj.points_in_world(frame), center=obj.center_m, size=obj.size_m, yaw=obj.yaw_rad)
+            novel = view_novelty(to_metric_box_frame(view, size=obj.size_m), to_metric_box_frame(shape.shape_points, size=obj.size_m),
+                                 distance_m=mapping.reuse_novel_m)
             good[k] = novel < mapping.reuse_novel_share
     return good
