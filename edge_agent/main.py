@@ -15,7 +15,8 @@ its map update then lets the clock tick on.
 
 Faults: a delivered report is admitted only when its envelope and inner report both decode, agree
 with each other and with the key they came on, and are not a second copy of a report in hand
-(anything else is refused and counted); a malformed presence key is refused; reports of frames
+(anything else is refused and counted; in lock-step the inner report is decoded, and refused if
+bad, when its frame is processed, or at once when a second copy comes while it waits); a malformed presence key is refused; reports of frames
 whose tick never came are dropped after a few frames. Started with `resume`, the edge restores
 its map from the run folder's map-update log (the last published state), keeps its object ids
 and sends a snapshot with its first update, so that every local map is put right at once.
@@ -57,7 +58,9 @@ class FrameBook:
     bad_tokens: set[str] = field(default_factory=set)
     """Malformed presence keys alive now (refused once: Zenoh may report a token twice, from the
     liveliness history and live, as the subscription starts)."""
-    pending: dict[int, dict[int, Arrival]] = field(default_factory=dict)
+    pending: dict[int, dict[int, Arrival | DeliveredReport]] = field(default_factory=dict)
+    """Per frame and vehicle: its arrival (real time, decoded at once) or its delivered report
+    (lock-step: the inner report is decoded when the frame is processed)."""
     ticks: dict[int, tuple[int, float]] = field(default_factory=dict)
     done: set[int] = field(default_factory=set)
     ingested: set[tuple[int, int]] = field(default_factory=set)
@@ -66,16 +69,25 @@ class FrameBook:
     untimed: int = 0
     newest_tick: int = -1
 
-    def add(self, arrival: Arrival) -> None:
-        message = arrival.delivered
+    def add(self, arrival: Arrival | DeliveredReport) -> None:
+        message = arrival.delivered if isinstance(arrival, Arrival) else arrival
         if message.frame in self.done:
             self.late += 1
             log.warning("late report of vehicle %d for finished frame %d dropped", message.vehicle_id, message.frame)
             return
         self.pending.setdefault(message.frame, {})[message.vehicle_id] = arrival
 
-    def has(self, message: DeliveredReport) -> bool:
-        return message.vehicle_id in self.pending.get(message.frame, {})
+    def held(self, message: DeliveredReport) -> Arrival | DeliveredReport | None:
+        """The report of `message`'s vehicle and frame in hand, if any."""
+        return self.pending.get(message.frame, {}).get(message.vehicle_id)
+
+    def replace(self, held: Arrival | DeliveredReport, by: Arrival | None) -> None:
+        """Put `by` in the place of `held` (None: drop it)."""
+        message = held.delivered if isinstance(held, Arrival) else held
+        if by is None:
+            del self.pending[message.frame][message.vehicle_id]
+        else:
+            self.pending[message.frame][message.vehicle_id] = by
 
     def prune(self, *, keep_frames: int = 3) -> None:
         """Drop reports of frames that never got a tick and lie `keep_frames` behind the newest one
@@ -90,7 +102,7 @@ class FrameBook:
         got = self.pending.get(frame, {})
         return self.live.issubset(got)
 
-    def take(self, frame: int) -> list[Arrival]:
+    def take(self, frame: int) -> list[Arrival | DeliveredReport]:
         self.done.add(frame)
         self.ticks.pop(frame, None)
         return list(self.pending.pop(frame, {}).values())
@@ -125,7 +137,7 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
         sample = deliveries.get(timeout_s=poll_s)
         fresh = []
         for item in ([sample] if sample else []) + deliveries.drain():
-            arrival = admit(item, book, runtime)
+            arrival = admit(item, book, runtime, decode=clock == "realtime")
             if arrival is None:
                 continue
             if clock == "realtime":
@@ -149,12 +161,15 @@ def run(bus, runtime: EdgeRuntime, *, records: JsonLines, quality: JsonLines | N
              runtime.frames_done, runtime.refusals.total, book.late, book.untimed)
 
 
-def admit(item, book: FrameBook, runtime: EdgeRuntime) -> Arrival | None:
+def admit(item, book: FrameBook, runtime: EdgeRuntime, *, decode: bool = True) -> Arrival | DeliveredReport | None:
     """The arrival (delivered report and its decoded inner report) of a sample, or None after refusing it.
 
     Refused: anything that does not decode, an envelope whose vehicle or cell is not the key's,
     an inner report that does not decode or names another vehicle or frame, and a second copy of
     a report already in hand (so a bad or repeated message never displaces a good one).
+    With `decode` False (lock-step) the checked envelope comes back and the inner report is decoded,
+    and refused if bad, when its frame is processed: the edge's work on it, timed there as before,
+    then runs while the vehicles wait for the next tick instead of competing with them for the cores.
     """
     refusals = runtime.refusals
     message = refusals.decode(DeliveredReport, item.key, item.payload)
@@ -167,10 +182,15 @@ def admit(item, book: FrameBook, runtime: EdgeRuntime) -> Arrival | None:
     if key_vehicle != message.vehicle_id or message.cell_id != runtime.cell_id:
         refusals.refuse(item.key, f"envelope of vehicle {message.vehicle_id}, cell {message.cell_id} on another key", size_bytes=len(item.payload))
         return None
-    if book.has(message):
+    held = book.held(message)
+    if isinstance(held, DeliveredReport):  # its inner report not decoded yet: a bad one must not keep this one out
+        decoded = runtime.arrival(held)
+        book.replace(held, decoded)
+        held = decoded
+    if held is not None:
         refusals.refuse(item.key, f"second report of vehicle {message.vehicle_id} for frame {message.frame}", size_bytes=len(item.payload))
         return None
-    return runtime.arrival(message)
+    return runtime.arrival(message) if decode else message
 
 
 def _presence(inbox, book: FrameBook, refusals: Refusals) -> None:

@@ -130,3 +130,50 @@ def test_a_malformed_presence_token_is_refused_once_while_it_lives():
     assert refusals.total == 1 and book.live == {3}
     _presence(Inbox([Received(bad, b"", 4, deleted=True), Received(bad, b"", 5)]), book, refusals)
     assert refusals.total == 2  # a token that left and came back is refused again
+
+
+def test_lock_step_admission_defers_decoding_and_a_bad_copy_never_keeps_the_good_one_out():
+    """In lock-step the edge keeps a delivered report's envelope and decodes its inner report with
+    the frame; a second copy makes it decode the held one at once, so a bad first copy is refused
+    and the good second one taken, and a good first copy keeps a second out."""
+    from adamap import keys
+    from adamap.transport import Received
+    from edge_agent.main import FrameBook, admit
+
+    edge, book = EdgeRuntime(AdaMapConfig(), decoder=NoShapes()), FrameBook()
+    good = [_delivered(r, delay_ms=5.0) for r in _reports(3)]
+    bad = _delivered(_reports(3)[1], delay_ms=5.0)
+    bad.report = b"\x93garbage"
+
+    def sample(message):
+        return Received(keys.delivered_uplink(0, message.vehicle_id), message.encode(), 0)
+
+    book.live = {0, 1, 2}
+    for message in (good[0], bad, good[1], good[2], good[2]):
+        item = admit(sample(message), book, edge, decode=False)
+        if item is not None:
+            book.add(item)
+    assert edge.refusals.total == 2  # the bad copy of vehicle 1, the second copy of vehicle 2
+    assert book.complete(0)
+    held = book.take(0)
+    undecoded = sorted(item.vehicle_id for item in held if isinstance(item, DeliveredReport))
+    assert undecoded == [0, 1]  # vehicle 2's was decoded when its second copy came
+    result = edge.process_frame(frame=0, stamp_ns=_reports(1)[0].stamp_ns, delivered=held)
+    assert sorted(r.vehicle_id for r in result.records) == [0, 1, 2] and not any(r.lost for r in result.records)
+    assert all(r.edge_ms > 0 for r in result.records) and edge.refusals.total == 2
+
+
+def test_a_bad_inner_report_held_alone_is_refused_when_its_frame_is_processed():
+    from adamap import keys
+    from adamap.transport import Received
+    from edge_agent.main import FrameBook, admit
+
+    edge, book = EdgeRuntime(AdaMapConfig(), decoder=NoShapes()), FrameBook()
+    reports = _reports(2)
+    bad = _delivered(reports[1], delay_ms=5.0)
+    bad.report = b"\x93garbage"
+    for message in (_delivered(reports[0], delay_ms=5.0), bad):
+        book.add(admit(Received(keys.delivered_uplink(0, message.vehicle_id), message.encode(), 0), book, edge, decode=False))
+    assert edge.refusals.total == 0
+    result = edge.process_frame(frame=0, stamp_ns=reports[0].stamp_ns, delivered=book.take(0))
+    assert [r.vehicle_id for r in result.records] == [0] and edge.refusals.total == 1
