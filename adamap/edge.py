@@ -26,7 +26,8 @@ from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.representation.codec import latent_size_bytes
-from adamap.schema import LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, VehicleReport, VehicleState
+from adamap.schema import (LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, SchemaError, VehicleReport,
+                           VehicleState, unpack_keep_alives)
 from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
 
 
@@ -42,6 +43,8 @@ class Arrival:
     """The report's descriptors (the report's own `objects` stays empty at the edge)."""
     area_points: int = 0
     """Points of the report's `area_points` (Where2comm's blind-spot areas; 0 when absent or refused)."""
+    keep_alive: np.ndarray | None = None
+    """The report's keep-alive rows (`KEEP_ALIVE_DTYPE`; None when absent or refused)."""
 
 
 @dataclass
@@ -99,8 +102,44 @@ class EdgeRuntime:
                 self.refusals.refuse(key, "delivered envelope and inner report disagree on vehicle or frame")
                 return None
         area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0
+        keep_alive = self._keep_alive(report, key) if report is not None and report.keep_alive else None
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
-        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns, area_points)
+        return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns, area_points,
+                       keep_alive)
+
+    def _keep_alive(self, report: VehicleReport, key: str) -> np.ndarray | None:
+        """A report's keep-alive rows; refused (counted, the report kept) when malformed."""
+        try:
+            return unpack_keep_alives(report.keep_alive)
+        except SchemaError as error:
+            self.refusals.refuse(key, str(error))
+            return None
+
+    def _keep_alive_columns(self, rows: np.ndarray, *, stamp_ns: int) -> DescriptorColumns:
+        """Descriptors of keep-alive rows: the CAV's centre, yaw, velocity and deviations, the rest
+        (height, size, label, existence) as the map holds the object; rows of objects the map no
+        longer holds are left out."""
+        table = self.map.table
+        ids, wanted = table.object_id, rows["object_id"].astype(np.int64)
+        order = np.argsort(ids, kind="stable")
+        at = np.minimum(np.searchsorted(ids, wanted, sorter=order), max(len(ids) - 1, 0))
+        found = ids[order[at]] == wanted if len(ids) else np.zeros(len(rows), bool)
+        rows, map_rows = rows[found], order[at[found]]
+        count = len(rows)
+        attributes = np.zeros((count, 19))
+        attributes[:, 0] = rows["yaw_rad"]
+        attributes[:, 1:4] = table.size_m[map_rows]
+        attributes[:, 4:6] = rows["velocity_mps"]
+        attributes[:, 7] = attributes[:, 8] = table.existence[map_rows]
+        position_var, velocity_var = rows["position_std_m"].astype(np.float64) ** 2, rows["velocity_std_mps"].astype(np.float64) ** 2
+        attributes[:, 9], attributes[:, 13] = position_var, position_var  # the diagonal of the covariance's upper triangle
+        attributes[:, 16], attributes[:, 18] = velocity_var, velocity_var
+        ints = np.zeros(count, np.int64)
+        return DescriptorColumns(
+            track_id=ints, center_m=np.column_stack([rows["center_m"].astype(np.float64), table.z_m[map_rows]]),
+            attributes=attributes, label=np.argmax(table.label_votes[map_rows], axis=1) if count else ints, codec=ints, rf=ints,
+            num_points=ints, stamp_ns=np.full(count, stamp_ns, np.int64), shapes=[b""] * count, vehicle_id=np.full(count, -1, np.int64),
+        )
 
     def _area_points(self, report: VehicleReport, key: str) -> int:
         """Decode a report's area points (Where2comm's blind-spot areas) and count them; the
@@ -163,7 +202,12 @@ class EdgeRuntime:
         of its reports means nothing: they go in by vehicle id, which keeps the new objects' ids
         the same when measured compute times reorder reports that arrive together."""
         batch = sorted(batch, key=lambda arrival: arrival.report.vehicle_id)
-        columns = DescriptorColumns.concat([a.columns for a in batch], [a.report.vehicle_id for a in batch])
+        parts = [a.columns for a in batch]
+        if any(a.keep_alive is not None and len(a.keep_alive) for a in batch):
+            parts = [a.columns if a.keep_alive is None or not len(a.keep_alive) else
+                     DescriptorColumns.concat([a.columns, self._keep_alive_columns(a.keep_alive, stamp_ns=a.report.stamp_ns)],
+                                              [a.report.vehicle_id] * 2) for a in batch]
+        columns = DescriptorColumns.concat(parts, [a.report.vehicle_id for a in batch])
 
         def decode_shapes(indices, points_per_view, offset):
             return self.decoder.decode(columns, indices, points=points_per_view, offset=offset)
@@ -193,7 +237,7 @@ class EdgeRuntime:
             vehicle_ms=vehicle_ms, size_bytes=message.size_bytes, transmission_ms=message.delay_ms,
             edge_queue_ms=queue_ms, edge_ms=edge_ms,
             total_ms=vehicle_ms + message.delay_ms + queue_ms + edge_ms, lost=message.lost,
-            objects_detected=detected, objects_sent=len(columns),
+            objects_detected=detected, objects_sent=len(columns) + (len(arrival.keep_alive) if arrival.keep_alive is not None else 0),
             objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts, area_points=arrival.area_points,
             shape_bytes=sum(map(len, columns.shapes)) + (len(report.area_points or b"") if report else 0),
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},

@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 MAX_OBJECTS = 1024
 MAX_POINTS = 65536
@@ -741,6 +741,50 @@ class Descriptors:
     """Field spec of a report's object list: compact descriptor arrays, stamped from the report."""
 
 
+KEEP_ALIVE_DTYPE = np.dtype([("object_id", "<u4"), ("center_m", "<f4", (2,)), ("yaw_rad", "<f2"),
+                             ("velocity_mps", "<f2", (2,)), ("position_std_m", "<f2"), ("velocity_std_mps", "<f2")])
+KEEP_ALIVE_BYTES = KEEP_ALIVE_DTYPE.itemsize
+"""A keep-alive row: a map object's id, the CAV's XY centre (float32), yaw, XY velocity and the
+standard deviations of its position and velocity (float16): 22 bytes, where a descriptor takes 65."""
+
+
+def pack_keep_alives(object_ids, centers_m, yaws_rad, velocities_mps, covariances) -> bytes:
+    """A report's `keep_alive` bytes: per object its map id, centre (K, >= 2), yaw (K,), velocity
+    (K, >= 2) and Kalman covariance (K, 4, 4) of [X, Y, dX, dY], its diagonal kept as two deviations."""
+    count = len(object_ids)
+    rows = np.zeros(count, KEEP_ALIVE_DTYPE)
+    if count:
+        covariances = np.asarray(covariances, np.float64).reshape(count, 4, 4)
+        diagonal = np.clip(np.diagonal(covariances, axis1=1, axis2=2), 0.0, None)
+        rows["object_id"] = np.asarray(object_ids, np.int64)
+        rows["center_m"] = np.asarray(centers_m, np.float64).reshape(count, -1)[:, :2]
+        rows["yaw_rad"] = np.asarray(yaws_rad, np.float64).reshape(count)
+        rows["velocity_mps"] = np.asarray(velocities_mps, np.float64).reshape(count, -1)[:, :2]
+        rows["position_std_m"] = np.sqrt(diagonal[:, :2].mean(axis=1))
+        rows["velocity_std_mps"] = np.sqrt(diagonal[:, 2:].mean(axis=1))
+    return rows.tobytes()
+
+
+def unpack_keep_alives(payload: bytes) -> np.ndarray:
+    """The rows (`KEEP_ALIVE_DTYPE`) of a report's `keep_alive` bytes, validated; SchemaError if malformed."""
+    where = "VehicleReport.keep_alive"
+    if len(payload) % KEEP_ALIVE_BYTES or len(payload) > MAX_OBJECTS * KEEP_ALIVE_BYTES:
+        raise _fail(where, f"{len(payload)} bytes: expected at most {MAX_OBJECTS} rows of {KEEP_ALIVE_BYTES}")
+    rows = np.frombuffer(payload, KEEP_ALIVE_DTYPE)
+    checks = (
+        ("center_m", np.abs(rows["center_m"]) <= 1e5, "out of range [-1e5, 1e5] m"),
+        ("yaw_rad", np.abs(rows["yaw_rad"]) <= 10, "out of range [-10, 10]"),
+        ("velocity_mps", np.abs(rows["velocity_mps"]) <= 200, "speed out of range [-200, 200] m/s"),
+        ("position_std_m", (rows["position_std_m"] >= 0) & (rows["position_std_m"] <= 1e3), "out of range [0, 1e3] m"),
+        ("velocity_std_mps", (rows["velocity_std_mps"] >= 0) & (rows["velocity_std_mps"] <= 1e3), "out of range [0, 1e3] m/s"),
+    )
+    for name, ok, what in checks:  # NaN fails every comparison
+        ok = ok.reshape(len(rows), -1).all(axis=1)
+        if not ok.all():
+            raise _fail(f"{where}[{int(np.flatnonzero(~ok)[0])}].{name}", what)
+    return rows
+
+
 @dataclass
 class VehicleReport(Envelope):
     """What a CAV sends each frame on `adamap/vehicle/{vehicle_id}/descriptors`.
@@ -750,6 +794,10 @@ class VehicleReport(Envelope):
     encode_ms, compute_ms = their sum) and `compute_clock` says how they were measured.
     `area_points` (absent for most systems) holds scan points outside the objects in the LiDAR
     frame (`ego_pose` places them), zstd-compressed float32 (N, 3): Where2comm's blind-spot areas.
+    `keep_alive` (absent for most systems) refreshes map objects that the CAV sees where the map
+    predicts them: `KEEP_ALIVE_BYTES` a row (`pack_keep_alives`), the map object's id and the
+    CAV's measurement of it, where a descriptor would repeat the box the map already has
+    (AdaMap-Reuse); the edge fills in the rest from the map.
 
     It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code
     (`POLICY_CODES`, `TIMING_CODES`): a report without objects is about 70 bytes, where a map
@@ -770,6 +818,7 @@ class VehicleReport(Envelope):
     objects: list
     cell_id: int = 0
     area_points: bytes | None = None
+    keep_alive: bytes | None = None
 
     SPEC: ClassVar = {
         "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
@@ -783,8 +832,9 @@ class VehicleReport(Envelope):
         "objects": Descriptors(),
         "cell_id": Num(0, 65535, integer=True),
         "area_points": Blob(),
+        "keep_alive": Blob(max_len=MAX_OBJECTS * KEEP_ALIVE_BYTES),
     }
-    OPTIONAL: ClassVar = frozenset({"area_points"})
+    OPTIONAL: ClassVar = frozenset({"area_points", "keep_alive"})
 
     def _to_wire(self) -> dict:
         wire = super()._to_wire()
@@ -795,16 +845,18 @@ class VehicleReport(Envelope):
     def _decode_fast(cls, data, *, header_only: bool = False, columns: bool = False):
         """The header checked field by field without the generic dispatch (the edge decodes every
         report); None for anything unusual (a missing or odd value), which `_from_wire` judges."""
-        if type(data) is not list or not 12 <= len(data) <= 13 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
+        if type(data) is not list or not 12 <= len(data) <= 14 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
                 or type(data[1]) is not int:
             return None
         vehicle_id, frame, stamp_ns, pose, velocity, timings, clock, policy, objects, cell_id = data[2:12]
-        area_points = data[12] if len(data) == 13 else None
+        area_points = data[12] if len(data) >= 13 else None
+        keep_alive = data[13] if len(data) == 14 else None
         spec = cls.SPEC
         integers = ((vehicle_id, spec["vehicle_id"]), (frame, spec["frame"]), (stamp_ns, spec["stamp_ns"]), (cell_id, spec["cell_id"]))
         if not (all(type(value) is int and kind.lo <= value <= kind.hi for value, kind in integers)
                 and type(objects) is list
-                and (area_points is None or (type(area_points) is bytes and len(area_points) <= spec["area_points"].max_len))):
+                and (area_points is None or (type(area_points) is bytes and len(area_points) <= spec["area_points"].max_len))
+                and (keep_alive is None or (type(keep_alive) is bytes and len(keep_alive) <= spec["keep_alive"].max_len))):
             return None
         try:
             clock = _check_text(spec["compute_clock"], clock, "")
@@ -813,7 +865,7 @@ class VehicleReport(Envelope):
                           ego_pose=_check_packed(spec["ego_pose"], pose, ""),
                           ego_velocity_mps=_check_packed(spec["ego_velocity_mps"], velocity, ""),
                           timings_ms=_check_coded_map(spec["timings_ms"], timings, ""), compute_clock=clock, policy=policy,
-                          objects=[], cell_id=cell_id, area_points=area_points)
+                          objects=[], cell_id=cell_id, area_points=area_points, keep_alive=keep_alive)
             if header_only:
                 return cls(**values) if _descriptor_arrays(objects) else None
             table = DescriptorColumns.from_wire(objects, f"{cls.__name__}.objects", stamp_ns)

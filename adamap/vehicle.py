@@ -23,7 +23,7 @@ from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
 from adamap.representation.frames import to_box_frame, to_metric_box_frame
-from adamap.schema import LABELS, ObjectDescriptor, VehicleReport
+from adamap.schema import KEEP_ALIVE_BYTES, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
 
@@ -104,10 +104,11 @@ class VehicleRuntime:
         localized = self.localizer.localize(frame, background=self.background)
         localize_cpu_ms = self._localize_cpu_ms = _ms(start)
         start = time.thread_time()
-        decision, scan_lidar = self._decide(localized, frame, local_map, stamp_ns)
+        decision, scan_lidar, map_ids = self._decide(localized, frame, local_map, stamp_ns)
         control_ms = _ms(start)
         start = time.thread_time()
         descriptors = self._describe(localized, frame, decision, stamp_ns)
+        keep_alive = _keep_alives(localized.objects, map_ids, decision.keep_alive)
         area_points = _encode_areas(scan_lidar, decision.send_scan)
         encode_ms = _ms(start)
         timings = {
@@ -128,9 +129,11 @@ class VehicleRuntime:
             ego_velocity_mps=np.asarray(frame.ego_velocity, dtype=np.float64),
             timings_ms={name: timings[name] for name in REPORTED_TIMINGS},
             compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors, area_points=area_points,
+            keep_alive=keep_alive,
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
-                      "objects_sent": len(descriptors), "predicted_p": decision.predicted_p,
+                      "objects_sent": len(descriptors), "objects_kept_alive": len(keep_alive or b"") // KEEP_ALIVE_BYTES,
+                      "predicted_p": decision.predicted_p,
                       "parts_ms": {name: value for name, value in timings.items() if name.endswith("_ms")}}
         self._to_score = (descriptors, localized, frame) if self.score else None
         if finish:
@@ -172,9 +175,9 @@ class VehicleRuntime:
                                transmission_ms=state.transmission_ms, edge_ms=state.edge_ms)
 
     def _decide(self, localized: LocalizationResult, frame: SensorFrame, local_map: LocalMap,
-                stamp_ns: int) -> tuple[Decision, np.ndarray | None]:
-        """The policy's decision, and the scan's points outside the objects (LiDAR frame) when
-        the policy reads them (None otherwise)."""
+                stamp_ns: int) -> tuple[Decision, np.ndarray | None, np.ndarray]:
+        """The policy's decision, the scan's points outside the objects (LiDAR frame) when
+        the policy reads them (None otherwise), and the map id of each object (-1: not in the map)."""
         objects = localized.objects
         if self._coverage is not None and self.rates.observations == 0:
             rate_bps, _ = self._coverage.link_estimate(self.vehicle_id, frame.world_from_lidar[:2, 3])
@@ -183,6 +186,7 @@ class VehicleRuntime:
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]
         reuse = getattr(self.policy, "reuse", False)
+        agrees, close = _map_agreement(local_map, map_ids, objects, stamp_ns, self.config) if reuse else (None, None)
         context = DecisionContext(
             vehicle_id=self.vehicle_id,
             lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
@@ -191,7 +195,8 @@ class VehicleRuntime:
             num_points=np.array([len(o.point_indices) for o in objects], dtype=np.int64),
             viewers=_viewers(local_map, exclude=self.vehicle_id),
             has_good_shape=_good_shapes(local_map, map_ids, objects, frame, stamp_ns, self.config) if reuse else None,
-            map_agrees=_map_agrees(local_map, map_ids, objects, stamp_ns, self.config) if reuse else None,
+            map_agrees=agrees,
+            map_close=close,
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
@@ -202,10 +207,11 @@ class VehicleRuntime:
         decision = self.policy.decide(context)
         self._previous = {t: float(x) for t, x in zip(track_ids, decision.log2_rf) if np.isfinite(x)}
         self._previous_lambda = float(decision.final_lambda) if np.isfinite(decision.final_lambda) else 0.0
-        return decision, scan_lidar
+        return decision, scan_lidar, map_ids
 
     def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision, stamp_ns: int) -> list[ObjectDescriptor]:
-        chosen = [i for i, send in enumerate(decision.send) if send]
+        keep_alive = decision.keep_alive if decision.keep_alive is not None else np.zeros(len(decision.send), bool)
+        chosen = [i for i, send in enumerate(decision.send) if send and not keep_alive[i]]
         requests = [
             ShapeRequest(points_world=localized.objects[i].points_in_world(frame), center_m=localized.objects[i].center_m,
                          size_m=localized.objects[i].size_m, yaw_rad=localized.objects[i].yaw_rad,
@@ -265,6 +271,16 @@ def _scan_outside_objects(frame: SensorFrame, objects) -> tuple[np.ndarray, np.n
     return points, points @ world_from_lidar[:2, :3].T + world_from_lidar[:2, 3]
 
 
+def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray | None) -> bytes | None:
+    """The report's keep-alive rows (`pack_keep_alives`) of the objects `keep_alive` marks (None when none)."""
+    if keep_alive is None or not keep_alive.any():
+        return None
+    chosen = np.flatnonzero(keep_alive)
+    picked = [objects[i] for i in chosen]
+    return pack_keep_alives(map_ids[chosen], [o.center_m for o in picked], [o.yaw_rad for o in picked],
+                            [o.velocity_mps for o in picked], [o.kalman_covariance for o in picked])
+
+
 def _encode_areas(scan_lidar: np.ndarray | None, send: np.ndarray | None) -> bytes | None:
     """The report's `area_points`: the chosen scan points (LiDAR frame), zstd float32; None when none."""
     if scan_lidar is None or send is None or not np.any(send):
@@ -306,14 +322,15 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
     return ObjectBoxes(centers, sizes, yaws), occluders, ids
 
 
-def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
-    """(K,) whether the map saw each detected object less than `reuse_refresh_s` ago and
-    dead-reckons it to within `reuse_position_m` (XY) and `reuse_speed_mps` of this CAV's
-    estimate: what it would learn from this report is already in it (AdaMap-Reuse)."""
+def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) whether the map dead-reckons each detected object to within `reuse_position_m` (XY)
+    and `reuse_speed_mps` of this CAV's estimate ("close"), and whether it also saw it less than
+    `reuse_refresh_s` ago ("agrees": what it would learn from this report is already in it),
+    for AdaMap-Reuse: (agrees, close)."""
     mapping = config.mapping
-    agrees = np.zeros(len(ids), dtype=bool)
+    agrees, close = np.zeros(len(ids), dtype=bool), np.zeros(len(ids), dtype=bool)
     if len(ids) == 0 or not np.any(ids >= 0):
-        return agrees
+        return agrees, close
     map_ids, predicted = local_map.predicted_centers(now_ns=stamp_ns)
     columns = local_map.columns()
     row_of = {int(object_id): row for row, object_id in enumerate(map_ids)}
@@ -324,9 +341,9 @@ def _map_agrees(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, co
         age_s = (stamp_ns - int(columns.last_seen_ns[row])) / 1e9
         offset_m = np.hypot(*(predicted[row, :2] - np.asarray(objects[k].center_m, float)[:2]))
         speed_gap = np.hypot(*(columns.kalman_state[row, 2:] - np.asarray(objects[k].velocity_mps, float)[:2]))
-        agrees[k] = (age_s < mapping.reuse_refresh_s and offset_m <= mapping.reuse_position_m
-                     and speed_gap <= mapping.reuse_speed_mps)
-    return agrees
+        close[k] = offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps
+        agrees[k] = close[k] and age_s < mapping.reuse_refresh_s
+    return agrees, close
 
 
 def _good_shapes(local_map: LocalMap, ids: np.ndarray, objects, frame: SensorFrame, stamp_ns: int,

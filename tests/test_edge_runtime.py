@@ -177,3 +177,36 @@ def test_a_bad_inner_report_held_alone_is_refused_when_its_frame_is_processed():
     assert edge.refusals.total == 0
     result = edge.process_frame(frame=0, stamp_ns=reports[0].stamp_ns, delivered=book.take(0))
     assert [r.vehicle_id for r in result.records] == [0] and edge.refusals.total == 1
+
+
+def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
+    """A keep-alive row moves its object to the CAV's measurement and marks it seen, with the
+    map's own size; a row of an object the map no longer holds does nothing; malformed rows are
+    refused while the report's descriptors still count."""
+    from adamap.mapping.synthetic import descriptor_at
+    from adamap.schema import pack_keep_alives
+
+    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
+    stamp_ns = 1_000_000_000
+    first = VehicleReport(vehicle_id=0, frame=0, stamp_ns=stamp_ns, ego_pose=np.zeros(6), ego_velocity_mps=np.zeros(3),
+                          timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse",
+                          objects=[descriptor_at(20.0, 5.0, vx=10.0, stamp_ns=stamp_ns, track_id=1)])
+    edge.process_frame(frame=0, stamp_ns=stamp_ns, delivered=[_delivered(first, delay_ms=5.0)])
+    (object_id,) = edge.map.object_ids().tolist()
+    size = edge.map.table.size_m[0].copy()
+    later = stamp_ns + 300_000_000
+    covariance = np.diag([0.01, 0.01, 0.04, 0.04])
+    refresh = VehicleReport(vehicle_id=0, frame=3, stamp_ns=later, ego_pose=np.zeros(6), ego_velocity_mps=np.zeros(3),
+                            timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse", objects=[],
+                            keep_alive=pack_keep_alives([object_id, object_id + 99], [[23.2, 5.1], [0.0, 0.0]], [0.0, 0.0],
+                                                        [[10.0, 0.0], [0.0, 0.0]], [covariance, covariance]))
+    result = edge.process_frame(frame=3, stamp_ns=later, delivered=[_delivered(refresh, delay_ms=5.0)])
+    table = edge.map.table
+    assert edge.map.object_ids().tolist() == [object_id]  # matched, not a new object; the unknown id did nothing
+    assert table.last_seen_ns[0] == later and abs(table.x[0, 0] - 23.2) < 0.15 and np.allclose(table.size_m[0], size)
+    assert result.records[0].objects_sent == 2 and edge.refusals.total == 0
+    refresh.frame, refresh.stamp_ns = 4, later + 100_000_000
+    refresh.keep_alive = refresh.keep_alive[:-1]
+    refresh.objects = [descriptor_at(24.2, 5.0, vx=10.0, stamp_ns=refresh.stamp_ns, track_id=1)]
+    result = edge.process_frame(frame=4, stamp_ns=refresh.stamp_ns, delivered=[_delivered(refresh, delay_ms=5.0)])
+    assert edge.refusals.total == 1 and result.records[0].objects_sent == 1 and table.last_seen_ns[0] == refresh.stamp_ns

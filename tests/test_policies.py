@@ -18,7 +18,7 @@ BUS = [12.0, 2.5, 3.2]
 PROFILE = synthetic_profile()
 
 
-def _context(*, good=None, agrees=None):
+def _context(*, good=None, agrees=None, close=None):
     # ego 0 at the origin; object 0 (a bus) seen by 9 CAVs around it, object 1 only by the ego, object 2
     # hidden from CAV 1 behind object 0 (a blind spot of a neighbour)
     objects = ObjectBoxes([[12.0, 0.0, 1.6], [0.0, 15.0, 0.75], [24.0, 0.0, 0.75]], [BUS, CAR, CAR], [0.0] * 3)
@@ -37,6 +37,7 @@ def _context(*, good=None, agrees=None):
         profile=PROFILE,
         has_good_shape=good,
         map_agrees=agrees,
+        map_close=close,
         rng=np.random.default_rng(0),
     )
 
@@ -80,6 +81,14 @@ def test_reuse_sends_nothing_of_an_object_the_map_already_tracks_with_its_shape(
     assert adamap.send[1] and not reuse.send[1]  # good shape, and the map predicts it: nothing to say
     assert reuse.send[2] == adamap.send[2] and reuse.codecs[2] == "none"  # good shape, state needed: box only
     assert not reuse.send[0] or reuse.codecs[0].startswith("vae")  # the map has no shape of it: never box-only
+
+
+def test_reuse_keeps_alive_what_the_map_predicts_but_saw_too_long_ago():
+    good, agrees, close = np.array([True, True, True]), np.array([False, False, False]), np.array([False, True, False])
+    reuse = make_policy("adamap-reuse").decide(_context(good=good, agrees=agrees, close=close))
+    assert reuse.send[1] and reuse.keep_alive.tolist() == [False, True, False] and reuse.codecs[1] == "none"
+    assert not reuse.keep_alive[2] and reuse.codecs[2] == "none"  # the map is off: a full box
+    assert make_policy("adamap").decide(_context(good=good, agrees=agrees, close=close)).keep_alive is None
 
 
 def test_where2comm_sends_the_blind_spots_of_neighbours():

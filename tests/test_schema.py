@@ -157,7 +157,8 @@ def _payload(**changes):
         ({"cell_id": None}, "missing field 'cell_id'"),
         ({"objects": [[1, 2, 3]]}, "9-item descriptor"),
         ({"objects": [None] * 5000}, "at most 1024"),
-        ({"extra": 1, "area_points": b""}, "14 values, expected 2 to 13"),
+        ({"extra": 1, "area_points": b"", "keep_alive": b""}, "15 values, expected 2 to 14"),
+        ({"keep_alive": "rows"}, "keep_alive"),
     ],
 )
 def test_invalid_reports_are_refused_with_a_reason(changes, message):
@@ -263,3 +264,28 @@ def test_the_control_planes_byte_estimates_match_the_wire():
     report.objects = [box_only] * 4
     per_descriptor = (len(report.encode()) - sizes["no-represent"]) / 4
     assert abs(per_descriptor - DESCRIPTOR_BYTES) <= 8, per_descriptor
+
+
+def test_keep_alive_rows_round_trip_and_bad_ones_are_refused():
+    from adamap.schema import KEEP_ALIVE_BYTES, pack_keep_alives, unpack_keep_alives
+
+    covariance = np.diag([0.04, 0.09, 0.25, 0.25])
+    payload = pack_keep_alives([7, 2**20], [[10.5, -3.25, 0.8], [1e4, 2.0, 0.7]], [0.5, -3.0], [[4.0, -1.0, 0.0], [0.0, 0.0, 0.0]],
+                               [covariance, covariance])
+    assert len(payload) == 2 * KEEP_ALIVE_BYTES == 44
+    report = sample_report(np.random.default_rng(0), objects=0)
+    report.keep_alive = payload
+    rows = unpack_keep_alives(VehicleReport.decode(report.encode()).keep_alive)
+    assert rows["object_id"].tolist() == [7, 2**20]
+    assert np.allclose(rows["center_m"], [[10.5, -3.25], [1e4, 2.0]]) and np.allclose(rows["velocity_mps"], [[4, -1], [0, 0]], atol=1e-3)
+    assert np.allclose(rows["yaw_rad"], [0.5, -3.0], atol=2e-3)
+    assert np.allclose(rows["position_std_m"], np.sqrt(0.065), atol=1e-3) and np.allclose(rows["velocity_std_mps"], 0.5, atol=1e-3)
+    bad = np.frombuffer(payload, dtype=np.uint8).copy()
+    with pytest.raises(SchemaError, match="rows of 22"):
+        unpack_keep_alives(bytes(bad[:-1]))
+    nan = pack_keep_alives([1], [[np.nan, 0.0]], [0.0], [[0.0, 0.0]], [covariance])
+    with pytest.raises(SchemaError, match=r"keep_alive\[0\].center_m"):
+        unpack_keep_alives(nan)
+    fast = pack_keep_alives([1], [[0.0, 0.0]], [0.0], [[500.0, 0.0]], [covariance])
+    with pytest.raises(SchemaError, match="speed out of range"):
+        unpack_keep_alives(fast)

@@ -4,7 +4,9 @@
 - rf: "agd" (Algorithm 1), or a fixed RF (float16 latent);
 - codec: "vae" (latents) or "zstd" (raw points, zstd-compressed float32);
 - reuse: an object the map already tracks where the CAV sees it, with a good shape, is not sent;
-  one whose shape is good but whose state the map does not predict well goes box-only ("none").
+  one the map predicts there but has not seen for `reuse_refresh_s` goes as a keep-alive row
+  (its id and the CAV's measurement); one whose shape is good but whose state the map does not
+  predict well goes box-only ("none").
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from adamap.control.agd import optimise_rf
 from adamap.control.selection import select_objects
 from adamap.policies.base import Decision, DecisionContext, PolicyBase, defaults
+from adamap.schema import KEEP_ALIVE_BYTES
 
 
 class AdaMapFamily(PolicyBase):
@@ -35,19 +38,21 @@ class AdaMapFamily(PolicyBase):
         started = time.perf_counter()
         send = self._select(context, control, lidar)
         selected_ms = time.perf_counter()
+        keep_alive = np.zeros(count, dtype=bool)
         if self.reuse:
             send = send & ~(context.has_good_shape & context.map_agrees)
-        box_only = send & context.has_good_shape if self.reuse else np.zeros(count, dtype=bool)
-        shaped = send & ~box_only
+            keep_alive = send & context.has_good_shape & context.map_close
+        box_only = send & context.has_good_shape & ~keep_alive if self.reuse else np.zeros(count, dtype=bool)
+        shaped = send & ~box_only & ~keep_alive
         codecs = ["none"] * count
         rfs = np.zeros(count, dtype=np.int64)
         log2_rf = np.full(count, np.nan)
-        decision = Decision(send=send, codecs=codecs, rfs=rfs, log2_rf=log2_rf)
+        decision = Decision(send=send, codecs=codecs, rfs=rfs, log2_rf=log2_rf, keep_alive=keep_alive if self.reuse else None)
         if self.codec == "zstd":
             for index in np.flatnonzero(shaped):
                 codecs[index] = "zstd-float32"
         elif self.rf == "agd":
-            self._optimise(context, control, rng, shaped, int(box_only.sum()), decision)
+            self._optimise(context, control, rng, shaped, int(box_only.sum()), decision, keep_alive_count=int(keep_alive.sum()))
         else:
             for index in np.flatnonzero(shaped):
                 codecs[index], rfs[index] = "vae-float16", int(self.rf)
@@ -68,10 +73,11 @@ class AdaMapFamily(PolicyBase):
         )
         return result.keep
 
-    def _optimise(self, context, control, rng, shaped, box_only_count, decision) -> None:
+    def _optimise(self, context, control, rng, shaped, box_only_count, decision, *, keep_alive_count: int = 0) -> None:
         indices = np.flatnonzero(shaped)
         budget = context.latency_budget()
-        budget = dataclasses.replace(budget, fixed_bytes=budget.fixed_bytes + box_only_count * budget.descriptor_bytes)
+        budget = dataclasses.replace(budget, fixed_bytes=budget.fixed_bytes + box_only_count * budget.descriptor_bytes
+                                     + keep_alive_count * KEEP_ALIVE_BYTES)
         initial = None
         if context.previous_log2_rf is not None:
             previous = np.asarray(context.previous_log2_rf, dtype=np.float64)[indices]
@@ -106,7 +112,8 @@ class AdaMapLite(AdaMapFamily):
 
 class AdaMapReuse(AdaMapFamily):
     """AdaMap reusing what the map holds: nothing for an object the map tracks well with a good
-    shape, box-only ("none") for one whose shape it holds but whose state it needs."""
+    shape, a keep-alive row for one it predicts well but saw too long ago, box-only ("none") for
+    one whose shape it holds but whose state it needs."""
 
     name, reuse = "adamap-reuse", True
 

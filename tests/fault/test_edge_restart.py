@@ -19,15 +19,18 @@ pytestmark = pytest.mark.slow
 
 KILL_AT = 3
 """The edge is killed after the map update of frame KILL_AT - 1."""
-FRAMES = 120
+FRAMES = 40
 """Frames of the fleet: room for the frames run while the edge is down and four after its return."""
+DOWN_FRAMES = 5
+"""Frames the vehicles run with the edge down before the clock waits for it to come back."""
 
 
 @pytest.fixture(scope="module")
 def restarted(tmp_path_factory, weights):
     # Objects are kept 10 s unseen, so that the map from before the kill outlives the restart
-    # (the vehicles run on meanwhile, as fast as they compute: 15 to 40 frames here) and the
-    # restored objects meet their next reports.
+    # and the restored objects meet their next reports. The vehicles run DOWN_FRAMES frames with
+    # no edge, then the clock waits for it: how far the objects moved meanwhile (what the restored
+    # map must predict) does not depend on how long the edge took to start on a loaded machine.
     config = fault_config(tmp_path_factory.mktemp("edge"), weights, frames=FRAMES, mapping__remove_after_s=10.0)
     with running_fleet(config, label="edge-restart") as (fleet, bus, clock):
         before = drive(clock, range(KILL_AT))
@@ -42,6 +45,10 @@ def restarted(tmp_path_factory, weights):
             clock.poll()
             if back_at is None and clock.edge_live:
                 back_at = frame
+            if back_at is None and frame >= KILL_AT + DOWN_FRAMES:
+                time.sleep(0.02)  # the vehicles have run on long enough: wait for the edge
+                assert time.monotonic() - killed_s < 180, "the edge did not come back"
+                continue
             seen = drive(clock, [frame])
             during[frame] = seen.updated[frame]
             if back_at is None and during[frame]:
