@@ -16,8 +16,9 @@ its map update then lets the clock tick on.
 Faults: a delivered report is admitted only when its envelope and inner report both decode, agree
 with each other and with the key they came on, and are not a second copy of a report in hand
 (anything else is refused and counted; in lock-step the inner report is decoded, and refused if
-bad, when its frame is processed, or at once when a second copy comes while it waits); a malformed presence key is refused; reports of frames
-whose tick never came are dropped after a few frames. Started with `resume`, the edge restores
+bad, when its frame is processed, or at once when a second copy comes while it waits); a
+malformed presence key is refused; reports of frames whose tick never came are dropped after a
+few frames. Started with `resume`, the edge restores
 its map from the run folder's map-update log (the last published state), keeps its object ids
 and sends a snapshot with its first update, so that every local map is put right at once.
 """
