@@ -120,11 +120,8 @@ class EdgeRuntime:
         (height, size, label, existence) as the map holds the object; rows of objects the map no
         longer holds are left out."""
         table = self.map.table
-        ids, wanted = table.object_id, rows["object_id"].astype(np.int64)
-        order = np.argsort(ids, kind="stable")
-        at = np.minimum(np.searchsorted(ids, wanted, sorter=order), max(len(ids) - 1, 0))
-        found = ids[order[at]] == wanted if len(ids) else np.zeros(len(rows), bool)
-        rows, map_rows = rows[found], order[at[found]]
+        map_rows = table.rows_of(rows["object_id"])
+        rows, map_rows = rows[map_rows >= 0], map_rows[map_rows >= 0]
         count = len(rows)
         attributes = np.zeros((count, 19))
         attributes[:, 0] = rows["yaw_rad"]
@@ -202,12 +199,13 @@ class EdgeRuntime:
         of its reports means nothing: they go in by vehicle id, which keeps the new objects' ids
         the same when measured compute times reorder reports that arrive together."""
         batch = sorted(batch, key=lambda arrival: arrival.report.vehicle_id)
-        parts = [a.columns for a in batch]
-        if any(a.keep_alive is not None and len(a.keep_alive) for a in batch):
-            parts = [a.columns if a.keep_alive is None or not len(a.keep_alive) else
-                     DescriptorColumns.concat([a.columns, self._keep_alive_columns(a.keep_alive, stamp_ns=a.report.stamp_ns)],
-                                              [a.report.vehicle_id] * 2) for a in batch]
-        columns = DescriptorColumns.concat(parts, [a.report.vehicle_id for a in batch])
+        parts, vehicle_ids = [], []
+        for arrival in batch:
+            parts.append(arrival.columns)
+            if arrival.keep_alive is not None and len(arrival.keep_alive):
+                parts.append(self._keep_alive_columns(arrival.keep_alive, stamp_ns=arrival.report.stamp_ns))
+            vehicle_ids.extend([arrival.report.vehicle_id] * (len(parts) - len(vehicle_ids)))
+        columns = DescriptorColumns.concat(parts, vehicle_ids)
 
         def decode_shapes(indices, points_per_view, offset):
             return self.decoder.decode(columns, indices, points=points_per_view, offset=offset)

@@ -210,3 +210,16 @@ def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
     refresh.objects = [descriptor_at(24.2, 5.0, vx=10.0, stamp_ns=refresh.stamp_ns, track_id=1)]
     result = edge.process_frame(frame=4, stamp_ns=refresh.stamp_ns, delivered=[_delivered(refresh, delay_ms=5.0)])
     assert edge.refusals.total == 1 and result.records[0].objects_sent == 1 and table.last_seen_ns[0] == refresh.stamp_ns
+
+
+def test_object_table_finds_rows_by_id_in_any_order():
+    from adamap.mapping.table import ObjectTable
+
+    table = ObjectTable()
+    assert table.rows_of([3]).tolist() == [-1]
+    table.append(4)
+    table.object_id[:] = [7, 2, 9, 5]
+    assert table.rows_of([9, 4, 7, 5, 100]).tolist() == [2, -1, 0, 3, -1]
+    assert table.row_of(2) == 1
+    with pytest.raises(KeyError):
+        table.row_of(4)

@@ -51,7 +51,17 @@ class ObjectTable:
         self.viewers = [viewers for viewers, kept in zip(self.viewers, mask) if kept]
 
     def row_of(self, object_id: int) -> int:
-        rows = np.flatnonzero(self.object_id == object_id)
-        if len(rows) == 0:
+        row = int(self.rows_of([object_id])[0])
+        if row < 0:
             raise KeyError(f"object {object_id} is not in the map")
-        return int(rows[0])
+        return row
+
+    def rows_of(self, object_ids) -> np.ndarray:
+        """(K,) the row of each of `object_ids`, -1 where the map does not hold it."""
+        wanted = np.asarray(object_ids, np.int64).reshape(-1)
+        if len(self) == 0:
+            return np.full(len(wanted), -1, np.int64)
+        order = np.argsort(self.object_id, kind="stable")
+        at = np.minimum(np.searchsorted(self.object_id, wanted, sorter=order), len(order) - 1)
+        rows = order[at]
+        return np.where(self.object_id[rows] == wanted, rows, -1)
