@@ -794,9 +794,9 @@ class VehicleReport(Envelope):
     encode_ms, compute_ms = their sum) and `compute_clock` says how they were measured.
     `area_points` (absent for most systems) holds scan points outside the objects in the LiDAR
     frame (`ego_pose` places them), zstd-compressed float32 (N, 3): Where2comm's blind-spot areas.
-    `keep_alive` (absent for most systems) refreshes map objects that the CAV sees where the map
-    predicts them: `KEEP_ALIVE_BYTES` a row (`pack_keep_alives`), the map object's id and the
-    CAV's measurement of it, where a descriptor would repeat the box the map already has
+    `keep_alive` (absent for most systems) updates map objects whose shape the map holds:
+    `KEEP_ALIVE_BYTES` a row (`pack_keep_alives`), the map object's id and the CAV's measurement
+    of it, where a descriptor would repeat the size, label and shape the map already has
     (AdaMap-Reuse); the edge fills in the rest from the map.
 
     It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code

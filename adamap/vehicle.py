@@ -186,7 +186,7 @@ class VehicleRuntime:
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]
         reuse = getattr(self.policy, "reuse", False)
-        agrees, close = _map_agreement(local_map, map_ids, objects, stamp_ns, self.config) if reuse else (None, None)
+        agrees = _map_agreement(local_map, map_ids, objects, stamp_ns, self.config) if reuse else None
         context = DecisionContext(
             vehicle_id=self.vehicle_id,
             lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
@@ -196,7 +196,6 @@ class VehicleRuntime:
             viewers=_viewers(local_map, exclude=self.vehicle_id),
             has_good_shape=_good_shapes(local_map, map_ids, objects, frame, stamp_ns, self.config) if reuse else None,
             map_agrees=agrees,
-            map_close=close,
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
@@ -322,15 +321,14 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
     return ObjectBoxes(centers, sizes, yaws), occluders, ids
 
 
-def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> tuple[np.ndarray, np.ndarray]:
+def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
     """(K,) whether the map dead-reckons each detected object to within `reuse_position_m` (XY)
-    and `reuse_speed_mps` of this CAV's estimate ("close"), and whether it also saw it less than
-    `reuse_refresh_s` ago ("agrees": what it would learn from this report is already in it),
-    for AdaMap-Reuse: (agrees, close)."""
+    and `reuse_speed_mps` of this CAV's estimate and saw it less than `reuse_refresh_s` ago: what
+    it would learn from this report is already in it (AdaMap-Reuse)."""
     mapping = config.mapping
-    agrees, close = np.zeros(len(ids), dtype=bool), np.zeros(len(ids), dtype=bool)
+    agrees = np.zeros(len(ids), dtype=bool)
     if len(ids) == 0 or not np.any(ids >= 0):
-        return agrees, close
+        return agrees
     map_ids, predicted = local_map.predicted_centers(now_ns=stamp_ns)
     columns = local_map.columns()
     row_of = {int(object_id): row for row, object_id in enumerate(map_ids)}
@@ -341,9 +339,8 @@ def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int,
         age_s = (stamp_ns - int(columns.last_seen_ns[row])) / 1e9
         offset_m = np.hypot(*(predicted[row, :2] - np.asarray(objects[k].center_m, float)[:2]))
         speed_gap = np.hypot(*(columns.kalman_state[row, 2:] - np.asarray(objects[k].velocity_mps, float)[:2]))
-        close[k] = offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps
-        agrees[k] = close[k] and age_s < mapping.reuse_refresh_s
-    return agrees, close
+        agrees[k] = offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps and age_s < mapping.reuse_refresh_s
+    return agrees
 
 
 def _good_shapes(local_map: LocalMap, ids: np.ndarray, objects, frame: SensorFrame, stamp_ns: int,

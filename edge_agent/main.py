@@ -209,6 +209,8 @@ def _presence(inbox, book: FrameBook, refusals: Refusals) -> None:
             book.live.discard(vehicle_id)
             log.info("vehicle %d left", vehicle_id)
         else:
+            if vehicle_id not in book.live:
+                log.info("vehicle %d present", vehicle_id)
             book.live.add(vehicle_id)
 
 

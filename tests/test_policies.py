@@ -18,7 +18,7 @@ BUS = [12.0, 2.5, 3.2]
 PROFILE = synthetic_profile()
 
 
-def _context(*, good=None, agrees=None, close=None):
+def _context(*, good=None, agrees=None):
     # ego 0 at the origin; object 0 (a bus) seen by 9 CAVs around it, object 1 only by the ego, object 2
     # hidden from CAV 1 behind object 0 (a blind spot of a neighbour)
     objects = ObjectBoxes([[12.0, 0.0, 1.6], [0.0, 15.0, 0.75], [24.0, 0.0, 0.75]], [BUS, CAR, CAR], [0.0] * 3)
@@ -37,7 +37,6 @@ def _context(*, good=None, agrees=None, close=None):
         profile=PROFILE,
         has_good_shape=good,
         map_agrees=agrees,
-        map_close=close,
         rng=np.random.default_rng(0),
     )
 
@@ -69,9 +68,10 @@ def test_the_family_differs_as_named():
     assert make_policy("no-track").localization == "detector" and make_policy("adamap").localization == "hybrid"
 
 
-def test_reuse_sends_box_only_for_good_shapes():
+def test_reuse_sends_a_keep_alive_row_for_good_shapes():
     decision = make_policy("adamap-reuse").decide(_context(good=np.array([False, True, False])))
-    assert decision.send[1] and decision.codecs[1] == "none" and decision.rfs[1] == 0
+    assert decision.send[1] and decision.keep_alive.tolist() == [False, True, False]
+    assert decision.codecs[1] == "none" and decision.rfs[1] == 0
 
 
 def test_reuse_sends_nothing_of_an_object_the_map_already_tracks_with_its_shape():
@@ -79,16 +79,16 @@ def test_reuse_sends_nothing_of_an_object_the_map_already_tracks_with_its_shape(
     reuse = make_policy("adamap-reuse").decide(_context(good=good, agrees=agrees))
     adamap = make_policy("adamap").decide(_context(good=good, agrees=agrees))
     assert adamap.send[1] and not reuse.send[1]  # good shape, and the map predicts it: nothing to say
-    assert reuse.send[2] == adamap.send[2] and reuse.codecs[2] == "none"  # good shape, state needed: box only
-    assert not reuse.send[0] or reuse.codecs[0].startswith("vae")  # the map has no shape of it: never box-only
+    assert reuse.send[2] == adamap.send[2] == reuse.keep_alive[2] and reuse.codecs[2] == "none"  # if sent, as a row
+    assert not reuse.send[0] or (reuse.codecs[0].startswith("vae") and not reuse.keep_alive[0])  # no shape in the map
 
 
-def test_reuse_keeps_alive_what_the_map_predicts_but_saw_too_long_ago():
-    good, agrees, close = np.array([True, True, True]), np.array([False, False, False]), np.array([False, True, False])
-    reuse = make_policy("adamap-reuse").decide(_context(good=good, agrees=agrees, close=close))
-    assert reuse.send[1] and reuse.keep_alive.tolist() == [False, True, False] and reuse.codecs[1] == "none"
-    assert not reuse.keep_alive[2] and reuse.codecs[2] == "none"  # the map is off: a full box
-    assert make_policy("adamap").decide(_context(good=good, agrees=agrees, close=close)).keep_alive is None
+def test_reuse_sends_no_descriptor_of_an_object_whose_shape_the_map_holds():
+    good, agrees = np.array([True, True, True]), np.array([False, False, False])
+    reuse = make_policy("adamap-reuse").decide(_context(good=good, agrees=agrees))
+    assert reuse.send.any() and (reuse.keep_alive == reuse.send).all()  # every sent object goes as a row
+    assert reuse.codecs == ["none"] * 3 and (reuse.rfs == 0).all()
+    assert make_policy("adamap").decide(_context(good=good, agrees=agrees)).keep_alive is None
 
 
 def test_where2comm_sends_the_blind_spots_of_neighbours():

@@ -98,8 +98,8 @@ def test_matched_objects_take_the_shared_maps_box():
 
 
 def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
-    """`_map_agreement`: close when dead-reckoned within the thresholds; agrees when also seen less
-    than reuse_refresh_s ago."""
+    """`_map_agreement`: agrees when dead-reckoned within the thresholds and seen less than
+    reuse_refresh_s ago."""
     from adamap.vehicle import _map_agreement
 
     config = AdaMapConfig()
@@ -117,12 +117,12 @@ def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
     now_ns = seen_ns + 100_000_000  # 0.1 s later the map dead-reckons every object 1 m along x
     seen = [Seen(1.2), Seen(22.0), Seen(41.0, vx=13.0), Seen(-5.0)]
     ids = np.array([0, 1, 2, -1])
-    agrees, close = _map_agreement(local_map, ids, seen, now_ns, config)
-    assert agrees.tolist() == close.tolist() == [True, False, False, False]
+    agrees = _map_agreement(local_map, ids, seen, now_ns, config)
+    assert agrees.tolist() == [True, False, False, False]
     stale_ns = seen_ns + int(config.mapping.reuse_refresh_s * 1e9) + 1
-    agrees, close = _map_agreement(local_map, ids, [Seen(x + 10.0 * (stale_ns - seen_ns) / 1e9) for x in (0.0, 20.0, 40.0, 60.0)],
-                                   stale_ns, config)
-    assert not agrees.any() and close.tolist() == [True, True, True, False]  # seen too long ago: still where the map says
+    on_track = [Seen(x + 10.0 * (stale_ns - seen_ns) / 1e9) for x in (0.0, 20.0, 40.0, 60.0)]
+    assert _map_agreement(local_map, ids, on_track, stale_ns, config).tolist() == [False] * 4  # where the map says, seen too long ago
+    assert _map_agreement(local_map, ids, on_track, stale_ns - 2, config).tolist() == [True, True, True, False]
 
 
 def test_before_any_measured_rate_a_cav_starts_from_the_median_link_at_its_position(runtime_parts):

@@ -4,9 +4,10 @@
 - rf: "agd" (Algorithm 1), or a fixed RF (float16 latent);
 - codec: "vae" (latents) or "zstd" (raw points, zstd-compressed float32);
 - reuse: an object the map already tracks where the CAV sees it, with a good shape, is not sent;
-  one the map predicts there but has not seen for `reuse_refresh_s` goes as a keep-alive row
-  (its id and the CAV's measurement); one whose shape is good but whose state the map does not
-  predict well goes box-only ("none").
+  any other object whose shape the map holds goes as a keep-alive row (its map id and the CAV's
+  measurement: the edge takes size, height and label from the map), whether the map saw it too
+  long ago or predicts it off; only an object without a good shape in the map goes as a
+  descriptor, with a latent.
 """
 
 from __future__ import annotations
@@ -41,9 +42,8 @@ class AdaMapFamily(PolicyBase):
         keep_alive = np.zeros(count, dtype=bool)
         if self.reuse:
             send = send & ~(context.has_good_shape & context.map_agrees)
-            keep_alive = send & context.has_good_shape & context.map_close
-        box_only = send & context.has_good_shape & ~keep_alive if self.reuse else np.zeros(count, dtype=bool)
-        shaped = send & ~box_only & ~keep_alive
+            keep_alive = send & context.has_good_shape
+        shaped = send & ~keep_alive
         codecs = ["none"] * count
         rfs = np.zeros(count, dtype=np.int64)
         log2_rf = np.full(count, np.nan)
@@ -52,7 +52,7 @@ class AdaMapFamily(PolicyBase):
             for index in np.flatnonzero(shaped):
                 codecs[index] = "zstd-float32"
         elif self.rf == "agd":
-            self._optimise(context, control, rng, shaped, int(box_only.sum()), decision, keep_alive_count=int(keep_alive.sum()))
+            self._optimise(context, control, rng, shaped, decision, keep_alive_count=int(keep_alive.sum()))
         else:
             for index in np.flatnonzero(shaped):
                 codecs[index], rfs[index] = "vae-float16", int(self.rf)
@@ -73,11 +73,10 @@ class AdaMapFamily(PolicyBase):
         )
         return result.keep
 
-    def _optimise(self, context, control, rng, shaped, box_only_count, decision, *, keep_alive_count: int = 0) -> None:
+    def _optimise(self, context, control, rng, shaped, decision, *, keep_alive_count: int = 0) -> None:
         indices = np.flatnonzero(shaped)
         budget = context.latency_budget()
-        budget = dataclasses.replace(budget, fixed_bytes=budget.fixed_bytes + box_only_count * budget.descriptor_bytes
-                                     + keep_alive_count * KEEP_ALIVE_BYTES)
+        budget = dataclasses.replace(budget, fixed_bytes=budget.fixed_bytes + keep_alive_count * KEEP_ALIVE_BYTES)
         initial = None
         if context.previous_log2_rf is not None:
             previous = np.asarray(context.previous_log2_rf, dtype=np.float64)[indices]
@@ -112,8 +111,8 @@ class AdaMapLite(AdaMapFamily):
 
 class AdaMapReuse(AdaMapFamily):
     """AdaMap reusing what the map holds: nothing for an object the map tracks well with a good
-    shape, a keep-alive row for one it predicts well but saw too long ago, box-only ("none") for
-    one whose shape it holds but whose state it needs."""
+    shape, a keep-alive row (map id and measurement) for any other with a good shape in the map,
+    a descriptor with a latent for the rest."""
 
     name, reuse = "adamap-reuse", True
 

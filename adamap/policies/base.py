@@ -25,8 +25,7 @@ class DecisionContext:
     objects: the K boxes in the world frame (from the shared map where matched, so that every
     CAV sees the same box), or the same as centers_m (K, 3), sizes_m (K, 3), yaws_rad (K,);
     num_points (K,) raw points of each; has_good_shape (K,) the map already holds a good shape
-    of it; map_agrees (K,) the map saw it lately and predicts it where the CAV sees it; map_close
-    (K,) the map predicts it where the CAV sees it, however long ago it saw it; viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
+    of it; map_agrees (K,) the map saw it lately and predicts it where the CAV sees it; viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
     lidar_position_m is added when given; occluders: the boxes that may block a view (the
     map's objects; default: the detected objects); rates: the ego's `RatePredictor`; profile:
     the dataset D (default: the policy's own, else the shipped one); budget: the RF-independent
@@ -49,7 +48,6 @@ class DecisionContext:
     profile: object | None = None
     has_good_shape: np.ndarray | None = None
     map_agrees: np.ndarray | None = None
-    map_close: np.ndarray | None = None
     budget: LatencyBudget = field(default_factory=LatencyBudget)
     localize_ms: float = 0.0
     previous_log2_rf: np.ndarray | None = None
@@ -75,12 +73,9 @@ class DecisionContext:
         if self.map_agrees is None:
             self.map_agrees = np.zeros(len(self.num_points), dtype=bool)
         self.map_agrees = np.asarray(self.map_agrees, dtype=bool).reshape(-1)
-        if self.map_close is None:
-            self.map_close = np.zeros(len(self.num_points), dtype=bool)
-        self.map_close = np.asarray(self.map_close, dtype=bool).reshape(-1)
         if len(self.objects) != len(self.num_points) or len(self.has_good_shape) != len(self.num_points) \
-                or len(self.map_agrees) != len(self.num_points) or len(self.map_close) != len(self.num_points):
-            raise ValueError("objects, num_points, has_good_shape, map_agrees and map_close must have one entry per object")
+                or len(self.map_agrees) != len(self.num_points):
+            raise ValueError("objects, num_points, has_good_shape and map_agrees must have one entry per object")
 
     def latency_budget(self) -> LatencyBudget:
         """The budget with this frame's localization time added to the other latency."""
@@ -96,7 +91,7 @@ class Decision:
     optimise_ms the time each step took (wall clock, milliseconds); send_scan (N,) which of the
     context's scan points to send besides the objects (None: none; Where2comm's blind-spot areas);
     keep_alive (K,) which of the sent objects go as a keep-alive row, not a descriptor (None: none;
-    AdaMap-Reuse's refreshes of objects the map predicts where the CAV sees them).
+    AdaMap-Reuse's measurements of objects whose shape the map holds).
     """
 
     send: np.ndarray

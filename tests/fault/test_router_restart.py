@@ -5,13 +5,14 @@ back they re-declare their subscriptions and liveliness tokens by themselves, th
 clock see the vehicles again, and the frames go on with reports delivered by the new emulator.
 """
 
+import re
 import signal
 import time
 
 import pytest
 
 from adamap.records import read_jsonl, read_records
-from harness import drive, fault_config, running_fleet
+from harness import drive, fault_config, log_text, running_fleet
 
 pytestmark = pytest.mark.slow
 
@@ -30,9 +31,24 @@ def rerouted(tmp_path_factory, weights):
         fleet.wait_ready(bus, timeout_s=120.0)
         clock.poll()
         reconnect_s = time.monotonic() - start
-        time.sleep(2.0)  # the edge's own view of the re-declared tokens settles after the test's
+        _edge_sees(fleet, timeout_s=60.0)
         after = drive(clock, range(RESTART_AT, FRAMES))
     return fleet, before, after, reconnect_s
+
+
+def _edge_sees(fleet, *, timeout_s: float) -> None:
+    """Wait until the edge's log has every vehicle present again after it saw its token go: a
+    frame the edge closed without a vehicle it does not see yet would drop that vehicle's report."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        state = {}
+        for vehicle_id, event in re.findall(r"vehicle (\d+) (left|present)", log_text(fleet.run_dir, "edge")):
+            state[int(vehicle_id)] = event
+        gone = [v for v in fleet.cav_ids if state.get(v) != "present"]
+        if not gone:
+            return
+        assert time.monotonic() < deadline, f"the edge does not see vehicles {gone} again"
+        time.sleep(0.1)
 
 
 def test_agents_reconnect_and_go_on(rerouted):
