@@ -7,7 +7,10 @@
   any other object whose shape the map holds goes as a keep-alive row (its map id and the CAV's
   measurement: the edge takes size, height and label from the map), whether the map saw it too
   long ago or predicts it off; only an object without a good shape in the map goes as a
-  descriptor, with a latent.
+  descriptor, with a latent, and only once the map has heard from the fleet: before the map
+  lists any vehicle (every CAV at a fleet's first frame) a CAV cannot tell which shapes the map
+  will get from others, so it sends boxes alone and leaves the shapes to the next frame's
+  selection.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ class AdaMapFamily(PolicyBase):
         if self.reuse:
             send = send & ~(context.has_good_shape & context.map_agrees)
             keep_alive = send & context.has_good_shape
-        shaped = send & ~keep_alive
+        shaped = send & ~keep_alive if not self.reuse or context.map_known else np.zeros(count, dtype=bool)
         codecs = ["none"] * count
         rfs = np.zeros(count, dtype=np.int64)
         log2_rf = np.full(count, np.nan)
