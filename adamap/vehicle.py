@@ -196,7 +196,7 @@ class VehicleRuntime:
             viewers=_viewers(local_map, exclude=self.vehicle_id),
             has_good_shape=_good_shapes(local_map, map_ids, objects, frame, stamp_ns, self.config) if reuse else None,
             map_agrees=agrees,
-            map_known=bool(local_map.vehicles()),
+            map_known=bool(local_map.vehicles()) if reuse else True,
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),

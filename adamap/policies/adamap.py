@@ -42,11 +42,11 @@ class AdaMapFamily(PolicyBase):
         started = time.perf_counter()
         send = self._select(context, control, lidar)
         selected_ms = time.perf_counter()
-        keep_alive = np.zeros(count, dtype=bool)
+        keep_alive, shaped = np.zeros(count, dtype=bool), send
         if self.reuse:
             send = send & ~(context.has_good_shape & context.map_agrees)
             keep_alive = send & context.has_good_shape
-        shaped = send & ~keep_alive if not self.reuse or context.map_known else np.zeros(count, dtype=bool)
+            shaped = send & ~keep_alive & context.map_known  # no map yet: boxes alone
         codecs = ["none"] * count
         rfs = np.zeros(count, dtype=np.int64)
         log2_rf = np.full(count, np.nan)
