@@ -432,6 +432,20 @@ class FleetConfig:
     """Folder under which each run writes its run folder."""
     router_port: int = 0
     """TCP port of the router on 127.0.0.1; 0 picks a free one."""
+    ego_refresh_s: float = 1.0
+    """A report leaves out the CAV's ego pose and velocity, for the receivers to dead-reckon from
+    the last report that carried them (`adamap.schema.reckon_ego`), while that report is at most
+    this old, the map lists the CAV, and the dead-reckoned state is within the tolerances below
+    (a report with Where2comm's area points always carries them); 0: every report carries them."""
+    ego_tolerance_m: float = 0.2
+    """Largest distance between the dead-reckoned and the true ego position of a report without them
+    (the map's CAV positions place the viewers of the selection; the channel's path loss and
+    cell choice vary over metres)."""
+    ego_tolerance_rad: float = 0.01
+    """Largest difference between the last sent and the true roll, pitch and yaw of such a report."""
+    ego_tolerance_mps: float = 1.0
+    """Largest difference between the last sent and the true ego velocity of such a report (the
+    channel's fading takes the speed; a velocity off by more soon moves the position off too)."""
 
 
 @dataclass

@@ -26,8 +26,8 @@ from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.representation.codec import latent_size_bytes
-from adamap.schema import (LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, MapUpdate, SchemaError, VehicleReport,
-                           VehicleState, unpack_keep_alives)
+from adamap.schema import (LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate, SchemaError,
+                           VehicleReport, VehicleState, unpack_keep_alives)
 from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
 
 
@@ -44,7 +44,7 @@ class Arrival:
     area_points: int = 0
     """Points of the report's `area_points` (Where2comm's blind-spot areas; 0 when absent or refused)."""
     keep_alive: np.ndarray | None = None
-    """The report's keep-alive rows (`KEEP_ALIVE_DTYPE`; None when absent or refused)."""
+    """The report's keep-alive rows (`adamap.schema.ROW_DTYPE`, world centres; None when absent or refused)."""
 
 
 @dataclass
@@ -71,6 +71,8 @@ class EdgeRuntime:
         self.map = GlobalMap(config.mapping)
         self.refusals = refusals or Refusals("edge")
         self.vehicles: dict[int, VehicleState] = {}
+        self.egos = EgoStates()
+        """Each vehicle's last ego pose and velocity, for the reports that leave them to dead reckoning."""
         self.frames_done = 0
         self.resumed = False
         """True from a restore (`restore_map`) until the next frame's updates went out with a snapshot."""
@@ -101,6 +103,13 @@ class EdgeRuntime:
             if report.vehicle_id != message.vehicle_id or report.frame != message.frame:
                 self.refusals.refuse(key, "delivered envelope and inner report disagree on vehicle or frame")
                 return None
+            try:
+                pose, velocity = self.egos.resolve(report.vehicle_id, report.stamp_ns, report.ego_pose, report.ego_velocity_mps)
+            except SchemaError as error:
+                self.refusals.refuse(key, str(error))
+                return None
+            if report.reckoned:
+                report.ego_pose, report.ego_velocity_mps = np.array(pose), np.array(velocity)
         area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0
         keep_alive = self._keep_alive(report, key) if report is not None and report.keep_alive else None
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
@@ -110,7 +119,7 @@ class EdgeRuntime:
     def _keep_alive(self, report: VehicleReport, key: str) -> np.ndarray | None:
         """A report's keep-alive rows; refused (counted, the report kept) when malformed."""
         try:
-            return unpack_keep_alives(report.keep_alive)
+            return unpack_keep_alives(report.keep_alive, origin_m=report.ego_pose)
         except SchemaError as error:
             self.refusals.refuse(key, str(error))
             return None
@@ -128,12 +137,12 @@ class EdgeRuntime:
         attributes[:, 1:4] = table.size_m[map_rows]
         attributes[:, 4:6] = rows["velocity_mps"]
         attributes[:, 7] = attributes[:, 8] = table.existence[map_rows]
-        position_var, velocity_var = rows["position_std_m"].astype(np.float64) ** 2, rows["velocity_std_mps"].astype(np.float64) ** 2
+        position_var, velocity_var = rows["position_std_m"] ** 2, rows["velocity_std_mps"] ** 2
         attributes[:, 9], attributes[:, 13] = position_var, position_var  # the diagonal of the covariance's upper triangle
         attributes[:, 16], attributes[:, 18] = velocity_var, velocity_var
         ints = np.zeros(count, np.int64)
         return DescriptorColumns(
-            track_id=ints, center_m=np.column_stack([rows["center_m"].astype(np.float64), table.z_m[map_rows]]),
+            track_id=ints, center_m=np.column_stack([rows["center_m"], table.z_m[map_rows]]),
             attributes=attributes, label=np.argmax(table.label_votes[map_rows], axis=1) if count else ints, codec=ints, rf=ints,
             num_points=ints, stamp_ns=np.full(count, stamp_ns, np.int64), shapes=[b""] * count, vehicle_id=np.full(count, -1, np.int64),
         )

@@ -9,6 +9,7 @@ Clock:             adamap/clock                                 (lock-step ticks
 Frame done:        adamap/clock/done/{agent}                    (vehicle agents -> clock)
 Presence:          adamap/presence/vehicle/{vehicle_id}         (liveliness token per vehicle)
                    adamap/presence/edge/{cell_id}               (liveliness token per edge)
+                   adamap/presence/emulator                     (liveliness token of the channel emulator)
 Run records:       adamap/records/{process}                     (latency records, for viewers)
 
 The raw and the delivered uplink differ in their second segment (`vehicle` against `cell`), so a
@@ -96,6 +97,12 @@ def vehicle_presence(vehicle_id: int | str) -> str:
 def all_vehicle_presence() -> str:
     """Liveliness subscription to every vehicle."""
     return f"{ROOT}/presence/vehicle/*"
+
+
+def emulator_presence() -> str:
+    """Liveliness token of the channel emulator (a vehicle that sees it come up sends its pose:
+    a new emulator has none to dead-reckon from)."""
+    return f"{ROOT}/presence/emulator"
 
 
 def edge_presence(cell_id: int | str = 0) -> str:

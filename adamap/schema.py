@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 MAX_OBJECTS = 1024
 MAX_POINTS = 65536
@@ -741,47 +741,69 @@ class Descriptors:
     """Field spec of a report's object list: compact descriptor arrays, stamped from the report."""
 
 
-KEEP_ALIVE_DTYPE = np.dtype([("object_id", "<u4"), ("center_m", "<f4", (2,)), ("yaw_rad", "<f2"),
-                             ("velocity_mps", "<f2", (2,)), ("position_std_m", "<f2"), ("velocity_std_mps", "<f2")])
+KEEP_ALIVE_DTYPE = np.dtype([("object_id", "<u4"), ("offset_cm", "<i2", (2,)), ("yaw_rad", "<f2"),
+                             ("velocity_mps", "<f2", (2,)), ("position_std", "u1"), ("velocity_std", "u1")])
 KEEP_ALIVE_BYTES = KEEP_ALIVE_DTYPE.itemsize
-"""A keep-alive row: a map object's id, the CAV's XY centre (float32), yaw, XY velocity and the
-standard deviations of its position and velocity (float16): 22 bytes, where a descriptor takes 65."""
+"""A keep-alive row: a map object's id, the CAV's XY centre as a centimetre offset from the
+report's ego position (int16: within 327 m of the CAV), yaw and XY velocity (float16), and the
+standard deviations of its position and velocity in steps of `KEEP_ALIVE_STD_STEPS` (uint8):
+16 bytes, where a descriptor takes 65."""
+
+KEEP_ALIVE_STD_STEPS = (0.02, 0.04)
+"""Steps of a row's position (m) and velocity (m/s) deviations: at least one step, at most 255."""
+
+ROW_DTYPE = np.dtype([("object_id", "<i8"), ("center_m", "<f8", (2,)), ("yaw_rad", "<f8"), ("velocity_mps", "<f8", (2,)),
+                      ("position_std_m", "<f8"), ("velocity_std_mps", "<f8")])
+"""Keep-alive rows as `unpack_keep_alives` returns them: world centres and deviations in metres."""
 
 
-def pack_keep_alives(object_ids, centers_m, yaws_rad, velocities_mps, covariances) -> bytes:
-    """A report's `keep_alive` bytes: per object its map id, centre (K, >= 2), yaw (K,), velocity
-    (K, >= 2) and Kalman covariance (K, 4, 4) of [X, Y, dX, dY], its diagonal kept as two deviations."""
+def pack_keep_alives(object_ids, centers_m, yaws_rad, velocities_mps, covariances, *, origin_m) -> bytes:
+    """A report's `keep_alive` bytes: per object its map id, centre (K, >= 2) in the world frame,
+    yaw (K,), velocity (K, >= 2) and Kalman covariance (K, 4, 4) of [X, Y, dX, dY], its diagonal
+    kept as two deviations; `origin_m` (>= 2) the report's ego position as its receivers know it
+    (its own ego_pose, or the dead-reckoned one). ValueError for a centre 327 m or more from it."""
     count = len(object_ids)
     rows = np.zeros(count, KEEP_ALIVE_DTYPE)
     if count:
         covariances = np.asarray(covariances, np.float64).reshape(count, 4, 4)
         diagonal = np.clip(np.diagonal(covariances, axis1=1, axis2=2), 0.0, None)
+        offsets = np.round((np.asarray(centers_m, np.float64).reshape(count, -1)[:, :2]
+                            - np.asarray(origin_m, np.float64)[:2]) * 100.0)
+        if not np.all(np.abs(offsets) <= 32767):  # NaN fails too
+            raise ValueError("a keep-alive centre is not within 327 m of the ego position")
+        position_step, velocity_step = KEEP_ALIVE_STD_STEPS
         rows["object_id"] = np.asarray(object_ids, np.int64)
-        rows["center_m"] = np.asarray(centers_m, np.float64).reshape(count, -1)[:, :2]
+        rows["offset_cm"] = offsets
         rows["yaw_rad"] = np.asarray(yaws_rad, np.float64).reshape(count)
         rows["velocity_mps"] = np.asarray(velocities_mps, np.float64).reshape(count, -1)[:, :2]
-        rows["position_std_m"] = np.sqrt(diagonal[:, :2].mean(axis=1))
-        rows["velocity_std_mps"] = np.sqrt(diagonal[:, 2:].mean(axis=1))
+        rows["position_std"] = np.clip(np.round(np.sqrt(diagonal[:, :2].mean(axis=1)) / position_step), 1, 255)
+        rows["velocity_std"] = np.clip(np.round(np.sqrt(diagonal[:, 2:].mean(axis=1)) / velocity_step), 1, 255)
     return rows.tobytes()
 
 
-def unpack_keep_alives(payload: bytes) -> np.ndarray:
-    """The rows (`KEEP_ALIVE_DTYPE`) of a report's `keep_alive` bytes, validated; SchemaError if malformed."""
+def unpack_keep_alives(payload: bytes, *, origin_m) -> np.ndarray:
+    """The rows (`ROW_DTYPE`) of a report's `keep_alive` bytes, validated, centred on `origin_m`
+    (the report's ego position); SchemaError if malformed."""
     where = "VehicleReport.keep_alive"
     if len(payload) % KEEP_ALIVE_BYTES or len(payload) > MAX_OBJECTS * KEEP_ALIVE_BYTES:
         raise _fail(where, f"{len(payload)} bytes: expected at most {MAX_OBJECTS} rows of {KEEP_ALIVE_BYTES}")
-    rows = np.frombuffer(payload, KEEP_ALIVE_DTYPE)
+    wire = np.frombuffer(payload, KEEP_ALIVE_DTYPE)
     checks = (
-        ("center_m", np.abs(rows["center_m"]) <= 1e5, "out of range [-1e5, 1e5] m"),
-        ("yaw_rad", np.abs(rows["yaw_rad"]) <= 10, "out of range [-10, 10]"),
-        ("velocity_mps", np.abs(rows["velocity_mps"]) <= 200, "speed out of range [-200, 200] m/s"),
-        ("position_std_m", (rows["position_std_m"] >= 0) & (rows["position_std_m"] <= 1e3), "out of range [0, 1e3] m"),
-        ("velocity_std_mps", (rows["velocity_std_mps"] >= 0) & (rows["velocity_std_mps"] <= 1e3), "out of range [0, 1e3] m/s"),
+        ("yaw_rad", np.abs(wire["yaw_rad"]) <= 10, "out of range [-10, 10]"),
+        ("velocity_mps", np.abs(wire["velocity_mps"]) <= 200, "speed out of range [-200, 200] m/s"),
+        ("position_std", wire["position_std"] >= 1, "zero: at least one step"),
+        ("velocity_std", wire["velocity_std"] >= 1, "zero: at least one step"),
     )
     for name, ok, what in checks:  # NaN fails every comparison
-        ok = ok.reshape(len(rows), -1).all(axis=1)
+        ok = ok.reshape(len(wire), -1).all(axis=1)
         if not ok.all():
             raise _fail(f"{where}[{int(np.flatnonzero(~ok)[0])}].{name}", what)
+    rows = np.zeros(len(wire), ROW_DTYPE)
+    position_step, velocity_step = KEEP_ALIVE_STD_STEPS
+    rows["object_id"] = wire["object_id"]
+    rows["center_m"] = wire["offset_cm"] / 100.0 + np.asarray(origin_m, np.float64)[:2]
+    rows["yaw_rad"], rows["velocity_mps"] = wire["yaw_rad"], wire["velocity_mps"]
+    rows["position_std_m"], rows["velocity_std_mps"] = wire["position_std"] * position_step, wire["velocity_std"] * velocity_step
     return rows
 
 
@@ -789,7 +811,11 @@ def unpack_keep_alives(payload: bytes) -> np.ndarray:
 class VehicleReport(Envelope):
     """What a CAV sends each frame on `adamap/vehicle/{vehicle_id}/descriptors`.
 
-    `ego_pose` (6,) is [x, y, z, roll, pitch, yaw] of the LiDAR in the world frame;
+    `ego_pose` (6,) is [x, y, z, roll, pitch, yaw] of the LiDAR in the world frame and
+    `ego_velocity_mps` (3,) its velocity; both absent (nil) when the vehicle's state is where the
+    receivers dead-reckon it from the last report of this vehicle that carried them
+    (`reckon_ego`; `EgoStates` keeps that reference), as ETSI CPM generation rules leave out what
+    a receiver predicts: 38 bytes less a report;
     `timings_ms` holds each measured compute stage (e.g. localize_ms, select_ms, optimise_ms,
     encode_ms, compute_ms = their sum) and `compute_clock` says how they were measured.
     `area_points` (absent for most systems) holds scan points outside the objects in the LiDAR
@@ -800,7 +826,8 @@ class VehicleReport(Envelope):
     (AdaMap-Reuse); the edge fills in the rest from the map.
 
     It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code
-    (`POLICY_CODES`, `TIMING_CODES`): a report without objects is about 70 bytes, where a map
+    (`POLICY_CODES`, `TIMING_CODES`): a report without objects is about 70 bytes (about 31 when
+    it leaves its ego state to dead reckoning), where a map
     with field names, array maps and float64 numbers took about 350 (wire version 1) and the
     positional array with names as strings 130 (version 2).
     """
@@ -810,8 +837,8 @@ class VehicleReport(Envelope):
     vehicle_id: int
     frame: int
     stamp_ns: int
-    ego_pose: np.ndarray
-    ego_velocity_mps: np.ndarray
+    ego_pose: np.ndarray | None
+    ego_velocity_mps: np.ndarray | None
     timings_ms: dict
     compute_clock: str
     policy: str
@@ -834,7 +861,12 @@ class VehicleReport(Envelope):
         "area_points": Blob(),
         "keep_alive": Blob(max_len=MAX_OBJECTS * KEEP_ALIVE_BYTES),
     }
-    OPTIONAL: ClassVar = frozenset({"area_points", "keep_alive"})
+    OPTIONAL: ClassVar = frozenset({"ego_pose", "ego_velocity_mps", "area_points", "keep_alive"})
+
+    @property
+    def reckoned(self) -> bool:
+        """Whether the report leaves its ego pose and velocity to the receivers' dead reckoning."""
+        return self.ego_pose is None
 
     def _to_wire(self) -> dict:
         wire = super()._to_wire()
@@ -858,12 +890,14 @@ class VehicleReport(Envelope):
                 and (area_points is None or (type(area_points) is bytes and len(area_points) <= spec["area_points"].max_len))
                 and (keep_alive is None or (type(keep_alive) is bytes and len(keep_alive) <= spec["keep_alive"].max_len))):
             return None
+        if (pose is None) != (velocity is None):
+            return None
         try:
             clock = _check_text(spec["compute_clock"], clock, "")
             policy = _check_text(spec["policy"], policy, "")
             values = dict(vehicle_id=vehicle_id, frame=frame, stamp_ns=stamp_ns,
-                          ego_pose=_check_packed(spec["ego_pose"], pose, ""),
-                          ego_velocity_mps=_check_packed(spec["ego_velocity_mps"], velocity, ""),
+                          ego_pose=None if pose is None else _check_packed(spec["ego_pose"], pose, ""),
+                          ego_velocity_mps=None if velocity is None else _check_packed(spec["ego_velocity_mps"], velocity, ""),
                           timings_ms=_check_coded_map(spec["timings_ms"], timings, ""), compute_clock=clock, policy=policy,
                           objects=[], cell_id=cell_id, area_points=area_points, keep_alive=keep_alive)
             if header_only:
@@ -897,6 +931,8 @@ class VehicleReport(Envelope):
 
     @classmethod
     def _from_wire(cls, data, where: str, *, header_only: bool = False, columns: bool = False):
+        if isinstance(data, dict) and ("ego_pose" in data) != ("ego_velocity_mps" in data):
+            raise _fail(where, "ego_pose and ego_velocity_mps travel together or not at all (dead-reckoned)")
         if isinstance(data, dict) and "objects" in data:
             objects = data.pop("objects")
             report = super()._from_wire({**data, "objects": []}, where)
@@ -912,6 +948,39 @@ class VehicleReport(Envelope):
         if columns:
             raise _fail(where, "missing field 'objects'")
         return super()._from_wire(data, where)
+
+
+def reckon_ego(pose, velocity, dt_s: float) -> tuple[float, ...]:
+    """The ego pose (6,) a report without one stands for: the reference `pose` moved by its
+    `velocity` (x, y, z) for `dt_s` seconds, its angles unchanged."""
+    x, y, z, roll, pitch, yaw = (float(v) for v in pose)
+    vx, vy, vz = (float(v) for v in velocity)
+    return (x + vx * dt_s, y + vy * dt_s, z + vz * dt_s, roll, pitch, yaw)
+
+
+class EgoStates:
+    """What a receiver of reports (the edge, the channel emulator) knows of each vehicle's ego
+    state: the last pose and velocity it sent, to dead-reckon the reports that leave them out."""
+
+    def __init__(self):
+        self._last: dict[int, tuple[int, tuple[float, ...], tuple[float, ...]]] = {}
+
+    def resolve(self, vehicle_id: int, stamp_ns: int, pose, velocity) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The report's ego (pose (6,), velocity (3,)) as tuples: its own, which becomes the
+        vehicle's reference, or the reference's dead-reckoned to `stamp_ns`. SchemaError for a
+        report without them from a vehicle that never sent them, or older than its reference."""
+        if pose is not None:
+            ego = (tuple(float(v) for v in pose), tuple(float(v) for v in velocity))
+            self._last[vehicle_id] = (stamp_ns, *ego)
+            return ego
+        last = self._last.get(vehicle_id)
+        if last is None:
+            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id} left its pose to dead reckoning "
+                              "before this receiver had any pose of it")
+        if stamp_ns < last[0]:
+            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id} left its pose out in a report older "
+                              "than its last pose")
+        return reckon_ego(last[1], last[2], (stamp_ns - last[0]) * 1e-9), last[2]
 
 
 def _descriptor_arrays(objects) -> bool:

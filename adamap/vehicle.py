@@ -23,7 +23,7 @@ from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
 from adamap.representation.frames import to_box_frame, to_metric_box_frame
-from adamap.schema import KEEP_ALIVE_BYTES, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives
+from adamap.schema import KEEP_ALIVE_BYTES, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives, reckon_ego
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
 
@@ -77,6 +77,8 @@ class VehicleRuntime:
         self._localize_cpu_ms = 0.0
         self._to_score = None
         self._score_rng = np.random.default_rng([vehicle_id, 1])
+        self._ego_sent: tuple[int, np.ndarray, np.ndarray] | None = None
+        """(stamp, pose, velocity as float32 values) of the last report that carried the ego state."""
 
     @property
     def num_frames(self) -> int:
@@ -108,8 +110,10 @@ class VehicleRuntime:
         control_ms = _ms(start)
         start = time.thread_time()
         descriptors = self._describe(localized, frame, decision, stamp_ns)
-        keep_alive = _keep_alives(localized.objects, map_ids, decision.keep_alive)
         area_points = _encode_areas(scan_lidar, decision.send_scan)
+        pose, velocity, known_pose = self._ego(stamp_ns, ego_pose(frame), np.asarray(frame.ego_velocity, dtype=np.float64),
+                                               always=area_points is not None or local_map.vehicle(self.vehicle_id) is None)
+        keep_alive = _keep_alives(localized.objects, map_ids, decision.keep_alive, origin_m=known_pose)
         encode_ms = _ms(start)
         timings = {
             "localize_ms": localized.latency_ms,
@@ -125,8 +129,7 @@ class VehicleRuntime:
             "used_tracking": float(localized.used_tracking),
         }
         report = VehicleReport(
-            vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=ego_pose(frame),
-            ego_velocity_mps=np.asarray(frame.ego_velocity, dtype=np.float64),
+            vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=pose, ego_velocity_mps=velocity,
             timings_ms={name: timings[name] for name in REPORTED_TIMINGS},
             compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors, area_points=area_points,
             keep_alive=keep_alive,
@@ -139,6 +142,24 @@ class VehicleRuntime:
         if finish:
             diagnostic["parts_ms"].update(self.finish_frame())
         return report, diagnostic
+
+    def resend_ego(self) -> None:
+        """Make the next report carry the ego pose and velocity (a receiver came up without them)."""
+        self._ego_sent = None
+
+    def _ego(self, stamp_ns: int, pose: np.ndarray, velocity: np.ndarray, *, always: bool):
+        """The report's (ego_pose, ego_velocity_mps, the pose its receivers take): (None, None,
+        the dead-reckoned pose) where the receivers' dead reckoning from the last sent ones is
+        within the fleet's tolerances, else (these, these as float32), which become the reference."""
+        fleet, sent = self.config.fleet, self._ego_sent
+        if not always and sent is not None and 0 <= stamp_ns - sent[0] <= fleet.ego_refresh_s * 1e9:
+            reckoned = np.array(reckon_ego(sent[1], sent[2], (stamp_ns - sent[0]) * 1e-9))
+            angles = np.angle(np.exp(1j * (reckoned[3:] - pose[3:])))
+            if (np.linalg.norm(reckoned[:3] - pose[:3]) <= fleet.ego_tolerance_m and np.abs(angles).max() <= fleet.ego_tolerance_rad
+                    and np.linalg.norm(sent[2] - velocity) <= fleet.ego_tolerance_mps):
+                return None, None, reckoned
+        self._ego_sent = (stamp_ns, pose.astype(np.float32).astype(np.float64), velocity.astype(np.float32).astype(np.float64))
+        return pose, velocity, self._ego_sent[1]
 
     def finish_frame(self) -> dict:
         """Run the last frame's deferred detector and tracker correction (nothing if none is
@@ -271,14 +292,15 @@ def _scan_outside_objects(frame: SensorFrame, objects) -> tuple[np.ndarray, np.n
     return points, points @ world_from_lidar[:2, :3].T + world_from_lidar[:2, 3]
 
 
-def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray | None) -> bytes | None:
-    """The report's keep-alive rows (`pack_keep_alives`) of the objects `keep_alive` marks (None when none)."""
+def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray | None, *, origin_m) -> bytes | None:
+    """The report's keep-alive rows (`pack_keep_alives`, centred on the ego position `origin_m`
+    its receivers take) of the objects `keep_alive` marks (None when none)."""
     if keep_alive is None or not keep_alive.any():
         return None
     chosen = np.flatnonzero(keep_alive)
     picked = [objects[i] for i in chosen]
     return pack_keep_alives(map_ids[chosen], [o.center_m for o in picked], [o.yaw_rad for o in picked],
-                            [o.velocity_mps for o in picked], [o.kalman_covariance for o in picked])
+                            [o.velocity_mps for o in picked], [o.kalman_covariance for o in picked], origin_m=origin_m)
 
 
 def _encode_areas(scan_lidar: np.ndarray | None, send: np.ndarray | None) -> bytes | None:

@@ -11,7 +11,7 @@ from adamap.channel.model import ChannelModel, Delivery, Message
 from adamap.config import ChannelConfig
 from adamap.records import JsonLines
 from adamap.refusals import Refusals
-from adamap.schema import DeliveredMapUpdate, DeliveredReport, MapUpdate, SchemaError
+from adamap.schema import DeliveredMapUpdate, DeliveredReport, EgoStates, MapUpdate, SchemaError
 from channel_emulator.routing import RoutingFields, routing_fields
 
 
@@ -60,7 +60,8 @@ class Emulator:
 
     `admit_batch` does what the delivery times of reports that arrived together depend on: their
     headers, checked as `VehicleReport.decode_header` checks them (`check`, see `routing`; the
-    edge reads the descriptors), and one channel-model call.
+    edge reads the descriptors), the ego position of each (dead-reckoned, `egos`, where a report
+    leaves it out), and one channel-model call.
     `finish` encodes a report's DeliveredReport and `log` writes its line, which the real-time
     loop does while the report is held, or after it went out. `admit` is `admit_batch` of one
     report; `route` is admit, finish and log at once.
@@ -77,6 +78,8 @@ class Emulator:
     lost: int = 0
     broadcasts: int = 0
     """Map updates broadcast (each in every cell with vehicles)."""
+    egos: EgoStates = field(default_factory=EgoStates, repr=False)
+    """Each vehicle's last ego pose and velocity, for the reports that leave them to dead reckoning."""
     _keys: dict = field(default_factory=dict, repr=False)
     """Raw and delivered keys by vehicle and cell, spelled once (`keys` validates each segment)."""
     _frame_in_s: dict = field(default_factory=dict, repr=False)
@@ -170,7 +173,11 @@ class Emulator:
         if self._key(keys.vehicle_descriptors, fields.vehicle_id) != key:
             self.refusals.refuse(key, f"report of vehicle {fields.vehicle_id} on another vehicle's key", size_bytes=len(payload))
             return None
-        return fields
+        try:
+            return fields.with_ego(self.egos)
+        except SchemaError as error:
+            self.refusals.refuse(key, str(error), size_bytes=len(payload))
+            return None
 
     def _key(self, spell, *segments) -> str:
         key = self._keys.get((spell, *segments))

@@ -4,6 +4,7 @@ Ports:
     subscribes  adamap/vehicle/*/descriptors      VehicleReport (raw uplink)
                 adamap/clock                      Tick (stop)
                 adamap/map/updates                MapUpdate (with [channel] downlink)
+    declares    adamap/presence/emulator          liveliness token, once subscribed
     puts        adamap/cell/{cell}/uplink/{vid}   DeliveredReport (the same bytes + the delay)
                 adamap/cell/{cell}/downlink/map/updates
                                                   DeliveredMapUpdate (with [channel] downlink)
@@ -61,6 +62,7 @@ def run(bus, emulator: Emulator, *, clock: str, poll_s: float = 0.05, admissions
     raw = bus.subscribe(keys.all_vehicle_descriptors(), queued=clock != "lockstep")
     ticks = bus.subscribe(keys.clock())
     updates = bus.subscribe(keys.map_updates()) if emulator.downlink is not None else None
+    bus.declare_token(keys.emulator_presence())  # subscribed: the vehicles send their poses again
     lateness = None
     if clock == "lockstep":
         _serve_lockstep(bus, emulator, raw, ticks, updates, poll_s=poll_s)

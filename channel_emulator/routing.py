@@ -25,6 +25,7 @@ from adamap.schema import (
     Arr,
     Blob,
     Descriptors,
+    EgoStates,
     Num,
     NumMap,
     Packed,
@@ -49,14 +50,31 @@ class RoutingFields(NamedTuple):
     """The sending vehicle."""
     frame: int
     """The report's frame."""
-    position_m: tuple[float, float]
-    """Ego position (x, y), world frame, metres."""
-    speed_mps: float
-    """Ground speed from the ego velocity's x and y, m/s."""
+    pose: tuple[float, ...] | None
+    """Ego pose [x, y, z, roll, pitch, yaw], world frame; None where the report leaves it to
+    dead reckoning (`with_ego` fills it in)."""
+    velocity_mps: tuple[float, ...] | None
+    """Ego velocity (x, y, z), m/s; None with `pose`."""
     stamp_ns: int
     """Sensing timestamp."""
     compute_ms: float
     """The vehicle's measured compute time (timings_ms["compute_ms"], 0 if absent)."""
+
+    @property
+    def position_m(self) -> tuple[float, float]:
+        """Ego position (x, y), world frame, metres."""
+        return self.pose[0], self.pose[1]
+
+    @property
+    def speed_mps(self) -> float:
+        """Ground speed from the ego velocity's x and y, m/s."""
+        return math.hypot(self.velocity_mps[0], self.velocity_mps[1])
+
+    def with_ego(self, egos: EgoStates) -> RoutingFields:
+        """These fields with the ego state the report stands for (its own, or dead-reckoned from
+        the vehicle's last one in `egos`, which keeps the reference); SchemaError if it has none."""
+        pose, velocity = egos.resolve(self.vehicle_id, self.stamp_ns, self.pose, self.velocity_mps)
+        return self._replace(pose=pose, velocity_mps=velocity)
 
 
 def routing_fields(payload: bytes) -> RoutingFields:
@@ -74,8 +92,10 @@ def routing_fields(payload: bytes) -> RoutingFields:
     values = {name: check(given[i]) if i < len(given) and given[i] is not None else _missing(name)
               for i, (name, check) in enumerate(_CHECKS)}
     pose, velocity = values["ego_pose"], values["ego_velocity_mps"]
-    return RoutingFields(values["vehicle_id"], values["frame"], (pose[0], pose[1]), math.hypot(velocity[0], velocity[1]),
-                         values["stamp_ns"], values["timings_ms"].get("compute_ms", 0.0))
+    if (pose is None) != (velocity is None):
+        raise SchemaError(f"{_WHERE}: ego_pose and ego_velocity_mps travel together or not at all (dead-reckoned)")
+    return RoutingFields(values["vehicle_id"], values["frame"], pose, velocity, values["stamp_ns"],
+                         values["timings_ms"].get("compute_ms", 0.0))
 
 
 def _missing(name: str):

@@ -199,7 +199,7 @@ def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
     refresh = VehicleReport(vehicle_id=0, frame=3, stamp_ns=later, ego_pose=np.zeros(6), ego_velocity_mps=np.zeros(3),
                             timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse", objects=[],
                             keep_alive=pack_keep_alives([object_id, object_id + 99], [[23.2, 5.1], [0.0, 0.0]], [0.0, 0.0],
-                                                        [[10.0, 0.0], [0.0, 0.0]], [covariance, covariance]))
+                                                        [[10.0, 0.0], [0.0, 0.0]], [covariance, covariance], origin_m=np.zeros(2)))
     result = edge.process_frame(frame=3, stamp_ns=later, delivered=[_delivered(refresh, delay_ms=5.0)])
     table = edge.map.table
     assert edge.map.object_ids().tolist() == [object_id]  # matched, not a new object; the unknown id did nothing
@@ -223,3 +223,18 @@ def test_object_table_finds_rows_by_id_in_any_order():
     assert table.row_of(2) == 1
     with pytest.raises(KeyError):
         table.row_of(4)
+
+
+def test_a_report_without_its_pose_places_its_vehicle_where_its_last_pose_dead_reckons_it():
+    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
+    first, second = _reports(2, frame=0)[0], _reports(1, frame=1)[0]
+    first.ego_pose, first.ego_velocity_mps = np.array([50.0, -20.0, 2.5, 0.0, 0.0, 1.0]), np.array([-8.0, 6.0, 0.0])
+    second.ego_pose = second.ego_velocity_mps = None
+    second.stamp_ns = first.stamp_ns + 100_000_000
+    orphan = _reports(2, frame=1)[1]  # vehicle 1 never sent its pose
+    orphan.ego_pose = orphan.ego_velocity_mps = None
+    edge.process_frame(frame=0, stamp_ns=first.stamp_ns, delivered=[_delivered(first, delay_ms=5.0)])
+    result = edge.process_frame(frame=1, stamp_ns=second.stamp_ns,
+                                delivered=[_delivered(second, delay_ms=5.0), _delivered(orphan, delay_ms=5.0)])
+    assert [r.vehicle_id for r in result.records] == [0] and edge.refusals.total == 1
+    np.testing.assert_allclose(edge.vehicles[0].pose, [49.2, -19.4, 2.5, 0.0, 0.0, 1.0], atol=1e-5)

@@ -143,6 +143,7 @@ def _header_cases() -> list[tuple[bytes, str]]:
         "policy by name": {"policy": "adamap"}, "unknown policy by name": {"policy": "adamap-x"},
         "short descriptor": {"objects": [[0] * 8]}, "no compute time": {"timings_ms": []}, "valid": {},
         "area points as text": {"area_points": "points"}, "area points": {"area_points": b"\x28\xb5"},
+        "ego dead-reckoned": {"ego_pose": None, "ego_velocity_mps": None}, "pose without velocity": {"ego_velocity_mps": None},
     }
     cases = [(pack_fields(VehicleReport, {**wire, **change}), why) for why, change in changes.items()]
     cases.append((pack_fields(VehicleReport, {k: v for k, v in wire.items() if k != "cell_id"}), "no cell id"))
@@ -162,10 +163,30 @@ def test_routing_fields_refuse_exactly_what_the_header_decoder_refuses():
         fields = routing_fields(payload)
         accepted.append(why)
         assert (fields.vehicle_id, fields.frame, fields.stamp_ns) == (header.vehicle_id, header.frame, header.stamp_ns), why
-        assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1])), why
-        assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float))), why
+        if header.reckoned:
+            assert fields.pose is None and fields.velocity_mps is None, why
+        else:
+            assert fields.position_m == (float(header.ego_pose[0]), float(header.ego_pose[1])), why
+            assert fields.speed_mps == float(np.hypot(*header.ego_velocity_mps[:2].astype(float))), why
         assert fields.compute_ms == header.timings_ms.get("compute_ms", 0.0), why
-    assert sorted(accepted) == ["area points", "no compute time", "policy by name", "unknown policy by name", "valid"]
+    assert sorted(accepted) == ["area points", "ego dead-reckoned", "no compute time", "policy by name", "unknown policy by name",
+                                "valid"]
+
+
+def test_a_report_without_its_pose_is_routed_where_the_last_pose_dead_reckons_it():
+    emulator = _emulator()
+    rng = np.random.default_rng(4)
+    first = sample_report(rng, objects=1, vehicle_id=3, frame=0)
+    first.ego_pose, first.ego_velocity_mps = np.array([100.0, 50.0, 2.0, 0.0, 0.0, 0.3]), np.array([10.0, -5.0, 0.0])
+    key = keys.vehicle_descriptors(3)
+    orphan = sample_report(rng, objects=1, vehicle_id=3, frame=2)
+    orphan.ego_pose = orphan.ego_velocity_mps = None
+    assert emulator.check(key, orphan.encode()) is None and emulator.refusals.total == 1  # no pose of vehicle 3 yet
+    assert emulator.check(key, first.encode()).position_m == (100.0, 50.0)
+    orphan.stamp_ns = first.stamp_ns + 300_000_000
+    fields = emulator.check(key, orphan.encode())
+    assert fields.position_m == pytest.approx((103.0, 48.5), abs=1e-4) and fields.speed_mps == pytest.approx(np.hypot(10, 5))
+    assert emulator.route(key, orphan.encode()) is not None and emulator.refusals.total == 1
 
 
 def _outcome(decode, payload):

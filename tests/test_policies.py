@@ -93,6 +93,22 @@ def test_reuse_sends_boxes_alone_before_the_map_lists_any_vehicle():
     assert all(codec.startswith("vae") for codec, send in zip(with_map.codecs, with_map.send) if send)
 
 
+def test_reuse_sends_shapes_at_the_cheapest_level_of_the_ladder():
+    from adamap.config import ControlConfig
+    from adamap.control.profile_model import cached_profile_model
+
+    control = ControlConfig()
+    ladder = cached_profile_model(PROFILE, precisions=control.precisions, min_gain=control.level_min_gain)
+    reuse = make_policy("adamap-reuse").decide(_context())
+    shaped = [i for i, codec in enumerate(reuse.codecs) if codec != "none"]
+    assert shaped  # an empty map: every selected object needs its shape
+    for i in shaped:
+        assert reuse.codecs[i] == f"vae-{ladder.precisions[-1]}" and reuse.rfs[i] == ladder.rfs[-1] == ladder.rfs.max()
+    assert ladder.latent_bytes[-1] == ladder.latent_bytes.min()
+    adamap = make_policy("adamap").decide(_context())
+    assert any(adamap.rfs[i] < ladder.rfs[-1] for i in shaped if adamap.send[i])  # the optimiser spends more
+
+
 def test_reuse_sends_no_descriptor_of_an_object_whose_shape_the_map_holds():
     good, agrees = np.array([True, True, True]), np.array([False, False, False])
     reuse = make_policy("adamap-reuse").decide(_context(good=good, agrees=agrees))

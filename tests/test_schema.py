@@ -10,6 +10,7 @@ from adamap import schema
 from adamap.schema import (
     DECODERS,
     DeliveredReport,
+    EgoStates,
     FrameDone,
     MapObject,
     MapUpdate,
@@ -18,6 +19,7 @@ from adamap.schema import (
     Tick,
     VehicleReport,
     pack_fields,
+    reckon_ego,
     wire_fields,
 )
 from adamap.testing.messages import sample_descriptor, sample_report, sample_update
@@ -126,6 +128,32 @@ def test_small_messages_round_trip():
     assert back.report == inner and back.delay_parts_ms == delivered.delay_parts_ms
 
 
+def test_a_report_may_leave_its_ego_state_to_dead_reckoning():
+    report = sample_report(np.random.default_rng(5), objects=2)
+    full = len(report.encode())
+    report.ego_pose = report.ego_velocity_mps = None
+    payload = report.encode()
+    assert full - len(payload) == 38  # two nils for 24 + 12 raw bytes and their headers
+    for decoded in (VehicleReport.decode(payload), VehicleReport.decode_header(payload), VehicleReport.decode_columns(payload)[0]):
+        assert decoded.reckoned and decoded.ego_pose is None and decoded.ego_velocity_mps is None
+    assert len(VehicleReport.decode(payload).objects) == 2
+
+
+def test_ego_states_dead_reckon_from_the_last_pose_a_vehicle_sent():
+    egos = EgoStates()
+    with pytest.raises(SchemaError, match="before this receiver had any pose"):
+        egos.resolve(7, 0, None, None)
+    pose, velocity = egos.resolve(7, 1_000_000_000, [10.0, 20.0, 2.0, 0.01, 0.02, 1.5], [4.0, -2.0, 0.5])
+    assert pose == (10.0, 20.0, 2.0, 0.01, 0.02, 1.5) and velocity == (4.0, -2.0, 0.5)
+    pose, velocity = egos.resolve(7, 1_500_000_000, None, None)
+    assert pose == pytest.approx((12.0, 19.0, 2.25, 0.01, 0.02, 1.5)) and velocity == (4.0, -2.0, 0.5)
+    assert reckon_ego([10.0, 20.0, 2.0, 0.01, 0.02, 1.5], [4.0, -2.0, 0.5], 0.5) == pytest.approx(pose)
+    with pytest.raises(SchemaError, match="older than its last pose"):
+        egos.resolve(7, 900_000_000, None, None)
+    with pytest.raises(SchemaError):
+        egos.resolve(8, 1_500_000_000, None, None)  # references are per vehicle
+
+
 def _payload(**changes):
     report = sample_report(np.random.default_rng(2), objects=2)
     wire = wire_fields(VehicleReport, report.encode())
@@ -159,6 +187,8 @@ def _payload(**changes):
         ({"objects": [None] * 5000}, "at most 1024"),
         ({"extra": 1, "area_points": b"", "keep_alive": b""}, "15 values, expected 2 to 14"),
         ({"keep_alive": "rows"}, "keep_alive"),
+        ({"ego_velocity_mps": None}, "travel together"),
+        ({"ego_pose": None}, "travel together"),
     ],
 )
 def test_invalid_reports_are_refused_with_a_reason(changes, message):
@@ -270,22 +300,32 @@ def test_keep_alive_rows_round_trip_and_bad_ones_are_refused():
     from adamap.schema import KEEP_ALIVE_BYTES, pack_keep_alives, unpack_keep_alives
 
     covariance = np.diag([0.04, 0.09, 0.25, 0.25])
-    payload = pack_keep_alives([7, 2**20], [[10.5, -3.25, 0.8], [1e4, 2.0, 0.7]], [0.5, -3.0], [[4.0, -1.0, 0.0], [0.0, 0.0, 0.0]],
-                               [covariance, covariance])
-    assert len(payload) == 2 * KEEP_ALIVE_BYTES == 44
+    origin = np.array([1e4 - 40.0, 12.0, 2.5])  # the ego position: centres travel as centimetre offsets from it
+    payload = pack_keep_alives([7, 2**20], [[1e4 + 10.5, -3.25, 0.8], [1e4, 2.0, 0.7]], [0.5, -3.0], [[4.0, -1.0, 0.0], [0.0, 0.0, 0.0]],
+                               [covariance, covariance], origin_m=origin)
+    assert len(payload) == 2 * KEEP_ALIVE_BYTES == 32
     report = sample_report(np.random.default_rng(0), objects=0)
     report.keep_alive = payload
-    rows = unpack_keep_alives(VehicleReport.decode(report.encode()).keep_alive)
+    rows = unpack_keep_alives(VehicleReport.decode(report.encode()).keep_alive, origin_m=origin)
     assert rows["object_id"].tolist() == [7, 2**20]
-    assert np.allclose(rows["center_m"], [[10.5, -3.25], [1e4, 2.0]]) and np.allclose(rows["velocity_mps"], [[4, -1], [0, 0]], atol=1e-3)
-    assert np.allclose(rows["yaw_rad"], [0.5, -3.0], atol=2e-3)
-    assert np.allclose(rows["position_std_m"], np.sqrt(0.065), atol=1e-3) and np.allclose(rows["velocity_std_mps"], 0.5, atol=1e-3)
-    bad = np.frombuffer(payload, dtype=np.uint8).copy()
-    with pytest.raises(SchemaError, match="rows of 22"):
-        unpack_keep_alives(bytes(bad[:-1]))
-    nan = pack_keep_alives([1], [[np.nan, 0.0]], [0.0], [[0.0, 0.0]], [covariance])
-    with pytest.raises(SchemaError, match=r"keep_alive\[0\].center_m"):
-        unpack_keep_alives(nan)
-    fast = pack_keep_alives([1], [[0.0, 0.0]], [0.0], [[500.0, 0.0]], [covariance])
+    assert np.allclose(rows["center_m"], [[1e4 + 10.5, -3.25], [1e4, 2.0]], atol=0.005)
+    assert np.allclose(rows["velocity_mps"], [[4, -1], [0, 0]], atol=1e-3) and np.allclose(rows["yaw_rad"], [0.5, -3.0], atol=2e-3)
+    assert np.allclose(rows["position_std_m"], np.sqrt(0.065), atol=0.01) and np.allclose(rows["velocity_std_mps"], 0.5, atol=0.02)
+    tiny = unpack_keep_alives(pack_keep_alives([1], [[0.0, 0.0]], [0.0], [[0.0, 0.0]], [np.zeros((4, 4))], origin_m=[0, 0]),
+                              origin_m=[0, 0])
+    assert tiny["position_std_m"][0] > 0 and tiny["velocity_std_mps"][0] > 0  # never certain: at least a step
+    for far in ([[400.0, 0.0]], [[np.nan, 0.0]]):
+        with pytest.raises(ValueError, match="327 m"):
+            pack_keep_alives([1], far, [0.0], [[0.0, 0.0]], [covariance], origin_m=[0, 0])
+    with pytest.raises(SchemaError, match="rows of 16"):
+        unpack_keep_alives(payload[:-1], origin_m=origin)
+    nan = pack_keep_alives([1], [[0.0, 0.0]], [np.nan], [[0.0, 0.0]], [covariance], origin_m=[0, 0])
+    with pytest.raises(SchemaError, match=r"keep_alive\[0\].yaw_rad"):
+        unpack_keep_alives(nan, origin_m=[0, 0])
+    fast = pack_keep_alives([1], [[0.0, 0.0]], [0.0], [[500.0, 0.0]], [covariance], origin_m=[0, 0])
     with pytest.raises(SchemaError, match="speed out of range"):
-        unpack_keep_alives(fast)
+        unpack_keep_alives(fast, origin_m=[0, 0])
+    zero = bytearray(payload[:KEEP_ALIVE_BYTES])
+    zero[-2] = 0  # a position deviation of no steps
+    with pytest.raises(SchemaError, match=r"position_std: zero"):
+        unpack_keep_alives(bytes(zero), origin_m=origin)

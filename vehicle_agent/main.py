@@ -5,6 +5,7 @@ Ports:
                 adamap/map/updates                   MapUpdate (into the agent's local map)
                 adamap/cell/*/downlink/map/updates   DeliveredMapUpdate instead, with [channel] downlink
                 adamap/presence/edge/0 (liveliness)  whether an edge is up
+                adamap/presence/emulator (liveliness)  whether the channel emulator came up again
     puts        adamap/vehicle/{vid}/descriptors     VehicleReport, per hosted vehicle per frame
                 adamap/clock/done/{agent}            FrameDone (lock-step)
     queries     adamap/cell/0/map/snapshot           MapUpdate snapshot, when it joins late
@@ -143,7 +144,8 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
     if downlink:
         delivered = DeliveredUpdates(bus.subscribe(keys.all_delivered_map_updates()), refusals, lockstep=clock == "lockstep")
     updates = delivered if delivered is not None else bus.subscribe(keys.map_updates())
-    edge = EdgeWatch(bus.watch_presence(keys.edge_presence(0)))
+    edge = PresenceWatch(bus.watch_presence(keys.edge_presence(0)))
+    emulator = PresenceWatch(bus.watch_presence(keys.emulator_presence()))
     for runtime in runtimes.values():
         runtime.warm_up()
     catch_up(bus, local_map, refusals)  # before the tokens: the clock starts once every vehicle is up
@@ -160,6 +162,10 @@ def run(bus, runtimes: dict, *, agent: str, clock: str, local_map: LocalMap, ref
             log.info("%s: an edge came up; asking it for a snapshot", agent)
             newest_update = max(newest_update, catch_up(bus, local_map, refusals))
             edge_back = True
+            _resend_poses(runtimes)
+        if emulator.poll():
+            log.info("%s: a channel emulator came up; the next reports carry the poses", agent)
+            _resend_poses(runtimes)
         newest_update = max(newest_update, apply_updates(updates, local_map, refusals), delivered.newest_arrived if delivered is not None else -1)
         if item is None:
             continue
@@ -221,8 +227,16 @@ def newest_tick(items, refusals: Refusals) -> tuple[Tick | None, int]:
     return (good[-1], len(good) - 1) if good else (None, 0)
 
 
-class EdgeWatch:
-    """Whether the cell's edge holds its liveliness token; `poll` says when one (re)appeared."""
+def _resend_poses(runtimes: dict) -> None:
+    """A receiver came up without the poses its dead reckoning starts from: every hosted
+    vehicle's next report carries its own."""
+    for runtime in runtimes.values():
+        runtime.resend_ego()
+
+
+class PresenceWatch:
+    """Whether an agent (the cell's edge, the emulator) holds its liveliness token; `poll` says
+    when one reappeared."""
 
     def __init__(self, inbox):
         self.inbox = inbox

@@ -1,7 +1,8 @@
 """AdaMap and its variants, composed from three choices: which objects, which RF, which codec.
 
 - selection: "graph" (graph-based selection) or "all";
-- rf: "agd" (Algorithm 1), or a fixed RF (float16 latent);
+- rf: "agd" (Algorithm 1), "cheapest" (the most compressed level of the optimiser's ladder of
+  D), or a fixed RF (float16 latent);
 - codec: "vae" (latents) or "zstd" (raw points, zstd-compressed float32);
 - reuse: an object the map already tracks where the CAV sees it, with a good shape, is not sent;
   any other object whose shape the map holds goes as a keep-alive row (its map id and the CAV's
@@ -10,7 +11,9 @@
   descriptor, with a latent, and only once the map has heard from the fleet: before the map
   lists any vehicle (every CAV at a fleet's first frame) a CAV cannot tell which shapes the map
   will get from others, so it sends boxes alone and leaves the shapes to the next frame's
-  selection.
+  selection. The map keeps a shape for the object's life, so AdaMap-Reuse sends it at the
+  cheapest level (with the shipped D: RF 64 in int8, 18 bytes; its mean loss in D 6 % above RF
+  4's), where the optimiser would spend on it whatever the latency budget leaves.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import time
 import numpy as np
 
 from adamap.control.agd import optimise_rf
+from adamap.control.profile_model import cached_profile_model
 from adamap.control.selection import select_objects
 from adamap.policies.base import Decision, DecisionContext, PolicyBase, defaults
 from adamap.schema import KEEP_ALIVE_BYTES
@@ -56,6 +60,11 @@ class AdaMapFamily(PolicyBase):
                 codecs[index] = "zstd-float32"
         elif self.rf == "agd":
             self._optimise(context, control, rng, shaped, decision, keep_alive_count=int(keep_alive.sum()))
+        elif self.rf == "cheapest":
+            ladder = cached_profile_model(self.profile_for(context), precisions=control.precisions, min_gain=control.level_min_gain)
+            for index in np.flatnonzero(shaped):
+                codecs[index], rfs[index] = f"vae-{ladder.precisions[-1]}", int(ladder.rfs[-1])
+                log2_rf[index] = ladder.highest
         else:
             for index in np.flatnonzero(shaped):
                 codecs[index], rfs[index] = "vae-float16", int(self.rf)
@@ -115,9 +124,9 @@ class AdaMapLite(AdaMapFamily):
 class AdaMapReuse(AdaMapFamily):
     """AdaMap reusing what the map holds: nothing for an object the map tracks well with a good
     shape, a keep-alive row (map id and measurement) for any other with a good shape in the map,
-    a descriptor with a latent for the rest."""
+    a descriptor with a latent at the cheapest level for the rest."""
 
-    name, reuse = "adamap-reuse", True
+    name, reuse, rf = "adamap-reuse", True, "cheapest"
 
 
 class NoSelect(AdaMapFamily):
