@@ -105,13 +105,11 @@ class EdgeRuntime:
                 return None
             try:
                 pose, velocity = self.egos.resolve(report.vehicle_id, report.stamp_ns, report.ego_pose, report.ego_velocity_mps)
-            except SchemaError as error:
-                self.refusals.refuse(key, str(error))
-                return None
-            if report.reckoned:
                 report.ego_pose, report.ego_velocity_mps = np.array(pose), np.array(velocity)
+            except SchemaError as error:  # counted; the boxes stand in the world frame all the same
+                self.refusals.refuse(key, f"{error}; the report counts without its keep-alive rows")
         area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0
-        keep_alive = self._keep_alive(report, key) if report is not None and report.keep_alive else None
+        keep_alive = self._keep_alive(report, key) if report is not None and report.keep_alive and not report.reckoned else None
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
         return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns, area_points,
                        keep_alive)
@@ -235,7 +233,7 @@ class EdgeRuntime:
         detected = int(report.timings_ms.get("objects_detected", len(columns))) if report else 0
         self.vehicles[message.vehicle_id] = VehicleState(
             vehicle_id=message.vehicle_id,
-            pose=np.asarray(report.ego_pose if report else self._last_pose(message.vehicle_id), dtype=np.float32),
+            pose=np.asarray(report.ego_pose if report and not report.reckoned else self._last_pose(message.vehicle_id), dtype=np.float32),
             frame=message.frame, transmission_ms=float(message.delay_ms), edge_ms=float(queue_ms + edge_ms),
             size_bytes=message.size_bytes, rate_bps=float(message.rate_bps),
         )

@@ -749,6 +749,9 @@ report's ego position (int16: within 327 m of the CAV), yaw and XY velocity (flo
 standard deviations of its position and velocity in steps of `KEEP_ALIVE_STD_STEPS` (uint8):
 16 bytes, where a descriptor takes 65."""
 
+KEEP_ALIVE_REACH_M = 327.0
+"""How far from the ego position (along x and along y) a keep-alive row's centre can lie."""
+
 KEEP_ALIVE_STD_STEPS = (0.02, 0.04)
 """Steps of a row's position (m) and velocity (m/s) deviations: at least one step, at most 255."""
 
@@ -770,7 +773,7 @@ def pack_keep_alives(object_ids, centers_m, yaws_rad, velocities_mps, covariance
         offsets = np.round((np.asarray(centers_m, np.float64).reshape(count, -1)[:, :2]
                             - np.asarray(origin_m, np.float64)[:2]) * 100.0)
         if not np.all(np.abs(offsets) <= 32767):  # NaN fails too
-            raise ValueError("a keep-alive centre is not within 327 m of the ego position")
+            raise ValueError(f"a keep-alive centre is not within {KEEP_ALIVE_REACH_M:g} m of the ego position")
         position_step, velocity_step = KEEP_ALIVE_STD_STEPS
         rows["object_id"] = np.asarray(object_ids, np.int64)
         rows["offset_cm"] = offsets
@@ -802,6 +805,9 @@ def unpack_keep_alives(payload: bytes, *, origin_m) -> np.ndarray:
     position_step, velocity_step = KEEP_ALIVE_STD_STEPS
     rows["object_id"] = wire["object_id"]
     rows["center_m"] = wire["offset_cm"] / 100.0 + np.asarray(origin_m, np.float64)[:2]
+    outside = np.flatnonzero(~(np.abs(rows["center_m"]) <= 1e5).all(axis=1))
+    if len(outside):
+        raise _fail(f"{where}[{int(outside[0])}].offset_cm", "centre out of range [-1e5, 1e5] m")
     rows["yaw_rad"], rows["velocity_mps"] = wire["yaw_rad"], wire["velocity_mps"]
     rows["position_std_m"], rows["velocity_std_mps"] = wire["position_std"] * position_step, wire["velocity_std"] * velocity_step
     return rows
@@ -960,27 +966,41 @@ def reckon_ego(pose, velocity, dt_s: float) -> tuple[float, ...]:
 
 class EgoStates:
     """What a receiver of reports (the edge, the channel emulator) knows of each vehicle's ego
-    state: the last pose and velocity it sent, to dead-reckon the reports that leave them out."""
+    state: the last poses and velocities it sent (`keep` of them, by stamp, so that reports
+    decoded out of order each find theirs), to dead-reckon the reports that leave them out, for
+    at most `max_age_s` (a vehicle sends its own at least every `[fleet] ego_refresh_s`)."""
 
-    def __init__(self):
-        self._last: dict[int, tuple[int, tuple[float, ...], tuple[float, ...]]] = {}
+    def __init__(self, *, keep: int = 4, max_age_s: float = 2.0):
+        self.keep, self.max_age_s = keep, max_age_s
+        self._sent: dict[int, list[tuple[int, tuple[float, ...], tuple[float, ...]]]] = {}
 
     def resolve(self, vehicle_id: int, stamp_ns: int, pose, velocity) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """The report's ego (pose (6,), velocity (3,)) as tuples: its own, which becomes the
-        vehicle's reference, or the reference's dead-reckoned to `stamp_ns`. SchemaError for a
-        report without them from a vehicle that never sent them, or older than its reference."""
+        """The report's ego (pose (6,), velocity (3,)) as tuples: its own, which the vehicle's
+        later reports reckon from, or that of its latest earlier report that carried one,
+        dead-reckoned to `stamp_ns`. SchemaError for a report without them that has no such
+        reference (none, or older than `max_age_s`), or whose reckoned pose leaves the pose's bounds."""
+        sent = self._sent.setdefault(vehicle_id, [])
         if pose is not None:
             ego = (tuple(float(v) for v in pose), tuple(float(v) for v in velocity))
-            self._last[vehicle_id] = (stamp_ns, *ego)
+            stamps = [s for s, _, _ in sent]
+            if stamp_ns not in stamps:
+                sent.insert(sum(s < stamp_ns for s in stamps), (stamp_ns, *ego))
+                del sent[:-self.keep]
             return ego
-        last = self._last.get(vehicle_id)
-        if last is None:
-            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id} left its pose to dead reckoning "
-                              "before this receiver had any pose of it")
-        if stamp_ns < last[0]:
-            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id} left its pose out in a report older "
-                              "than its last pose")
-        return reckon_ego(last[1], last[2], (stamp_ns - last[0]) * 1e-9), last[2]
+        earlier = [entry for entry in sent if entry[0] <= stamp_ns]
+        if not earlier:
+            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id} left its pose to dead reckoning, and this "
+                              "receiver has no earlier pose of it")
+        reference_ns, reference, reference_velocity = earlier[-1]
+        dt_s = (stamp_ns - reference_ns) * 1e-9
+        if dt_s > self.max_age_s:
+            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id} left its pose to dead reckoning from one "
+                              f"{dt_s:.1f} s old (at most {self.max_age_s:g} s)")
+        reckoned = reckon_ego(reference, reference_velocity, dt_s)
+        bound = VehicleReport.SPEC["ego_pose"]
+        if not all(bound.lo <= v <= bound.hi for v in reckoned):
+            raise SchemaError(f"VehicleReport.ego_pose: vehicle {vehicle_id}'s dead-reckoned pose leaves [{bound.lo}, {bound.hi}]")
+        return reckoned, reference_velocity
 
 
 def _descriptor_arrays(objects) -> bool:

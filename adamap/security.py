@@ -225,10 +225,12 @@ _OPERATIONS = (
 
 
 def vehicle_grant(vehicle_id: int) -> Grant:
-    """A vehicle: its own report, frame-done word and token; ticks and map updates in."""
+    """A vehicle: its own report, frame-done word and token; ticks and map updates in; whether an
+    edge or the emulator came up (its next report then carries its pose)."""
     return Grant(publish=(keys.vehicle_descriptors(vehicle_id), keys.frame_done(vehicle_name(vehicle_id))),
                  tokens=(keys.vehicle_presence(vehicle_id),),
                  subscribe=(keys.clock(), keys.map_updates()),
+                 watch=(_any(keys.edge_presence("{cell}")), keys.emulator_presence()),
                  query=(_any(keys.map_snapshot("{cell}")),))
 
 
@@ -244,7 +246,7 @@ def edge_grant(cell_id: int) -> Grant:
 ROLE_GRANTS = {
     "emulator": Grant(subscribe=(keys.all_vehicle_descriptors(), keys.clock()),
                       publish=(_any(keys.delivered_uplink("{cell}", "{vid}")),),
-                      tokens=(keys.records("emulator"),)),
+                      tokens=(keys.records("emulator"), keys.emulator_presence())),
     "clock": Grant(publish=(keys.clock(),),
                    subscribe=(keys.map_updates(), keys.all_records(), keys.all_frame_done()),
                    watch=(keys.all_vehicle_presence(), _any(keys.edge_presence("{cell}")), keys.all_records())),

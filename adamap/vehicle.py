@@ -23,7 +23,8 @@ from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
 from adamap.representation.frames import to_box_frame, to_metric_box_frame
-from adamap.schema import KEEP_ALIVE_BYTES, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives, reckon_ego
+from adamap.schema import (KEEP_ALIVE_BYTES, KEEP_ALIVE_REACH_M, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives,
+                           reckon_ego)
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
 
@@ -77,8 +78,10 @@ class VehicleRuntime:
         self._localize_cpu_ms = 0.0
         self._to_score = None
         self._score_rng = np.random.default_rng([vehicle_id, 1])
-        self._ego_sent: tuple[int, np.ndarray, np.ndarray] | None = None
-        """(stamp, pose, velocity as float32 values) of the last report that carried the ego state."""
+        self._ego_sent: tuple[int, int, np.ndarray, np.ndarray] | None = None
+        """(frame, stamp, pose, velocity as float32 values) of the last report that carried the ego state."""
+        self._ego_truth: dict[int, np.ndarray] = {}
+        """This CAV's true pose by frame since then: what the map's pose of it is checked against."""
 
     @property
     def num_frames(self) -> int:
@@ -111,8 +114,8 @@ class VehicleRuntime:
         start = time.thread_time()
         descriptors = self._describe(localized, frame, decision, stamp_ns)
         area_points = _encode_areas(scan_lidar, decision.send_scan)
-        pose, velocity, known_pose = self._ego(stamp_ns, ego_pose(frame), np.asarray(frame.ego_velocity, dtype=np.float64),
-                                               always=area_points is not None or local_map.vehicle(self.vehicle_id) is None)
+        pose, velocity, known_pose = self._ego(frame_index, stamp_ns, ego_pose(frame), np.asarray(frame.ego_velocity, dtype=np.float64),
+                                               listed=local_map.vehicle(self.vehicle_id), always=area_points is not None)
         keep_alive = _keep_alives(localized.objects, map_ids, decision.keep_alive, origin_m=known_pose)
         encode_ms = _ms(start)
         timings = {
@@ -147,19 +150,31 @@ class VehicleRuntime:
         """Make the next report carry the ego pose and velocity (a receiver came up without them)."""
         self._ego_sent = None
 
-    def _ego(self, stamp_ns: int, pose: np.ndarray, velocity: np.ndarray, *, always: bool):
+    def _ego(self, frame_index: int, stamp_ns: int, pose: np.ndarray, velocity: np.ndarray, *, listed, always: bool):
         """The report's (ego_pose, ego_velocity_mps, the pose its receivers take): (None, None,
         the dead-reckoned pose) where the receivers' dead reckoning from the last sent ones is
-        within the fleet's tolerances, else (these, these as float32), which become the reference."""
+        within the fleet's tolerances, and the map (`listed`: its state of this CAV) shows that
+        the edge holds them: it lists this CAV at a frame since, where the CAV truly was; else
+        (these, these as float32), which become the reference."""
         fleet, sent = self.config.fleet, self._ego_sent
-        if not always and sent is not None and 0 <= stamp_ns - sent[0] <= fleet.ego_refresh_s * 1e9:
-            reckoned = np.array(reckon_ego(sent[1], sent[2], (stamp_ns - sent[0]) * 1e-9))
-            angles = np.angle(np.exp(1j * (reckoned[3:] - pose[3:])))
-            if (np.linalg.norm(reckoned[:3] - pose[:3]) <= fleet.ego_tolerance_m and np.abs(angles).max() <= fleet.ego_tolerance_rad
-                    and np.linalg.norm(sent[2] - velocity) <= fleet.ego_tolerance_mps):
+        self._ego_truth[frame_index] = pose
+        if not always and sent is not None and 0 <= stamp_ns - sent[1] <= fleet.ego_refresh_s * 1e9 \
+                and self._edge_holds(listed, since=sent[0]):
+            reckoned = np.array(reckon_ego(sent[2], sent[3], (stamp_ns - sent[1]) * 1e-9))
+            if _within(reckoned, pose, fleet) and np.linalg.norm(sent[3] - velocity) <= fleet.ego_tolerance_mps:
                 return None, None, reckoned
-        self._ego_sent = (stamp_ns, pose.astype(np.float32).astype(np.float64), velocity.astype(np.float32).astype(np.float64))
-        return pose, velocity, self._ego_sent[1]
+        self._ego_sent = (frame_index, stamp_ns, pose.astype(np.float32).astype(np.float64), velocity.astype(np.float32).astype(np.float64))
+        self._ego_truth = {frame_index: pose}
+        return pose, velocity, self._ego_sent[2]
+
+    def _edge_holds(self, listed, *, since: int) -> bool:
+        """Whether the map's state of this CAV (`listed`) is of a frame from `since` on, at a pose
+        within the tolerances of where the CAV was then: the edge got the pose it reckons from."""
+        truth = self._ego_truth.get(listed.frame) if listed is not None and listed.frame >= since else None
+        if truth is None or not _within(np.asarray(listed.pose, np.float64), truth, self.config.fleet, slack=0.01):
+            return False
+        self._ego_truth = {f: p for f, p in self._ego_truth.items() if f >= listed.frame}
+        return True
 
     def finish_frame(self) -> dict:
         """Run the last frame's deferred detector and tracker correction (nothing if none is
@@ -292,12 +307,23 @@ def _scan_outside_objects(frame: SensorFrame, objects) -> tuple[np.ndarray, np.n
     return points, points @ world_from_lidar[:2, :3].T + world_from_lidar[:2, 3]
 
 
+def _within(reckoned: np.ndarray, pose: np.ndarray, fleet, *, slack: float = 0.0) -> bool:
+    """Whether a pose (6,) is within the fleet's ego tolerances (plus `slack`) of the true `pose`."""
+    angles = np.angle(np.exp(1j * (reckoned[3:] - pose[3:])))
+    return bool(np.linalg.norm(reckoned[:3] - pose[:3]) <= fleet.ego_tolerance_m + slack
+                and np.abs(angles).max() <= fleet.ego_tolerance_rad + slack)
+
+
 def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray | None, *, origin_m) -> bytes | None:
     """The report's keep-alive rows (`pack_keep_alives`, centred on the ego position `origin_m`
     its receivers take) of the objects `keep_alive` marks (None when none)."""
     if keep_alive is None or not keep_alive.any():
         return None
-    chosen = np.flatnonzero(keep_alive)
+    centers = np.array([o.center_m[:2] for o in objects], np.float64).reshape(len(objects), 2)
+    near = np.all(np.abs(centers - np.asarray(origin_m, np.float64)[:2]) < KEEP_ALIVE_REACH_M, axis=1)  # NaN is not near
+    chosen = np.flatnonzero(keep_alive & near)  # a LiDAR sees 50 m: a track beyond a row's reach is a broken one
+    if not len(chosen):
+        return None
     picked = [objects[i] for i in chosen]
     return pack_keep_alives(map_ids[chosen], [o.center_m for o in picked], [o.yaw_rad for o in picked],
                             [o.velocity_mps for o in picked], [o.kalman_covariance for o in picked], origin_m=origin_m)

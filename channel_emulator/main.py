@@ -53,6 +53,7 @@ callback thread (the clock's ticks) gets the interpreter within this while the l
 PORTS = {
     "subscribes": {keys.all_vehicle_descriptors(): "VehicleReport", keys.clock(): "Tick", keys.map_updates(): "MapUpdate"},
     "puts": {keys.delivered_uplink("{cell}", "{vid}"): "DeliveredReport", keys.delivered_map_updates("{cell}"): "DeliveredMapUpdate"},
+    "tokens": {keys.emulator_presence(): "liveliness"},
 }
 
 

@@ -236,5 +236,6 @@ def test_a_report_without_its_pose_places_its_vehicle_where_its_last_pose_dead_r
     edge.process_frame(frame=0, stamp_ns=first.stamp_ns, delivered=[_delivered(first, delay_ms=5.0)])
     result = edge.process_frame(frame=1, stamp_ns=second.stamp_ns,
                                 delivered=[_delivered(second, delay_ms=5.0), _delivered(orphan, delay_ms=5.0)])
-    assert [r.vehicle_id for r in result.records] == [0] and edge.refusals.total == 1
+    assert sorted(r.vehicle_id for r in result.records) == [0, 1] and edge.refusals.total == 1  # counted, its boxes kept
     np.testing.assert_allclose(edge.vehicles[0].pose, [49.2, -19.4, 2.5, 0.0, 0.0, 1.0], atol=1e-5)
+    assert result.records[[r.vehicle_id for r in result.records].index(1)].objects_sent == len(orphan.objects)

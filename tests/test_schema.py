@@ -140,18 +140,27 @@ def test_a_report_may_leave_its_ego_state_to_dead_reckoning():
 
 
 def test_ego_states_dead_reckon_from_the_last_pose_a_vehicle_sent():
-    egos = EgoStates()
-    with pytest.raises(SchemaError, match="before this receiver had any pose"):
+    egos = EgoStates(max_age_s=2.0)
+    with pytest.raises(SchemaError, match="no earlier pose"):
         egos.resolve(7, 0, None, None)
     pose, velocity = egos.resolve(7, 1_000_000_000, [10.0, 20.0, 2.0, 0.01, 0.02, 1.5], [4.0, -2.0, 0.5])
     assert pose == (10.0, 20.0, 2.0, 0.01, 0.02, 1.5) and velocity == (4.0, -2.0, 0.5)
     pose, velocity = egos.resolve(7, 1_500_000_000, None, None)
     assert pose == pytest.approx((12.0, 19.0, 2.25, 0.01, 0.02, 1.5)) and velocity == (4.0, -2.0, 0.5)
     assert reckon_ego([10.0, 20.0, 2.0, 0.01, 0.02, 1.5], [4.0, -2.0, 0.5], 0.5) == pytest.approx(pose)
-    with pytest.raises(SchemaError, match="older than its last pose"):
+    egos.resolve(7, 1_800_000_000, [0.0, 0.0, 2.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+    assert egos.resolve(7, 1_700_000_000, None, None)[0] == pytest.approx(reckon_ego(
+        [10.0, 20.0, 2.0, 0.01, 0.02, 1.5], [4.0, -2.0, 0.5], 0.7))  # decoded late: from the pose before it, not the newer one
+    assert egos.resolve(7, 1_900_000_000, None, None)[0] == pytest.approx((0.1, 0.0, 2.0, 0.0, 0.0, 0.0))
+    with pytest.raises(SchemaError, match="no earlier pose"):
         egos.resolve(7, 900_000_000, None, None)
+    with pytest.raises(SchemaError, match="at most 2 s"):
+        egos.resolve(7, 4_000_000_000, None, None)
     with pytest.raises(SchemaError):
         egos.resolve(8, 1_500_000_000, None, None)  # references are per vehicle
+    egos.resolve(9, 0, [9.99e4, 0.0, 0.0, 0.0, 0.0, 0.0], [199.0, 0.0, 0.0])
+    with pytest.raises(SchemaError, match="leaves"):
+        egos.resolve(9, 1_000_000_000, None, None)  # never a pose out of the schema's bounds into the map
 
 
 def _payload(**changes):
@@ -325,6 +334,8 @@ def test_keep_alive_rows_round_trip_and_bad_ones_are_refused():
     fast = pack_keep_alives([1], [[0.0, 0.0]], [0.0], [[500.0, 0.0]], [covariance], origin_m=[0, 0])
     with pytest.raises(SchemaError, match="speed out of range"):
         unpack_keep_alives(fast, origin_m=[0, 0])
+    with pytest.raises(SchemaError, match="centre out of range"):
+        unpack_keep_alives(payload, origin_m=[1e5, 0.0])  # an origin at the bound, the centre beyond it
     zero = bytearray(payload[:KEEP_ALIVE_BYTES])
     zero[-2] = 0  # a position deviation of no steps
     with pytest.raises(SchemaError, match=r"position_std: zero"):

@@ -182,11 +182,12 @@ def test_reuse_keeps_a_small_shape_unless_the_view_shows_a_new_side():
     assert not _good_shapes(local_map, ids, tracks, None, stale_ns, config).any()
 
 
-def _listing(vehicle_id: int) -> LocalMap:
+def _listing(vehicle_id: int, *, frame: int, pose) -> LocalMap:
+    """A map that lists the CAV at `pose` as of `frame` (what the edge holds of it)."""
     local_map = LocalMap()
-    local_map.apply(MapUpdate(frame=0, stamp_ns=0, kind="snapshot", cell_id=0, objects=[], removed=[],
-                              vehicles=[VehicleState(vehicle_id=vehicle_id, pose=np.zeros(6), frame=0, transmission_ms=1.0,
-                                                     edge_ms=1.0, size_bytes=100, rate_bps=1e6)]))
+    local_map.apply(MapUpdate(frame=frame, stamp_ns=0, kind="snapshot", cell_id=0, objects=[], removed=[],
+                              vehicles=[VehicleState(vehicle_id=vehicle_id, pose=np.asarray(pose, np.float64), frame=frame,
+                                                     transmission_ms=1.0, edge_ms=1.0, size_bytes=100, rate_bps=1e6)]))
     return local_map
 
 
@@ -195,19 +196,23 @@ def test_a_report_leaves_out_the_ego_state_only_where_the_receivers_dead_reckon_
 
     source = runtime_parts[0]
     fleet = AdaMapConfig().fleet
-    unlisted = _runtime(runtime_parts, "adamap-lite", vehicle_id=1)
-    listed = _runtime(runtime_parts, "adamap-lite", vehicle_id=1)
-    egos, left_out = EgoStates(), 0
+    unlisted, listed, misplaced = (_runtime(runtime_parts, "adamap-lite", vehicle_id=1) for _ in range(3))
+    egos, left_out, held = EgoStates(), 0, np.zeros(6)  # the edge, and the pose it lists the CAV at
     for frame in range(source.num_frames):
         stamp_ns = frame * 100_000_000
         assert not unlisted.step(frame, stamp_ns=stamp_ns, local_map=LocalMap())[0].reckoned  # the map does not know it
-        report = VehicleReport.decode(listed.step(frame, stamp_ns=stamp_ns, local_map=_listing(1))[0].encode())
+        # a map that lists the CAV where it was not (the edge missed its pose) gets the pose again
+        assert not misplaced.step(frame, stamp_ns=stamp_ns, local_map=_listing(1, frame=frame - 1, pose=held + 5.0))[0].reckoned
+        report = VehicleReport.decode(listed.step(frame, stamp_ns=stamp_ns, local_map=_listing(1, frame=frame - 1, pose=held))[0].encode())
         truth = ego_pose(source.frame(1, frame))
         pose, velocity = egos.resolve(1, stamp_ns, report.ego_pose, report.ego_velocity_mps)
         assert np.linalg.norm(np.array(pose[:3]) - truth[:3]) <= fleet.ego_tolerance_m + 1e-4
         assert np.abs(np.angle(np.exp(1j * (np.array(pose[3:]) - truth[3:])))).max() <= fleet.ego_tolerance_rad + 1e-6
         left_out += report.reckoned
+        held = np.array(pose)
     assert left_out >= source.num_frames // 2  # vehicle 1 of the town drives straight, speeding up gently
     strict = _runtime(runtime_parts, "adamap-lite", vehicle_id=1)
     strict.config = replace(strict.config, fleet__ego_refresh_s=0.0)
-    assert not any(strict.step(frame, stamp_ns=frame * 100_000_000, local_map=_listing(1))[0].reckoned for frame in range(3))
+    truth = ego_pose(source.frame(1, 0))
+    assert not any(strict.step(frame, stamp_ns=frame * 100_000_000, local_map=_listing(1, frame=0, pose=truth))[0].reckoned
+                   for frame in range(3))

@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 
 PORTS = {
     "subscribes": {keys.clock(): "Tick", keys.map_updates(): "MapUpdate", keys.all_delivered_map_updates(): "DeliveredMapUpdate",
-                   keys.edge_presence(0): "liveliness"},
+                   keys.edge_presence(0): "liveliness", keys.emulator_presence(): "liveliness"},
     "puts": {keys.vehicle_descriptors("{vid}"): "VehicleReport", keys.frame_done("{agent}"): "FrameDone"},
     "queries": {keys.map_snapshot(0): "MapUpdate"},
 }
