@@ -105,7 +105,8 @@ class EdgeRuntime:
                 return None
             try:
                 pose, velocity = self.egos.resolve(report.vehicle_id, report.stamp_ns, report.ego_pose, report.ego_velocity_mps)
-                report.ego_pose, report.ego_velocity_mps = np.array(pose), np.array(velocity)
+                if report.reckoned:
+                    report.ego_pose, report.ego_velocity_mps = np.array(pose), np.array(velocity)
             except SchemaError as error:  # counted; the boxes stand in the world frame all the same
                 self.refusals.refuse(key, f"{error}; the report counts without its keep-alive rows")
         area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0

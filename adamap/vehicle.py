@@ -16,6 +16,7 @@ import numpy as np
 
 from adamap.channel.model import ChannelModel
 from adamap.config import AdaMapConfig
+from adamap.geometry import wrap_angle
 from adamap.mapping.local_map import LocalMap
 from adamap.mapping.reuse import view_novelty
 from adamap.perception.hybrid import HybridLocalizer, LocalizationResult
@@ -309,9 +310,8 @@ def _scan_outside_objects(frame: SensorFrame, objects) -> tuple[np.ndarray, np.n
 
 def _within(reckoned: np.ndarray, pose: np.ndarray, fleet, *, slack: float = 0.0) -> bool:
     """Whether a pose (6,) is within the fleet's ego tolerances (plus `slack`) of the true `pose`."""
-    angles = np.angle(np.exp(1j * (reckoned[3:] - pose[3:])))
     return bool(np.linalg.norm(reckoned[:3] - pose[:3]) <= fleet.ego_tolerance_m + slack
-                and np.abs(angles).max() <= fleet.ego_tolerance_rad + slack)
+                and np.abs(wrap_angle(reckoned[3:] - pose[3:])).max() <= fleet.ego_tolerance_rad + slack)
 
 
 def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray | None, *, origin_m) -> bytes | None:
