@@ -310,7 +310,13 @@ class MappingConfig:
     reuse_refresh_s: float = 0.25
     """AdaMap-Reuse sends nothing of an object the map saw less than this ago and already predicts
     within `reuse_position_m` and `reuse_speed_mps` of what the CAV sees (and whose shape it
-    holds); below `lost_after_s`, so that such an object stays confirmed."""
+    holds); below `lost_after_s`, so that such an object stays confirmed. This is for the object's
+    lead, the lowest-id CAV among those whose reports the map last saw it in."""
+    reuse_backup_s: float = 0.1
+    """... how much longer a CAV that is not the object's lead waits before it refreshes the
+    object: one frame, so that of several CAVs that see an object one refreshes it, and the others
+    do a frame later where the lead no longer sees it (the map may mark the object lost for that
+    frame; it keeps it)."""
     reuse_position_m: float = 0.5
     """... the largest XY distance between the map's dead-reckoned centre and the CAV's (the
     paper's RLE switch threshold)."""

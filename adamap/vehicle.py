@@ -223,7 +223,7 @@ class VehicleRuntime:
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]
         reuse = getattr(self.policy, "reuse", False)
-        agrees = _map_agreement(local_map, map_ids, objects, stamp_ns, self.config) if reuse else None
+        agrees = _map_agreement(local_map, map_ids, objects, stamp_ns, self.config, vehicle_id=self.vehicle_id) if reuse else None
         context = DecisionContext(
             vehicle_id=self.vehicle_id,
             lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
@@ -233,7 +233,6 @@ class VehicleRuntime:
             viewers=_viewers(local_map, exclude=self.vehicle_id),
             has_good_shape=_good_shapes(local_map, map_ids, objects, frame, stamp_ns, self.config) if reuse else None,
             map_agrees=agrees,
-            map_known=bool(local_map.vehicles()) if reuse else True,
             rates=self.rates,
             localize_ms=localized.latency_ms,
             previous_log2_rf=np.array([self._previous.get(t, np.nan) for t in track_ids]),
@@ -370,10 +369,15 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
     return ObjectBoxes(centers, sizes, yaws), occluders, ids
 
 
-def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig) -> np.ndarray:
+def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig, *,
+                   vehicle_id: int = -1) -> np.ndarray:
     """(K,) whether the map dead-reckons each detected object to within `reuse_position_m` (XY)
-    and `reuse_speed_mps` of this CAV's estimate and saw it less than `reuse_refresh_s` ago: what
-    it would learn from this report is already in it (AdaMap-Reuse)."""
+    and `reuse_speed_mps` of this CAV's estimate and saw it lately: what it would learn from this
+    report is already in it (AdaMap-Reuse). Lately is less than `reuse_refresh_s` ago for the
+    object's lead, the lowest-id CAV among those the map lists as its last viewers (or for any CAV
+    where the map lists none), and `reuse_backup_s` more for `vehicle_id` when it is not the lead:
+    one CAV refreshes an object that several see, and the others take over a frame later if the
+    lead no longer does."""
     mapping = config.mapping
     agrees = np.zeros(len(ids), dtype=bool)
     if len(ids) == 0 or not np.any(ids >= 0):
@@ -388,7 +392,10 @@ def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int,
         age_s = (stamp_ns - int(columns.last_seen_ns[row])) / 1e9
         offset_m = np.hypot(*(predicted[row, :2] - np.asarray(objects[k].center_m, float)[:2]))
         speed_gap = np.hypot(*(columns.kalman_state[row, 2:] - np.asarray(objects[k].velocity_mps, float)[:2]))
-        agrees[k] = offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps and age_s < mapping.reuse_refresh_s
+        viewers = local_map.object(object_id).viewers
+        lead = not viewers or min(viewers) == vehicle_id
+        lately_s = mapping.reuse_refresh_s + (0.0 if lead else mapping.reuse_backup_s)
+        agrees[k] = offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps and age_s < lately_s
     return agrees
 
 

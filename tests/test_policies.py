@@ -83,16 +83,6 @@ def test_reuse_sends_nothing_of_an_object_the_map_already_tracks_with_its_shape(
     assert not reuse.send[0] or (reuse.codecs[0].startswith("vae") and not reuse.keep_alive[0])  # no shape in the map
 
 
-def test_reuse_sends_boxes_alone_before_the_map_lists_any_vehicle():
-    context = _context()
-    context.map_known = False
-    reuse = make_policy("adamap-reuse").decide(context)
-    with_map = make_policy("adamap-reuse").decide(_context())
-    assert reuse.send.any() and (reuse.send == with_map.send).all()  # the same objects, as boxes alone
-    assert reuse.codecs == ["none"] * 3 and (reuse.rfs == 0).all() and not reuse.keep_alive.any()
-    assert all(codec.startswith("vae") for codec, send in zip(with_map.codecs, with_map.send) if send)
-
-
 def test_reuse_sends_shapes_at_the_cheapest_level_of_the_ladder():
     from adamap.config import ControlConfig
     from adamap.control.profile_model import cached_profile_model

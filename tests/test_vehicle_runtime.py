@@ -125,6 +125,38 @@ def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
     assert _map_agreement(local_map, ids, on_track, stale_ns - 2, config).tolist() == [True, True, True, False]
 
 
+def test_of_several_cavs_only_the_objects_lead_refreshes_it_and_the_others_a_frame_later():
+    """`_map_agreement`: the lowest-id CAV among the object's last viewers refreshes it after
+    reuse_refresh_s; any other waits reuse_backup_s more (where the map lists no viewers, every
+    CAV is a lead)."""
+    from adamap.vehicle import _map_agreement
+
+    config = AdaMapConfig()
+    seen_ns = 1_000_000_000
+    local_map = LocalMap()
+    objects = [MapObject(object_id=i, center_m=np.array([x, 0.0, 0.8]), yaw_rad=0.0, size_m=np.array([4.6, 1.9, 1.5]),
+                         velocity_mps=np.array([10.0, 0.0, 0.0]), kalman_state=np.array([x, 0.0, 10.0, 0.0]),
+                         last_seen_ns=seen_ns, state="confirmed", viewers=viewers)
+               for i, (x, viewers) in enumerate([(0.0, [7, 3]), (20.0, None)])]
+    local_map.apply(MapUpdate(frame=0, stamp_ns=seen_ns, kind="snapshot", cell_id=0, objects=objects, removed=[], vehicles=[]))
+
+    class Seen:
+        def __init__(self, x):
+            self.center_m, self.velocity_mps = np.array([x, 0.1, 0.8]), np.array([10.0, 0.0, 0.0])
+
+    def agrees(vehicle_id, age_s):
+        now_ns = seen_ns + int(round(age_s * 1e9))
+        on_track = [Seen(x + 10.0 * age_s) for x in (0.0, 20.0)]
+        return _map_agreement(local_map, np.array([0, 1]), on_track, now_ns, config, vehicle_id=vehicle_id).tolist()
+
+    refresh_s, backup_s = config.mapping.reuse_refresh_s, config.mapping.reuse_backup_s
+    assert agrees(3, refresh_s - 0.01) == agrees(7, refresh_s - 0.01) == [True, True]
+    assert agrees(3, refresh_s + 0.01) == [False, False]  # the lead refreshes; no viewers: every CAV does
+    assert agrees(7, refresh_s + 0.01) == [True, False]  # another viewer leaves it to the lead
+    assert agrees(9, refresh_s + backup_s - 0.01) == [True, False]  # so does a CAV the map did not list
+    assert agrees(7, refresh_s + backup_s + 0.01) == [False, False]  # a frame later it takes over
+
+
 def test_before_any_measured_rate_a_cav_starts_from_the_median_link_at_its_position(runtime_parts):
     """The rate prior is the channel model's median link where the CAV is, not a constant."""
     import math

@@ -8,10 +8,8 @@
   any other object whose shape the map holds goes as a keep-alive row (its map id and the CAV's
   measurement: the edge takes size, height and label from the map), whether the map saw it too
   long ago or predicts it off; only an object without a good shape in the map goes as a
-  descriptor, with a latent, and only once the map has heard from the fleet: before the map
-  lists any vehicle (every CAV at a fleet's first frame) a CAV cannot tell which shapes the map
-  will get from others, so it sends boxes alone and leaves the shapes to the next frame's
-  selection. The map keeps a shape for the object's life, so AdaMap-Reuse sends it at the
+  descriptor, with a latent (at a fleet's first frame, every object a CAV selects: the map
+  holds nothing yet). The map keeps a shape for the object's life, so AdaMap-Reuse sends it at the
   cheapest level (with the shipped D: RF 64 in int8, 18 bytes; its mean loss in D 6 % above RF
   4's), where the optimiser would spend on it whatever the latency budget leaves.
 """
@@ -50,7 +48,7 @@ class AdaMapFamily(PolicyBase):
         if self.reuse:
             send = send & ~(context.has_good_shape & context.map_agrees)
             keep_alive = send & context.has_good_shape
-            shaped = send & ~keep_alive & context.map_known  # no map yet: boxes alone
+            shaped = send & ~keep_alive
         codecs = ["none"] * count
         rfs = np.zeros(count, dtype=np.int64)
         log2_rf = np.full(count, np.nan)
