@@ -231,7 +231,8 @@ class EdgeRuntime:
             name = SHAPE_CODECS[codec]
             key = str(rf) if name.startswith("vae") else name
             rf_counts[key] = rf_counts.get(key, 0) + 1
-        detected = int(report.timings_ms.get("objects_detected", len(columns))) if report else 0
+        timings = report.timings_ms if report else {}
+        detected = int(timings["objects_detected"]) if "objects_detected" in timings else None  # else on board (diagnostics)
         self.vehicles[message.vehicle_id] = VehicleState(
             vehicle_id=message.vehicle_id,
             pose=np.asarray(report.ego_pose if report and not report.reckoned else self._last_pose(message.vehicle_id), dtype=np.float32),
@@ -249,7 +250,7 @@ class EdgeRuntime:
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},
             transmission_parts_ms=dict(message.delay_parts_ms),
             compute_clock=report.compute_clock if report else "thread_cpu",
-            used_tracking=bool(report.timings_ms.get("used_tracking", 0.0)) if report else False,
+            used_tracking=bool(timings["used_tracking"]) if "used_tracking" in timings else None,
         )
 
     def _last_pose(self, vehicle_id: int) -> np.ndarray:

@@ -42,7 +42,9 @@ class LatencyRecord:
     edge_ms: float
     total_ms: float
     lost: bool
-    objects_detected: int
+    objects_detected: int | None
+    """Objects the CAV detected; None where its report does not say (reports carry only their
+    compute time: `join_diagnostics` fills it in from the vehicle's diagnostics) or it was lost."""
     objects_sent: int
     objects_with_latent: int
     rf_counts: dict = field(default_factory=dict)
@@ -56,7 +58,8 @@ class LatencyRecord:
     transmission_parts_ms: dict = field(default_factory=dict)
     cd_m_mean: float | None = None
     compute_clock: str = "thread_cpu"
-    used_tracking: bool = False
+    used_tracking: bool | None = None
+    """Whether the CAV's localization tracked this frame; None as `objects_detected`."""
     latency_clock: str = "emulated"
     """emulated: total = sum of the parts on the lock-step time line; wall: total measured from the
     sensing stamp on the wall clock (real time), which also holds the waits between the parts."""
@@ -136,12 +139,16 @@ def vehicle_diagnostics(run_dir: str | Path) -> list[dict]:
 
 def join_diagnostics(records: list[LatencyRecord], diagnostics: list[dict]) -> list[LatencyRecord]:
     """Give each record what its vehicle measured of that frame and kept on board: the
-    reconstruction CD (`cd_m_mean`) and the time of every stage (`vehicle_parts_ms`; the report
-    itself carries only the total). Returns `records`."""
+    reconstruction CD (`cd_m_mean`), the time of every stage (`vehicle_parts_ms`; the report
+    itself carries only the total), the objects it detected and whether it tracked. Returns
+    `records`."""
     by_key = {(row["vehicle_id"], row["frame"]): row for row in diagnostics}
     for record in records:
         row = by_key.get((record.vehicle_id, record.frame), {})
         record.cd_m_mean = row.get("cd_m_mean")
+        for name in ("objects_detected", "used_tracking"):
+            if row.get(name) is not None:
+                setattr(record, name, row[name])
         if row.get("parts_ms"):
             record.vehicle_parts_ms = dict(row["parts_ms"])
     return records
@@ -171,7 +178,8 @@ def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality
     for r in records:
         for rf, n in r.rf_counts.items():
             rf_hist[str(rf)] = rf_hist.get(str(rf), 0) + int(n)
-    detected = sum(r.objects_detected for r in records)
+    detected = sum(r.objects_detected for r in records if r.objects_detected is not None)
+    tracked = [r.used_tracking for r in records if r.used_tracking is not None]
     cds = [r.cd_m_mean for r in records if r.cd_m_mean is not None]
     summary = {
         "records": len(records),
@@ -198,7 +206,7 @@ def summarize(records: list[LatencyRecord], *, budget_ms: float = 100.0, quality
             "edge_queue": float(np.mean([r.edge_queue_ms for r in records if not r.lost] or [0.0])),
             "edge": float(np.mean([r.edge_ms for r in records if not r.lost] or [0.0])),
         },
-        "tracking_share": float(np.mean([r.used_tracking for r in records])),
+        "tracking_share": float(np.mean(tracked)) if tracked else None,
         "compute_clock": sorted({r.compute_clock for r in records}),
     }
     if quality:

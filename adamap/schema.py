@@ -832,8 +832,9 @@ class VehicleReport(Envelope):
     (AdaMap-Reuse); the edge fills in the rest from the map.
 
     It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code
-    (`POLICY_CODES`, `TIMING_CODES`): a report without objects is about 70 bytes (about 31 when
-    it leaves its ego state to dead reckoning), where a map
+    (`POLICY_CODES`, `TIMING_CODES`): a report without objects, timed by its compute time alone,
+    is 65 bytes (27 when it leaves its ego state to dead reckoning; 4 less while its stamp is below
+    2^32 ns), where a map
     with field names, array maps and float64 numbers took about 350 (wire version 1) and the
     positional array with names as strings 130 (version 2).
     """

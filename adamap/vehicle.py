@@ -31,10 +31,11 @@ from adamap.world.source import SensorFrame, background_of
 
 
 
-REPORTED_TIMINGS = ("compute_ms", "objects_detected", "used_tracking")
-"""What a report's `timings_ms` carries over the radio: the total compute (the edge's latency
-records), the detected count (the selected share) and the localization used; every stage's time
-stays on board, in the agent's diagnostics (joined into the records afterwards)."""
+REPORTED_TIMINGS = ("compute_ms",)
+"""What a report's `timings_ms` carries over the radio: the total compute (the channel emulator
+and the edge's latency records need it); every stage's time, the detected count (the selected
+share) and the localization used stay on board, in the agent's diagnostics (joined into the
+records afterwards): 4 bytes a report less."""
 
 SCORE_POINTS = 1024
 """Raw points an object's reconstruction is scored against at most (`VehicleRuntime.score_last`)."""
@@ -129,8 +130,6 @@ class VehicleRuntime:
             "optimise_ms": decision.optimise_ms,
             "encode_ms": encode_ms,
             "compute_ms": localized.latency_ms + control_ms + encode_ms,
-            "objects_detected": float(len(localized.objects)),
-            "used_tracking": float(localized.used_tracking),
         }
         report = VehicleReport(
             vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=pose, ego_velocity_mps=velocity,
@@ -139,6 +138,7 @@ class VehicleRuntime:
             keep_alive=keep_alive,
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
+                      "used_tracking": bool(localized.used_tracking),
                       "objects_sent": len(descriptors), "objects_kept_alive": len(keep_alive or b"") // KEEP_ALIVE_BYTES,
                       "predicted_p": decision.predicted_p,
                       "parts_ms": {name: value for name, value in timings.items() if name.endswith("_ms")}}

@@ -292,7 +292,7 @@ def test_the_control_planes_byte_estimates_match_the_wire():
     from adamap.vehicle import REPORTED_TIMINGS
 
     report = sample_report(np.random.default_rng(5), objects=0, vehicle_id=123, frame=57)
-    report.timings_ms = {name: value for name, value in zip(REPORTED_TIMINGS, (14.23, 6.0, 1.0))}
+    report.timings_ms = {name: value for name, value in zip(REPORTED_TIMINGS, (14.23,))}
     sizes = {}
     for policy in ("adamap", "adamap-reuse", "no-represent"):
         report.policy = policy

@@ -39,10 +39,10 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
         decoded = VehicleReport.decode(report.encode())
         assert decoded.vehicle_id == 1 and decoded.frame == frame and decoded.policy == policy
         t, parts = decoded.timings_ms, diagnostic["parts_ms"]
-        assert set(t) == {"compute_ms", "objects_detected", "used_tracking"}  # stage times stay on board
+        assert set(t) == {"compute_ms"}  # stage times, counts and the localization used stay on board
         assert t["compute_ms"] == pytest.approx(parts["localize_ms"] + parts["control_ms"] + parts["encode_ms"], rel=1e-3)
         assert parts["compute_ms"] == pytest.approx(t["compute_ms"], rel=1e-6)  # float32 on the wire
-        assert diagnostic["objects_sent"] == len(decoded.objects) <= t["objects_detected"]
+        assert diagnostic["objects_sent"] == len(decoded.objects) <= diagnostic["objects_detected"]
         codecs = {o.shape_codec for o in decoded.objects}
         assert codecs <= ({"vae-float16", "vae-int8"} if policy == "adamap-lite" else {"zstd-float32", "none"})
     truth = runtime_parts[0].truth(2)
@@ -58,7 +58,7 @@ def test_a_tracking_frames_report_goes_out_before_its_detector_runs(runtime_part
         report, diagnostic = now.step(frame, stamp_ns=stamp_ns, local_map=LocalMap())
         deferred, partial = later.step(frame, stamp_ns=stamp_ns, local_map=LocalMap(), finish=False)
         assert [o.track_id for o in deferred.objects] == [o.track_id for o in report.objects]
-        tracking = bool(report.timings_ms["used_tracking"])
+        tracking = diagnostic["used_tracking"]
         completed = later.finish_frame()
         assert bool(completed) == tracking  # a detection frame's detector ran before its report
         if tracking:

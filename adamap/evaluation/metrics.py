@@ -129,7 +129,7 @@ def selected_share_per_frame(run: RunData) -> dict[int, float | None]:
     """Share of the detected objects that were sent, per frame."""
     out = {}
     for frame, rows in _by_frame(run).items():
-        detected = sum(r.objects_detected for r in rows)
+        detected = sum(r.objects_detected for r in rows if r.objects_detected is not None)
         out[frame] = sum(r.objects_sent for r in rows) / detected if detected else None
     return out
 
