@@ -312,16 +312,25 @@ class MappingConfig:
     within `reuse_position_m` and `reuse_speed_mps` of what the CAV sees (and whose shape it
     holds); below `lost_after_s`, so that such an object stays confirmed. This is for the object's
     lead, the lowest-id CAV among those whose reports the map last saw it in."""
-    reuse_backup_s: float = 0.1
-    """... how much longer a CAV that is not the object's lead waits before it refreshes the
-    object: one frame, so that of several CAVs that see an object one refreshes it, and the others
-    do a frame later where the lead no longer sees it (the map may mark the object lost for that
-    frame; it keeps it)."""
     reuse_position_m: float = 0.5
     """... the largest XY distance between the map's dead-reckoned centre and the CAV's (the
     paper's RLE switch threshold)."""
     reuse_speed_mps: float = 1.0
     """... the largest difference between the map's velocity and the CAV's."""
+    reuse_backup_s: float = 0.1
+    """How much longer than `reuse_refresh_s` a CAV that is not the object's lead waits before it
+    refreshes the object: one frame, so that of several CAVs that see an object one refreshes it,
+    and the others do a frame later where the lead no longer sees it (the map may mark the object
+    lost for that frame; it keeps it)."""
+    reuse_seen_position_m: float = 0.0
+    """With more than 0, an object the map saw too long ago goes by its id alone (a report's
+    `seen` list, no measurement) where the map predicts it within this (XY, metres) of the CAV's
+    estimate, instead of as a 14-byte row. Off by default: at 0.25 m (150 CAVs x 60 frames, seed
+    0) it saved 1.5 of 66 bytes a CAV-frame and cost 0.3 % of the map's completeness (98.9 %
+    against 99.2 %) and 2 cm of its position error (the map then dead-reckons what it would have
+    measured) ..."""
+    reuse_seen_speed_mps: float = 0.5
+    """... and within this of its velocity; otherwise as a keep-alive row."""
     reuse_min_points: int = 512
     """Fused points (occupied cells of the fusion grid) an object needs before its shape counts as
     good whatever a CAV sees of it. The shipped decoder keeps its points inside the box, so a
@@ -364,6 +373,10 @@ class MappingConfig:
     """A centre or Kalman position that moved less than this is not sent in a delta, metres."""
     delta_velocity_mps: float = 0.1
     """A velocity that changed less than this is not sent in a delta, m/s."""
+    delta_seen_s: float = 0.2
+    """... unless the map saw the object at least this much later than the subscribers know (a
+    sighting without a measurement moves nothing: AdaMap-Reuse's `seen` lists), so that
+    the CAVs learn it is still seen, seconds."""
     delta_yaw_rad: float = 0.01
     """A heading that changed less than this is not sent in a delta, radians."""
     delta_size_m: float = 0.02
@@ -438,15 +451,17 @@ class FleetConfig:
     """Folder under which each run writes its run folder."""
     router_port: int = 0
     """TCP port of the router on 127.0.0.1; 0 picks a free one."""
-    ego_refresh_s: float = 1.0
+    ego_refresh_s: float = 2.0
     """A report leaves out the CAV's ego pose and velocity, for the receivers to dead-reckon from
     the last report that carried them (`adamap.schema.reckon_ego`), while that report is at most
     this old, the map lists the CAV, and the dead-reckoned state is within the tolerances below
     (a report with Where2comm's area points always carries them); 0: every report carries them."""
-    ego_tolerance_m: float = 0.2
+    ego_tolerance_m: float = 0.5
     """Largest distance between the dead-reckoned and the true ego position of a report without them
     (the map's CAV positions place the viewers of the selection; the channel's path loss and
-    cell choice vary over metres)."""
+    cell choice vary over metres; ETSI CAM generation sends on 4 m). 150 CAVs x 60 frames, seed 0,
+    AdaMap-Reuse: with 0.2 m and a 1 s refresh 66.1 B a CAV-frame, with 0.5 m and 2 s 63.8 B, the
+    map's completeness and position error alike."""
     ego_tolerance_rad: float = 0.01
     """Largest difference between the last sent and the true roll, pitch and yaw of such a report."""
     ego_tolerance_mps: float = 1.0

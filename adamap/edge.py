@@ -26,8 +26,8 @@ from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.representation.codec import latent_size_bytes
-from adamap.schema import (LABELS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate, SchemaError,
-                           VehicleReport, VehicleState, unpack_keep_alives)
+from adamap.schema import (LABELS, ROW_ID_MODULUS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate,
+                           SchemaError, VehicleReport, VehicleState, unpack_keep_alives, unpack_seen)
 from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
 
 
@@ -45,6 +45,8 @@ class Arrival:
     """Points of the report's `area_points` (Where2comm's blind-spot areas; 0 when absent or refused)."""
     keep_alive: np.ndarray | None = None
     """The report's keep-alive rows (`adamap.schema.ROW_DTYPE`, world centres; None when absent or refused)."""
+    seen: np.ndarray | None = None
+    """The map object ids of the report's `seen` list (None when absent or refused)."""
 
 
 @dataclass
@@ -111,9 +113,18 @@ class EdgeRuntime:
                 self.refusals.refuse(key, f"{error}; the report counts without its keep-alive rows")
         area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0
         keep_alive = self._keep_alive(report, key) if report is not None and report.keep_alive and not report.reckoned else None
+        seen = self._seen(report, key) if report is not None and report.seen else None
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
         return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns, area_points,
-                       keep_alive)
+                       keep_alive, seen)
+
+    def _seen(self, report: VehicleReport, key: str) -> np.ndarray | None:
+        """A report's `seen` ids; refused (counted, the report kept) when malformed."""
+        try:
+            return unpack_seen(report.seen)
+        except SchemaError as error:
+            self.refusals.refuse(key, str(error))
+            return None
 
     def _keep_alive(self, report: VehicleReport, key: str) -> np.ndarray | None:
         """A report's keep-alive rows; refused (counted, the report kept) when malformed."""
@@ -128,7 +139,7 @@ class EdgeRuntime:
         (height, size, label, existence) as the map holds the object; rows of objects the map no
         longer holds are left out."""
         table = self.map.table
-        map_rows = table.rows_of(rows["object_id"])
+        map_rows = table.resolve(rows["object_id"], rows["center_m"], modulus=ROW_ID_MODULUS)
         rows, map_rows = rows[map_rows >= 0], map_rows[map_rows >= 0]
         count = len(rows)
         attributes = np.zeros((count, 19))
@@ -207,20 +218,27 @@ class EdgeRuntime:
         of its reports means nothing: they go in by vehicle id, which keeps the new objects' ids
         the same when measured compute times reorder reports that arrive together."""
         batch = sorted(batch, key=lambda arrival: arrival.report.vehicle_id)
-        parts, vehicle_ids = [], []
+        parts, vehicle_ids, seen_ids, seen_by = [], [], [], []
         for arrival in batch:
             parts.append(arrival.columns)
             if arrival.keep_alive is not None and len(arrival.keep_alive):
                 parts.append(self._keep_alive_columns(arrival.keep_alive, stamp_ns=arrival.report.stamp_ns))
+            if arrival.seen is not None and len(arrival.seen):
+                seen_ids.append(arrival.seen)
+                seen_by.append(np.full(len(arrival.seen), arrival.report.vehicle_id))
             vehicle_ids.extend([arrival.report.vehicle_id] * (len(parts) - len(vehicle_ids)))
         columns = DescriptorColumns.concat(parts, vehicle_ids)
 
         def decode_shapes(indices, points_per_view, offset):
             return self.decoder.decode(columns, indices, points=points_per_view, offset=offset)
 
+        start = time.thread_time()
+        if seen_ids:
+            self.map.mark_seen(np.concatenate(seen_ids), np.concatenate(seen_by), stamp_ns=stamp_ns)
+        seen_ms = (time.thread_time() - start) * 1e3
         stats = self.map.ingest_columns(frame=batch[0].report.frame, stamp_ns=stamp_ns, columns=columns,
                                         decode_shapes=decode_shapes)
-        return stats.decode_ms, stats.match_ms + stats.fuse_ms, stats
+        return stats.decode_ms, stats.match_ms + stats.fuse_ms + seen_ms, stats
 
     def _record(self, arrival: Arrival, *, queue_ms: float, edge_ms: float) -> LatencyRecord:
         message, report = arrival.delivered, arrival.report
@@ -244,7 +262,7 @@ class EdgeRuntime:
             vehicle_ms=vehicle_ms, size_bytes=message.size_bytes, transmission_ms=message.delay_ms,
             edge_queue_ms=queue_ms, edge_ms=edge_ms,
             total_ms=vehicle_ms + message.delay_ms + queue_ms + edge_ms, lost=message.lost,
-            objects_detected=detected, objects_sent=len(columns) + (len(arrival.keep_alive) if arrival.keep_alive is not None else 0),
+            objects_detected=detected, objects_sent=len(columns) + sum(len(part) for part in (arrival.keep_alive, arrival.seen) if part is not None),
             objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts, area_points=arrival.area_points,
             shape_bytes=sum(map(len, columns.shapes)) + (len(report.area_points or b"") if report else 0),
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},

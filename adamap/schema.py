@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 MAX_OBJECTS = 1024
 MAX_POINTS = 65536
@@ -741,13 +741,18 @@ class Descriptors:
     """Field spec of a report's object list: compact descriptor arrays, stamped from the report."""
 
 
-KEEP_ALIVE_DTYPE = np.dtype([("object_id", "<u4"), ("offset_cm", "<i2", (2,)), ("yaw_rad", "<f2"),
+KEEP_ALIVE_DTYPE = np.dtype([("object_id", "<u2"), ("offset_cm", "<i2", (2,)), ("yaw_rad", "<f2"),
                              ("velocity_mps", "<f2", (2,)), ("position_std", "u1"), ("velocity_std", "u1")])
 KEEP_ALIVE_BYTES = KEEP_ALIVE_DTYPE.itemsize
-"""A keep-alive row: a map object's id, the CAV's XY centre as a centimetre offset from the
-report's ego position (int16: within 327 m of the CAV), yaw and XY velocity (float16), and the
-standard deviations of its position and velocity in steps of `KEEP_ALIVE_STD_STEPS` (uint8):
-16 bytes, where a descriptor takes 65."""
+"""A keep-alive row: the low 16 bits of a map object's id (`ROW_ID_MODULUS`: the edge takes the
+object with those bits nearest the row's centre, `ObjectTable.resolve`), the CAV's XY centre as
+a centimetre offset from the report's ego position (int16: within 327 m of the CAV), yaw and XY
+velocity (float16), and the standard deviations of its position and velocity in steps of
+`KEEP_ALIVE_STD_STEPS` (uint8): 14 bytes, where a descriptor takes 65."""
+
+ROW_ID_MODULUS = 2**16
+"""A keep-alive row names its map object by its id modulo this: the ids of the objects a map
+holds at once near one CAV lie far less than this apart."""
 
 KEEP_ALIVE_REACH_M = 327.0
 """How far from the ego position (along x and along y) a keep-alive row's centre can lie."""
@@ -757,7 +762,8 @@ KEEP_ALIVE_STD_STEPS = (0.02, 0.04)
 
 ROW_DTYPE = np.dtype([("object_id", "<i8"), ("center_m", "<f8", (2,)), ("yaw_rad", "<f8"), ("velocity_mps", "<f8", (2,)),
                       ("position_std_m", "<f8"), ("velocity_std_mps", "<f8")])
-"""Keep-alive rows as `unpack_keep_alives` returns them: world centres and deviations in metres."""
+"""Keep-alive rows as `unpack_keep_alives` returns them: world centres and deviations in metres
+(`object_id` the low bits that travel)."""
 
 
 def pack_keep_alives(object_ids, centers_m, yaws_rad, velocities_mps, covariances, *, origin_m) -> bytes:
@@ -775,7 +781,7 @@ def pack_keep_alives(object_ids, centers_m, yaws_rad, velocities_mps, covariance
         if not np.all(np.abs(offsets) <= 32767):  # NaN fails too
             raise ValueError(f"a keep-alive centre is not within {KEEP_ALIVE_REACH_M:g} m of the ego position")
         position_step, velocity_step = KEEP_ALIVE_STD_STEPS
-        rows["object_id"] = np.asarray(object_ids, np.int64)
+        rows["object_id"] = np.asarray(object_ids, np.int64) % ROW_ID_MODULUS
         rows["offset_cm"] = offsets
         rows["yaw_rad"] = np.asarray(yaws_rad, np.float64).reshape(count)
         rows["velocity_mps"] = np.asarray(velocities_mps, np.float64).reshape(count, -1)[:, :2]
@@ -813,6 +819,39 @@ def unpack_keep_alives(payload: bytes, *, origin_m) -> np.ndarray:
     return rows
 
 
+MAX_SEEN_ID = 2**32 - 1
+"""The largest map object id a report's `seen` list can name (a keep-alive row's is uint32 too)."""
+
+
+def pack_seen(object_ids) -> list | None:
+    """A report's `seen` list: the map object ids, ascending, the first as it is and each next as
+    its difference from the one before (msgpack packs an integer below 128 in one byte, where the
+    ids themselves soon need three); None when there are none. ValueError for a repeated id or one
+    out of [0, MAX_SEEN_ID]."""
+    ids = np.sort(np.asarray(object_ids, np.int64).reshape(-1))
+    if not len(ids):
+        return None
+    if ids[0] < 0 or ids[-1] > MAX_SEEN_ID or np.any(np.diff(ids) == 0):
+        raise ValueError(f"seen ids must be distinct and within [0, {MAX_SEEN_ID}]")
+    return [int(ids[0]), *np.diff(ids).tolist()]
+
+
+def unpack_seen(seen) -> np.ndarray:
+    """The map object ids (K,) int64 a report's `seen` list names (`pack_seen`); SchemaError if
+    malformed: a difference that is not positive, or an id beyond MAX_SEEN_ID."""
+    where = "VehicleReport.seen"
+    if seen is None:
+        return np.zeros(0, np.int64)
+    steps = np.asarray(seen, np.int64)
+    bad = np.flatnonzero(steps[1:] < 1)
+    if len(bad):
+        raise _fail(f"{where}[{int(bad[0]) + 1}]", "expected a positive difference from the id before")
+    ids = np.cumsum(steps)
+    if len(ids) and ids[-1] > MAX_SEEN_ID:
+        raise _fail(where, f"ids beyond {MAX_SEEN_ID}")
+    return ids
+
+
 @dataclass
 class VehicleReport(Envelope):
     """What a CAV sends each frame on `adamap/vehicle/{vehicle_id}/descriptors`.
@@ -829,7 +868,11 @@ class VehicleReport(Envelope):
     `keep_alive` (absent for most systems) updates map objects whose shape the map holds:
     `KEEP_ALIVE_BYTES` a row (`pack_keep_alives`), the map object's id and the CAV's measurement
     of it, where a descriptor would repeat the size, label and shape the map already has
-    (AdaMap-Reuse); the edge fills in the rest from the map.
+    (AdaMap-Reuse); the edge fills in the rest from the map. `seen` (absent for most systems)
+    names the map objects the CAV sees where the map predicts them (`pack_seen`: about a byte an
+    object, where a keep-alive row takes 16): the edge marks each seen at the report's stamp,
+    without a measurement (`GlobalMap.mark_seen`), which keeps the object confirmed (AdaMap-Reuse,
+    for an object the map saw too long ago).
 
     It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code
     (`POLICY_CODES`, `TIMING_CODES`): a report without objects, timed by its compute time alone,
@@ -853,6 +896,7 @@ class VehicleReport(Envelope):
     cell_id: int = 0
     area_points: bytes | None = None
     keep_alive: bytes | None = None
+    seen: list | None = None
 
     SPEC: ClassVar = {
         "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
@@ -867,8 +911,9 @@ class VehicleReport(Envelope):
         "cell_id": Num(0, 65535, integer=True),
         "area_points": Blob(),
         "keep_alive": Blob(max_len=MAX_OBJECTS * KEEP_ALIVE_BYTES),
+        "seen": IntList(0, MAX_SEEN_ID, MAX_OBJECTS),
     }
-    OPTIONAL: ClassVar = frozenset({"ego_pose", "ego_velocity_mps", "area_points", "keep_alive"})
+    OPTIONAL: ClassVar = frozenset({"ego_pose", "ego_velocity_mps", "area_points", "keep_alive", "seen"})
 
     @property
     def reckoned(self) -> bool:
@@ -884,18 +929,21 @@ class VehicleReport(Envelope):
     def _decode_fast(cls, data, *, header_only: bool = False, columns: bool = False):
         """The header checked field by field without the generic dispatch (the edge decodes every
         report); None for anything unusual (a missing or odd value), which `_from_wire` judges."""
-        if type(data) is not list or not 12 <= len(data) <= 14 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
+        if type(data) is not list or not 12 <= len(data) <= 15 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
                 or type(data[1]) is not int:
             return None
         vehicle_id, frame, stamp_ns, pose, velocity, timings, clock, policy, objects, cell_id = data[2:12]
         area_points = data[12] if len(data) >= 13 else None
-        keep_alive = data[13] if len(data) == 14 else None
+        keep_alive = data[13] if len(data) >= 14 else None
+        seen = data[14] if len(data) == 15 else None
         spec = cls.SPEC
         integers = ((vehicle_id, spec["vehicle_id"]), (frame, spec["frame"]), (stamp_ns, spec["stamp_ns"]), (cell_id, spec["cell_id"]))
         if not (all(type(value) is int and kind.lo <= value <= kind.hi for value, kind in integers)
                 and type(objects) is list
                 and (area_points is None or (type(area_points) is bytes and len(area_points) <= spec["area_points"].max_len))
-                and (keep_alive is None or (type(keep_alive) is bytes and len(keep_alive) <= spec["keep_alive"].max_len))):
+                and (keep_alive is None or (type(keep_alive) is bytes and len(keep_alive) <= spec["keep_alive"].max_len))
+                and (seen is None or (type(seen) is list and len(seen) <= MAX_OBJECTS
+                                      and all(type(step) is int and 0 <= step <= MAX_SEEN_ID for step in seen)))):
             return None
         if (pose is None) != (velocity is None):
             return None
@@ -906,7 +954,7 @@ class VehicleReport(Envelope):
                           ego_pose=None if pose is None else _check_packed(spec["ego_pose"], pose, ""),
                           ego_velocity_mps=None if velocity is None else _check_packed(spec["ego_velocity_mps"], velocity, ""),
                           timings_ms=_check_coded_map(spec["timings_ms"], timings, ""), compute_clock=clock, policy=policy,
-                          objects=[], cell_id=cell_id, area_points=area_points, keep_alive=keep_alive)
+                          objects=[], cell_id=cell_id, area_points=area_points, keep_alive=keep_alive, seen=seen)
             if header_only:
                 return cls(**values) if _descriptor_arrays(objects) else None
             table = DescriptorColumns.from_wire(objects, f"{cls.__name__}.objects", stamp_ns)
@@ -971,7 +1019,7 @@ class EgoStates:
     decoded out of order each find theirs), to dead-reckon the reports that leave them out, for
     at most `max_age_s` (a vehicle sends its own at least every `[fleet] ego_refresh_s`)."""
 
-    def __init__(self, *, keep: int = 4, max_age_s: float = 2.0):
+    def __init__(self, *, keep: int = 4, max_age_s: float = 4.0):
         self.keep, self.max_age_s = keep, max_age_s
         self._sent: dict[int, list[tuple[int, tuple[float, ...], tuple[float, ...]]]] = {}
 

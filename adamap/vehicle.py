@@ -24,7 +24,7 @@ from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
 from adamap.representation.frames import to_box_frame, to_metric_box_frame
-from adamap.schema import (KEEP_ALIVE_BYTES, KEEP_ALIVE_REACH_M, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives,
+from adamap.schema import (KEEP_ALIVE_BYTES, KEEP_ALIVE_REACH_M, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives, pack_seen,
                            reckon_ego)
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
@@ -111,14 +111,16 @@ class VehicleRuntime:
         localized = self.localizer.localize(frame, background=self.background)
         localize_cpu_ms = self._localize_cpu_ms = _ms(start)
         start = time.thread_time()
-        decision, scan_lidar, map_ids = self._decide(localized, frame, local_map, stamp_ns)
+        decision, scan_lidar, map_ids, predicts = self._decide(localized, frame, local_map, stamp_ns)
         control_ms = _ms(start)
         start = time.thread_time()
         descriptors = self._describe(localized, frame, decision, stamp_ns)
         area_points = _encode_areas(scan_lidar, decision.send_scan)
         pose, velocity, known_pose = self._ego(frame_index, stamp_ns, ego_pose(frame), np.asarray(frame.ego_velocity, dtype=np.float64),
                                                listed=local_map.vehicle(self.vehicle_id), always=area_points is not None)
-        keep_alive = _keep_alives(localized.objects, map_ids, decision.keep_alive, origin_m=known_pose)
+        kept = decision.keep_alive if decision.keep_alive is not None else None
+        keep_alive = _keep_alives(localized.objects, map_ids, None if kept is None else kept & ~predicts, origin_m=known_pose)
+        seen = pack_seen(map_ids[kept & predicts]) if kept is not None else None
         encode_ms = _ms(start)
         timings = {
             "localize_ms": localized.latency_ms,
@@ -135,11 +137,12 @@ class VehicleRuntime:
             vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=pose, ego_velocity_mps=velocity,
             timings_ms={name: timings[name] for name in REPORTED_TIMINGS},
             compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors, area_points=area_points,
-            keep_alive=keep_alive,
+            keep_alive=keep_alive, seen=seen,
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
                       "used_tracking": bool(localized.used_tracking),
                       "objects_sent": len(descriptors), "objects_kept_alive": len(keep_alive or b"") // KEEP_ALIVE_BYTES,
+                      "objects_seen": len(seen or ()),
                       "predicted_p": decision.predicted_p,
                       "parts_ms": {name: value for name, value in timings.items() if name.endswith("_ms")}}
         self._to_score = (descriptors, localized, frame) if self.score else None
@@ -212,9 +215,10 @@ class VehicleRuntime:
                                transmission_ms=state.transmission_ms, edge_ms=state.edge_ms)
 
     def _decide(self, localized: LocalizationResult, frame: SensorFrame, local_map: LocalMap,
-                stamp_ns: int) -> tuple[Decision, np.ndarray | None, np.ndarray]:
+                stamp_ns: int) -> tuple[Decision, np.ndarray | None, np.ndarray, np.ndarray]:
         """The policy's decision, the scan's points outside the objects (LiDAR frame) when
-        the policy reads them (None otherwise), and the map id of each object (-1: not in the map)."""
+        the policy reads them (None otherwise), the map id of each object (-1: not in the map) and
+        whether the map predicts it where this CAV sees it (`_map_agreement`; AdaMap-Reuse)."""
         objects = localized.objects
         if self._coverage is not None and self.rates.observations == 0:
             rate_bps, _ = self._coverage.link_estimate(self.vehicle_id, frame.world_from_lidar[:2, 3])
@@ -223,7 +227,8 @@ class VehicleRuntime:
         boxes, occluders, map_ids = shared_boxes(objects, local_map, stamp_ns=stamp_ns, gate_m=self.config.mapping.match_gate_m)
         track_ids = [o.track_id for o in objects]
         reuse = getattr(self.policy, "reuse", False)
-        agrees = _map_agreement(local_map, map_ids, objects, stamp_ns, self.config, vehicle_id=self.vehicle_id) if reuse else None
+        agrees, predicts = (_map_agreement(local_map, map_ids, objects, stamp_ns, self.config, vehicle_id=self.vehicle_id) if reuse
+                            else (None, np.zeros(len(objects), bool)))
         context = DecisionContext(
             vehicle_id=self.vehicle_id,
             lidar_position_m=frame.world_from_lidar[:3, 3].copy(),
@@ -243,7 +248,7 @@ class VehicleRuntime:
         decision = self.policy.decide(context)
         self._previous = {t: float(x) for t, x in zip(track_ids, decision.log2_rf) if np.isfinite(x)}
         self._previous_lambda = float(decision.final_lambda) if np.isfinite(decision.final_lambda) else 0.0
-        return decision, scan_lidar, map_ids
+        return decision, scan_lidar, map_ids, predicts
 
     def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision, stamp_ns: int) -> list[ObjectDescriptor]:
         keep_alive = decision.keep_alive if decision.keep_alive is not None else np.zeros(len(decision.send), bool)
@@ -370,18 +375,22 @@ def shared_boxes(objects, local_map: LocalMap, *, stamp_ns: int, gate_m: float):
 
 
 def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int, config: AdaMapConfig, *,
-                   vehicle_id: int = -1) -> np.ndarray:
-    """(K,) whether the map dead-reckons each detected object to within `reuse_position_m` (XY)
-    and `reuse_speed_mps` of this CAV's estimate and saw it lately: what it would learn from this
-    report is already in it (AdaMap-Reuse). Lately is less than `reuse_refresh_s` ago for the
-    object's lead, the lowest-id CAV among those the map lists as its last viewers (or for any CAV
-    where the map lists none), and `reuse_backup_s` more for `vehicle_id` when it is not the lead:
-    one CAV refreshes an object that several see, and the others take over a frame later if the
-    lead no longer does."""
+                   vehicle_id: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """(agrees, predicts), each (K,), for AdaMap-Reuse. agrees: the report need not mention the
+    object, since what the map would learn from it is already in it: the map dead-reckons it to
+    within `reuse_position_m` (XY) and `reuse_speed_mps` of this CAV's estimate and saw it lately
+    (an object it predicts off gets a row at once: waiting a frame for another CAV's correction
+    saved 6 of 64 bytes a CAV-frame and cost 1.7 % of the map's completeness). Lately is less than `reuse_refresh_s` ago for the object's lead, the
+    lowest-id CAV among those the map lists as its last viewers (or for any CAV where the map
+    lists none), and `reuse_backup_s` more for `vehicle_id` when it is not the lead: one CAV
+    refreshes an object that several see, and the others take over a frame later if the lead no
+    longer does. predicts: the map dead-reckons it within `reuse_seen_position_m` and
+    `reuse_seen_speed_mps` (off at 0 m): an object it predicts but saw too long ago goes by its id
+    in the report's `seen` list, not as a row."""
     mapping = config.mapping
-    agrees = np.zeros(len(ids), dtype=bool)
+    agrees, predicts = np.zeros(len(ids), dtype=bool), np.zeros(len(ids), dtype=bool)
     if len(ids) == 0 or not np.any(ids >= 0):
-        return agrees
+        return agrees, predicts
     map_ids, predicted = local_map.predicted_centers(now_ns=stamp_ns)
     columns = local_map.columns()
     row_of = {int(object_id): row for row, object_id in enumerate(map_ids)}
@@ -396,7 +405,9 @@ def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int,
         lead = not viewers or min(viewers) == vehicle_id
         lately_s = mapping.reuse_refresh_s + (0.0 if lead else mapping.reuse_backup_s)
         agrees[k] = offset_m <= mapping.reuse_position_m and speed_gap <= mapping.reuse_speed_mps and age_s < lately_s
-    return agrees
+        predicts[k] = 0 < mapping.reuse_seen_position_m and offset_m <= mapping.reuse_seen_position_m \
+            and speed_gap <= mapping.reuse_seen_speed_mps
+    return agrees, predicts
 
 
 def _good_shapes(local_map: LocalMap, ids: np.ndarray, objects, frame: SensorFrame, stamp_ns: int,

@@ -26,6 +26,7 @@ from adamap.schema import (
     Blob,
     Descriptors,
     EgoStates,
+    IntList,
     Num,
     NumMap,
     Packed,
@@ -191,7 +192,17 @@ def _blob_check(name: str, spec: Blob):
     return check
 
 
+def _int_list_check(name: str, spec: IntList):
+    lo, hi = spec.lo, spec.hi
+
+    def check(value):
+        if not (type(value) is list and len(value) <= spec.max_len and all(type(number) is int and lo <= number <= hi for number in value)):
+            raise _fail(name, f"expected a list of at most {spec.max_len} integers in [{lo}, {hi}]")
+        return value
+    return check
+
+
 _CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Packed: _packed_check,
-             Descriptors: _objects_check, Blob: _blob_check}
+             Descriptors: _objects_check, Blob: _blob_check, IntList: _int_list_check}
 _CHECKS = tuple((name, _CHECKERS[type(VehicleReport.SPEC[name])](name, VehicleReport.SPEC[name])) for name in _NAMES)
 """One check per header field, from `VehicleReport.SPEC` (a spec kind this module does not know fails here, at import)."""

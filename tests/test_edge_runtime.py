@@ -212,6 +212,51 @@ def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
     assert edge.refusals.total == 1 and result.records[0].objects_sent == 1 and table.last_seen_ns[0] == refresh.stamp_ns
 
 
+def test_a_seen_id_keeps_its_object_confirmed_where_the_map_predicts_it_and_a_bad_list_is_refused_alone():
+    """An id in a report's `seen` list marks its object seen at the report's stamp, predicted
+    there without a measurement (on its track, its covariance grown as an unseen one's); an id
+    the map no longer holds does nothing; a malformed list is refused, the report still counts."""
+    from adamap.mapping.synthetic import descriptor_at
+    from adamap.mapping import kalman
+    from adamap.schema import pack_seen
+
+    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
+    stamp_ns = 1_000_000_000
+    first = VehicleReport(vehicle_id=0, frame=0, stamp_ns=stamp_ns, ego_pose=np.zeros(6), ego_velocity_mps=np.zeros(3),
+                          timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse",
+                          objects=[descriptor_at(20.0, 5.0, vx=10.0, stamp_ns=stamp_ns, track_id=1)])
+    edge.process_frame(frame=0, stamp_ns=stamp_ns, delivered=[_delivered(first, delay_ms=5.0)])
+    (object_id,) = edge.map.object_ids().tolist()
+    table = edge.map.table
+    state = table.x[0].copy()
+    _, predicted = kalman.predict(table.x[:1], table.P[:1], np.array([0.3]), accel_std_mps2=AdaMapConfig().mapping.process_noise_mps2)
+    later = stamp_ns + 300_000_000
+    seen = VehicleReport(vehicle_id=0, frame=3, stamp_ns=later, ego_pose=None, ego_velocity_mps=None,
+                         timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse", objects=[],
+                         seen=pack_seen([object_id + 99, object_id]))
+    result = edge.process_frame(frame=3, stamp_ns=later, delivered=[_delivered(seen, delay_ms=5.0)])
+    assert edge.map.object_ids().tolist() == [object_id] and table.last_seen_ns[0] == later
+    np.testing.assert_allclose(table.x[0], [state[0] + 0.3 * state[2], state[1] + 0.3 * state[3], state[2], state[3]], atol=1e-9)
+    np.testing.assert_allclose(table.P[0], predicted[0])  # no measurement: the next row weighs in fully
+    assert table.updated_ns[0] == later and table.viewers[0] == [0]
+    assert result.records[0].objects_sent == 2 and edge.refusals.total == 0
+    seen.frame, seen.stamp_ns, seen.seen = 4, later + 100_000_000, [object_id, 0]  # a difference of 0: a repeated id
+    result = edge.process_frame(frame=4, stamp_ns=seen.stamp_ns, delivered=[_delivered(seen, delay_ms=5.0)])
+    assert edge.refusals.total == 1 and result.records[0].objects_sent == 0 and table.last_seen_ns[0] == later
+
+
+def test_object_table_resolves_a_rows_low_id_bits_to_the_nearest_object_with_them():
+    from adamap.mapping.table import ObjectTable
+
+    table = ObjectTable()
+    table.append(4)
+    table.object_id[:] = [7, 2**16 + 7, 9, 2**17 + 3]
+    table.x[:, :2] = [[0.0, 0.0], [100.0, 0.0], [5.0, 5.0], [50.0, 50.0]]
+    rows = table.resolve([7, 7, 9, 3, 4], [[99.0, 1.0], [1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]], modulus=2**16)
+    assert rows.tolist() == [1, 0, 2, 3, -1]
+    assert ObjectTable().resolve([1], [[0.0, 0.0]], modulus=2**16).tolist() == [-1]
+
+
 def test_object_table_finds_rows_by_id_in_any_order():
     from adamap.mapping.table import ObjectTable
 

@@ -7,7 +7,7 @@ import numpy as np
 from adamap.config import MappingConfig
 from adamap.mapping import GlobalMap, LocalMap, UpdatePublisher
 from adamap.mapping.local_map import _plain, predicted_center
-from adamap.mapping.updates import object_delta
+from adamap.mapping.updates import KINEMATICS, object_delta
 from adamap.mapping.synthetic import SyntheticTraffic, frame_stamp_ns, observe, observation_at
 from adamap.schema import MapUpdate, VehicleState
 
@@ -98,15 +98,21 @@ def test_removed_objects_leave_the_local_map():
     assert local.objects() == [] and len(gmap) == 0
 
 
-def test_a_constant_velocity_object_needs_no_kinematic_updates():
-    gmap = GlobalMap(MappingConfig(delta_covariance_rel=10.0))
-    sizes = []
-    for frame in range(10):
-        x = 10.0 * frame * 0.1
-        gmap.ingest(frame=frame, stamp_ns=frame_stamp_ns(frame), observations=[observation_at(1, x, 0.0, vx=10.0, frame=frame)])
-        update = (gmap.snapshot if frame == 0 else gmap.delta)(frame, frame_stamp_ns(frame))
-        sizes.append(sum(len(obj.changed_fields()) for obj in update.objects))
-    assert sizes[-1] == 0
+def test_a_constant_velocity_object_needs_no_kinematic_updates_but_that_it_is_still_seen():
+    """A delta carries an object on track only when the subscribers' last-seen time of it is
+    `delta_seen_s` old (its kinematics go together: they are referred to that time)."""
+    def published(config):
+        gmap, fields = GlobalMap(config), []
+        for frame in range(10):
+            x = 10.0 * frame * 0.1
+            gmap.ingest(frame=frame, stamp_ns=frame_stamp_ns(frame), observations=[observation_at(1, x, 0.0, vx=10.0, frame=frame)])
+            update = (gmap.snapshot if frame == 0 else gmap.delta)(frame, frame_stamp_ns(frame))
+            fields.append(sorted(name for obj in update.objects for name in obj.changed_fields()))
+        return fields
+
+    assert published(MappingConfig(delta_covariance_rel=10.0, delta_seen_s=10.0))[-3:] == [[], [], []]
+    fields = published(MappingConfig(delta_covariance_rel=10.0, delta_seen_s=0.2))[-4:]
+    assert sorted(fields) == [[], [], sorted(KINEMATICS), sorted(KINEMATICS)] and fields[0] != fields[1] != fields[2]  # every 0.2 s
 
 
 def test_publisher_sends_snapshots_periodically_and_on_request():

@@ -194,7 +194,7 @@ def _payload(**changes):
         ({"cell_id": None}, "missing field 'cell_id'"),
         ({"objects": [[1, 2, 3]]}, "9-item descriptor"),
         ({"objects": [None] * 5000}, "at most 1024"),
-        ({"extra": 1, "area_points": b"", "keep_alive": b""}, "15 values, expected 2 to 14"),
+        ({"extra": 1, "area_points": b"", "keep_alive": b"", "seen": [3]}, "16 values, expected 2 to 15"),
         ({"keep_alive": "rows"}, "keep_alive"),
         ({"ego_velocity_mps": None}, "travel together"),
         ({"ego_pose": None}, "travel together"),
@@ -305,18 +305,38 @@ def test_the_control_planes_byte_estimates_match_the_wire():
     assert abs(per_descriptor - DESCRIPTOR_BYTES) <= 8, per_descriptor
 
 
+def test_seen_lists_round_trip_as_differences_and_bad_ones_are_refused():
+    from adamap.schema import MAX_SEEN_ID, pack_seen, unpack_seen
+
+    assert pack_seen([]) is None and pack_seen([1500, 1402, 9]) == [9, 1393, 98]
+    report = sample_report(np.random.default_rng(0), objects=0)
+    report.seen = pack_seen([1500, 1402, 9, MAX_SEEN_ID])
+    decoded = VehicleReport.decode(report.encode())
+    assert unpack_seen(decoded.seen).tolist() == [9, 1402, 1500, MAX_SEEN_ID]
+    assert len(report.encode()) - len(VehicleReport.decode(sample_report(np.random.default_rng(0), objects=0).encode()).encode()) < 16
+    for bad in ([5, 3, 0], [5, -1]):
+        with pytest.raises(SchemaError, match="positive difference"):
+            unpack_seen(bad)
+    with pytest.raises(SchemaError, match="beyond"):
+        unpack_seen([MAX_SEEN_ID, 1])
+    with pytest.raises(ValueError):
+        pack_seen([3, 3])
+    with pytest.raises(SchemaError, match="seen"):
+        VehicleReport.decode(_payload(seen=[1.5]))
+
+
 def test_keep_alive_rows_round_trip_and_bad_ones_are_refused():
     from adamap.schema import KEEP_ALIVE_BYTES, pack_keep_alives, unpack_keep_alives
 
     covariance = np.diag([0.04, 0.09, 0.25, 0.25])
     origin = np.array([1e4 - 40.0, 12.0, 2.5])  # the ego position: centres travel as centimetre offsets from it
-    payload = pack_keep_alives([7, 2**20], [[1e4 + 10.5, -3.25, 0.8], [1e4, 2.0, 0.7]], [0.5, -3.0], [[4.0, -1.0, 0.0], [0.0, 0.0, 0.0]],
+    payload = pack_keep_alives([7, 2**20 + 5], [[1e4 + 10.5, -3.25, 0.8], [1e4, 2.0, 0.7]], [0.5, -3.0], [[4.0, -1.0, 0.0], [0.0, 0.0, 0.0]],
                                [covariance, covariance], origin_m=origin)
-    assert len(payload) == 2 * KEEP_ALIVE_BYTES == 32
+    assert len(payload) == 2 * KEEP_ALIVE_BYTES == 28
     report = sample_report(np.random.default_rng(0), objects=0)
     report.keep_alive = payload
     rows = unpack_keep_alives(VehicleReport.decode(report.encode()).keep_alive, origin_m=origin)
-    assert rows["object_id"].tolist() == [7, 2**20]
+    assert rows["object_id"].tolist() == [7, 5]  # the ids modulo ROW_ID_MODULUS
     assert np.allclose(rows["center_m"], [[1e4 + 10.5, -3.25], [1e4, 2.0]], atol=0.005)
     assert np.allclose(rows["velocity_mps"], [[4, -1], [0, 0]], atol=1e-3) and np.allclose(rows["yaw_rad"], [0.5, -3.0], atol=2e-3)
     assert np.allclose(rows["position_std_m"], np.sqrt(0.065), atol=0.01) and np.allclose(rows["velocity_std_mps"], 0.5, atol=0.02)
@@ -326,7 +346,7 @@ def test_keep_alive_rows_round_trip_and_bad_ones_are_refused():
     for far in ([[400.0, 0.0]], [[np.nan, 0.0]]):
         with pytest.raises(ValueError, match="327 m"):
             pack_keep_alives([1], far, [0.0], [[0.0, 0.0]], [covariance], origin_m=[0, 0])
-    with pytest.raises(SchemaError, match="rows of 16"):
+    with pytest.raises(SchemaError, match="rows of 14"):
         unpack_keep_alives(payload[:-1], origin_m=origin)
     nan = pack_keep_alives([1], [[0.0, 0.0]], [np.nan], [[0.0, 0.0]], [covariance], origin_m=[0, 0])
     with pytest.raises(SchemaError, match=r"keep_alive\[0\].yaw_rad"):

@@ -50,6 +50,37 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
         assert np.min(np.linalg.norm(truth.centers[:, :2] - obj.center_m[:2], axis=1)) < 2.0
 
 
+def test_reuse_names_an_object_the_map_predicts_but_saw_too_long_ago_in_its_seen_list(runtime_parts):
+    """Through a real edge: AdaMap-Reuse refreshes an object whose shape the map holds and which
+    it predicts where the CAV sees it by its id in `seen` (no row) when `reuse_seen_position_m`
+    turns that on, and the map takes it as seen."""
+    from adamap.edge import EdgeRuntime
+    from adamap.schema import DeliveredReport, unpack_seen
+    from adamap.shapes import ShapeDecoder
+
+    source, representation = runtime_parts
+    config = replace(AdaMapConfig(), fleet__policy="adamap-reuse", fleet__cavs=4, mapping__reuse_min_points=1,
+                     mapping__reuse_seen_position_m=0.25)
+    runtime = VehicleRuntime(1, source=source, config=config, representation=representation)
+    edge, local_map, named = EdgeRuntime(config, decoder=ShapeDecoder(representation)), LocalMap(), []
+    for frame in range(6):
+        stamp_ns = frame * 100_000_000
+        report, diagnostic = runtime.step(frame, stamp_ns=stamp_ns, local_map=local_map)
+        payload = report.encode()
+        delivered = DeliveredReport(vehicle_id=1, frame=frame, size_bytes=len(payload), delay_ms=5.0,
+                                    delay_parts_ms={"transmission_ms": 5.0}, sinr_db=10.0, rate_bps=1e6, lost=False, report=payload)
+        result = edge.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=[delivered])
+        ids = unpack_seen(VehicleReport.decode(payload).seen).tolist()
+        assert diagnostic["objects_seen"] == len(ids)
+        if ids:
+            named.append(frame)
+            rows = edge.map.table.rows_of(ids)
+            assert (rows >= 0).all() and (edge.map.table.last_seen_ns[rows] == stamp_ns).all()
+        for update in result.updates:
+            local_map.apply(update)
+    assert named  # the town's vehicles drive on track: some refreshes go by id alone
+
+
 def test_a_tracking_frames_report_goes_out_before_its_detector_runs(runtime_parts):
     now, later = _runtime(runtime_parts, "adamap-lite", vehicle_id=2), _runtime(runtime_parts, "adamap-lite", vehicle_id=2)
     tracking_frames = 0
@@ -99,10 +130,10 @@ def test_matched_objects_take_the_shared_maps_box():
 
 def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
     """`_map_agreement`: agrees when dead-reckoned within the thresholds and seen less than
-    reuse_refresh_s ago."""
+    reuse_refresh_s ago; predicts within the `seen` list's thresholds (off by default)."""
     from adamap.vehicle import _map_agreement
 
-    config = AdaMapConfig()
+    config = replace(AdaMapConfig(), mapping__reuse_seen_position_m=0.5, mapping__reuse_seen_speed_mps=1.0)
     seen_ns = 1_000_000_000
     local_map = LocalMap()
     objects = [MapObject(object_id=i, center_m=np.array([x, 0.0, 0.8]), yaw_rad=0.0, size_m=np.array([4.6, 1.9, 1.5]),
@@ -117,12 +148,14 @@ def test_reuse_leaves_out_only_what_the_map_predicts_and_saw_lately():
     now_ns = seen_ns + 100_000_000  # 0.1 s later the map dead-reckons every object 1 m along x
     seen = [Seen(1.2), Seen(22.0), Seen(41.0, vx=13.0), Seen(-5.0)]
     ids = np.array([0, 1, 2, -1])
-    agrees = _map_agreement(local_map, ids, seen, now_ns, config)
-    assert agrees.tolist() == [True, False, False, False]
+    agrees, predicts = _map_agreement(local_map, ids, seen, now_ns, config)
+    assert agrees.tolist() == predicts.tolist() == [True, False, False, False]
     stale_ns = seen_ns + int(config.mapping.reuse_refresh_s * 1e9) + 1
     on_track = [Seen(x + 10.0 * (stale_ns - seen_ns) / 1e9) for x in (0.0, 20.0, 40.0, 60.0)]
-    assert _map_agreement(local_map, ids, on_track, stale_ns, config).tolist() == [False] * 4  # where the map says, seen too long ago
-    assert _map_agreement(local_map, ids, on_track, stale_ns - 2, config).tolist() == [True, True, True, False]
+    agrees, predicts = _map_agreement(local_map, ids, on_track, stale_ns, config)
+    assert agrees.tolist() == [False] * 4 and predicts.tolist() == [True, True, True, False]  # where the map says, seen too long ago
+    assert _map_agreement(local_map, ids, on_track, stale_ns - 2, config)[0].tolist() == [True, True, True, False]
+    assert not _map_agreement(local_map, ids, on_track, stale_ns, AdaMapConfig())[1].any()  # no seen lists by default
 
 
 def test_of_several_cavs_only_the_objects_lead_refreshes_it_and_the_others_a_frame_later():
@@ -147,7 +180,7 @@ def test_of_several_cavs_only_the_objects_lead_refreshes_it_and_the_others_a_fra
     def agrees(vehicle_id, age_s):
         now_ns = seen_ns + int(round(age_s * 1e9))
         on_track = [Seen(x + 10.0 * age_s) for x in (0.0, 20.0)]
-        return _map_agreement(local_map, np.array([0, 1]), on_track, now_ns, config, vehicle_id=vehicle_id).tolist()
+        return _map_agreement(local_map, np.array([0, 1]), on_track, now_ns, config, vehicle_id=vehicle_id)[0].tolist()
 
     refresh_s, backup_s = config.mapping.reuse_refresh_s, config.mapping.reuse_backup_s
     assert agrees(3, refresh_s - 0.01) == agrees(7, refresh_s - 0.01) == [True, True]

@@ -146,6 +146,28 @@ class GlobalMap:
         return IngestStats(frame, len(columns), matched, new_objects, merged, removed, len(self.table),
                            clouds_fused, match_ms, fuse_ms, decode_ms)
 
+    def mark_seen(self, object_ids, vehicle_ids, *, stamp_ns: int) -> int:
+        """Objects CAVs saw where the map predicts them (AdaMap-Reuse's `seen` lists; `vehicle_ids`
+        the CAV of each): each is seen at `stamp_ns` and its state predicted to it, with no
+        measurement, so that its covariance grows as an unseen one's and the next measured row
+        weighs in fully. Ids the map no longer holds are left out; returns how many it holds."""
+        table = self.table
+        rows = table.rows_of(object_ids)
+        held = rows >= 0
+        rows, vehicle_ids = rows[held], np.asarray(vehicle_ids, np.int64).reshape(-1)[held]
+        if not len(rows):
+            return 0
+        touched, group = np.unique(rows, return_inverse=True)
+        ahead = touched[table.updated_ns[touched] < stamp_ns]  # a report older than the state does not move it back
+        table.x[ahead], table.P[ahead] = kalman.predict(table.x[ahead], table.P[ahead], (stamp_ns - table.updated_ns[ahead]) / 1e9,
+                                                        accel_std_mps2=self.config.process_noise_mps2)
+        table.updated_ns[ahead] = stamp_ns
+        table.last_seen_ns[touched] = np.maximum(table.last_seen_ns[touched], stamp_ns)
+        table.hits[touched] += 1
+        for k, row in enumerate(touched.tolist()):
+            table.viewers[row] = sorted(set(vehicle_ids[group == k].tolist()))
+        return len(rows)
+
     def _associate(self, batch: _Batch, *, stamp_ns: int) -> tuple[np.ndarray, int, int]:
         """(K,) map row of each descriptor (new rows appended), matched count, new objects."""
         table = self.table
@@ -511,7 +533,8 @@ def _changed_fields(current: _Current, published: list, *, now_ns: int, config: 
         position = np.maximum(np.abs(drift_pub - drift_cur).max(axis=1),
                               np.abs(pub_center[:, 2] - current.center_m[:, 2].astype(np.float64)))
         velocity = np.abs(cur_state[:, 2:] - pub_state[:, 2:]).max(axis=1)
-        kinematics |= (position > config.delta_position_m) | (velocity > config.delta_velocity_mps)
+        kinematics |= (position > config.delta_position_m) | (velocity > config.delta_velocity_mps) \
+            | (cur_seen - pub_seen >= config.delta_seen_s * 1e9)
 
         changed = {}
         pub_cov, has_cov = gather("kalman_covariance", 16)

@@ -65,3 +65,23 @@ class ObjectTable:
         at = np.minimum(np.searchsorted(self.object_id, wanted, sorter=order), len(order) - 1)
         rows = order[at]
         return np.where(self.object_id[rows] == wanted, rows, -1)
+
+    def resolve(self, low_ids, centers_m, *, modulus: int) -> np.ndarray:
+        """(K,) the row of the object whose id modulo `modulus` is each of `low_ids` (K,), the one
+        nearest each centre (K, >= 2) where several are; -1 where none is."""
+        low_ids = np.asarray(low_ids, np.int64).reshape(-1)
+        centers = np.asarray(centers_m, np.float64).reshape(len(low_ids), -1)[:, :2]
+        rows = np.full(len(low_ids), -1, np.int64)
+        if len(self) == 0 or not len(low_ids):
+            return rows
+        low = self.object_id % modulus
+        order = np.argsort(low, kind="stable")
+        starts = np.searchsorted(low, low_ids, sorter=order)
+        ends = np.searchsorted(low, low_ids, side="right", sorter=order)
+        for k, (start, end) in enumerate(zip(starts.tolist(), ends.tolist())):
+            if end - start == 1:
+                rows[k] = order[start]
+            elif end > start:
+                candidates = order[start:end]
+                rows[k] = candidates[np.argmin(np.linalg.norm(self.x[candidates, :2] - centers[k], axis=1))]
+        return rows

@@ -52,6 +52,8 @@ def _kinematics_changed(current: MapObject, published: MapObject, *, now_ns: int
     now_center = predicted_center(current, now_ns=now_ns)
     if np.max(np.abs(predicted - now_center)) > config.delta_position_m:
         return True
+    if current.last_seen_ns - published.last_seen_ns >= config.delta_seen_s * 1e9:
+        return True
     return bool(np.max(np.abs(np.asarray(current.kalman_state[2:]) - published.kalman_state[2:])) > config.delta_velocity_mps)
 
 
