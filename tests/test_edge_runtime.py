@@ -179,12 +179,10 @@ def test_a_bad_inner_report_held_alone_is_refused_when_its_frame_is_processed():
     assert [r.vehicle_id for r in result.records] == [0] and edge.refusals.total == 1
 
 
-def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
-    """A keep-alive row moves its object to the CAV's measurement and marks it seen, with the
-    map's own size; a row of an object the map no longer holds does nothing; malformed rows are
-    refused while the report's descriptors still count."""
+def _edge_with_one_object():
+    """An edge whose map holds one object, at (20, 5) m and 10 m/s along x from a CAV's report at
+    1 s: (edge, that stamp, the object's id)."""
     from adamap.mapping.synthetic import descriptor_at
-    from adamap.schema import pack_keep_alives
 
     edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
     stamp_ns = 1_000_000_000
@@ -193,6 +191,17 @@ def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
                           objects=[descriptor_at(20.0, 5.0, vx=10.0, stamp_ns=stamp_ns, track_id=1)])
     edge.process_frame(frame=0, stamp_ns=stamp_ns, delivered=[_delivered(first, delay_ms=5.0)])
     (object_id,) = edge.map.object_ids().tolist()
+    return edge, stamp_ns, object_id
+
+
+def test_a_keep_alive_refreshes_its_map_object_and_a_bad_one_is_refused_alone():
+    """A keep-alive row moves its object to the CAV's measurement and marks it seen, with the
+    map's own size; a row of an object the map no longer holds does nothing; malformed rows are
+    refused while the report's descriptors still count."""
+    from adamap.mapping.synthetic import descriptor_at
+    from adamap.schema import pack_keep_alives
+
+    edge, stamp_ns, object_id = _edge_with_one_object()
     size = edge.map.table.size_m[0].copy()
     later = stamp_ns + 300_000_000
     covariance = np.diag([0.01, 0.01, 0.04, 0.04])
@@ -216,17 +225,10 @@ def test_a_seen_id_keeps_its_object_confirmed_where_the_map_predicts_it_and_a_ba
     """An id in a report's `seen` list marks its object seen at the report's stamp, predicted
     there without a measurement (on its track, its covariance grown as an unseen one's); an id
     the map no longer holds does nothing; a malformed list is refused, the report still counts."""
-    from adamap.mapping.synthetic import descriptor_at
     from adamap.mapping import kalman
     from adamap.schema import pack_seen
 
-    edge = EdgeRuntime(AdaMapConfig(), decoder=NoShapes())
-    stamp_ns = 1_000_000_000
-    first = VehicleReport(vehicle_id=0, frame=0, stamp_ns=stamp_ns, ego_pose=np.zeros(6), ego_velocity_mps=np.zeros(3),
-                          timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse",
-                          objects=[descriptor_at(20.0, 5.0, vx=10.0, stamp_ns=stamp_ns, track_id=1)])
-    edge.process_frame(frame=0, stamp_ns=stamp_ns, delivered=[_delivered(first, delay_ms=5.0)])
-    (object_id,) = edge.map.object_ids().tolist()
+    edge, stamp_ns, object_id = _edge_with_one_object()
     table = edge.map.table
     state = table.x[0].copy()
     _, predicted = kalman.predict(table.x[:1], table.P[:1], np.array([0.3]), accel_std_mps2=AdaMapConfig().mapping.process_noise_mps2)
