@@ -27,7 +27,7 @@ from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.representation.codec import latent_size_bytes
 from adamap.schema import (LABELS, ROW_ID_MODULUS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate,
-                           SchemaError, VehicleReport, VehicleState, unpack_keep_alives, unpack_seen)
+                           SchemaError, VehicleReport, VehicleState, unpack_keep_alives, unpack_row_shapes, unpack_seen)
 from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
 
 
@@ -47,6 +47,9 @@ class Arrival:
     """The report's keep-alive rows (`adamap.schema.ROW_DTYPE`, world centres; None when absent or refused)."""
     seen: np.ndarray | None = None
     """The map object ids of the report's `seen` list (None when absent or refused)."""
+    row_shapes: tuple | None = None
+    """The report's `row_shapes` as `unpack_row_shapes` gives them (None when absent, refused or
+    without their rows)."""
 
 
 @dataclass
@@ -114,9 +117,19 @@ class EdgeRuntime:
         area_points = self._area_points(report, key) if report is not None and report.area_points is not None else 0
         keep_alive = self._keep_alive(report, key) if report is not None and report.keep_alive and not report.reckoned else None
         seen = self._seen(report, key) if report is not None and report.seen else None
+        row_shapes = self._row_shapes(report, key, rows=len(keep_alive)) if keep_alive is not None and report.row_shapes else None
         compute_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
         return Arrival(message, report, compute_ms + message.delay_ms, (time.thread_time() - start) * 1e3, columns, area_points,
-                       keep_alive, seen)
+                       keep_alive, seen, row_shapes)
+
+    def _row_shapes(self, report: VehicleReport, key: str, *, rows: int) -> tuple | None:
+        """A report's `row_shapes` for its `rows` keep-alive rows; refused (counted, the rows
+        kept without shapes) when malformed."""
+        try:
+            return unpack_row_shapes(report.row_shapes, rows=rows)
+        except SchemaError as error:
+            self.refusals.refuse(key, str(error))
+            return None
 
     def _seen(self, report: VehicleReport, key: str) -> np.ndarray | None:
         """A report's `seen` ids; refused (counted, the report kept) when malformed."""
@@ -134,13 +147,23 @@ class EdgeRuntime:
             self.refusals.refuse(key, str(error))
             return None
 
-    def _keep_alive_columns(self, rows: np.ndarray, *, stamp_ns: int) -> DescriptorColumns:
-        """Descriptors of keep-alive rows: the CAV's centre, yaw, velocity and deviations, the rest
-        (height, size, label, existence) as the map holds the object; rows of objects the map no
-        longer holds are left out."""
+    def _keep_alive_columns(self, rows: np.ndarray, *, stamp_ns: int, shapes: tuple | None = None) -> DescriptorColumns:
+        """Descriptors of keep-alive rows: the CAV's centre, yaw, velocity and deviations, and the
+        shapes `row_shapes` gives some of them (`unpack_row_shapes`), the rest (height, size,
+        label, existence) as the map holds the object; rows of objects the map no longer holds
+        are left out."""
         table = self.map.table
         map_rows = table.resolve(rows["object_id"], rows["center_m"], modulus=ROW_ID_MODULUS)
-        rows, map_rows = rows[map_rows >= 0], map_rows[map_rows >= 0]
+        codec, rf, num_points = (np.zeros(len(rows), np.int64) for _ in range(3))
+        blobs = [b""] * len(rows)
+        if shapes is not None:
+            indices, codecs, rfs, points, payloads = shapes
+            codec[indices], rf[indices], num_points[indices] = codecs, rfs, points
+            for index, blob in zip(indices.tolist(), payloads):
+                blobs[index] = blob
+        held = map_rows >= 0
+        rows, map_rows, codec, rf, num_points = rows[held], map_rows[held], codec[held], rf[held], num_points[held]
+        blobs = [blob for blob, keep in zip(blobs, held.tolist()) if keep]
         count = len(rows)
         attributes = np.zeros((count, 19))
         attributes[:, 0] = rows["yaw_rad"]
@@ -153,8 +176,8 @@ class EdgeRuntime:
         ints = np.zeros(count, np.int64)
         return DescriptorColumns(
             track_id=ints, center_m=np.column_stack([rows["center_m"], table.z_m[map_rows]]),
-            attributes=attributes, label=np.argmax(table.label_votes[map_rows], axis=1) if count else ints, codec=ints, rf=ints,
-            num_points=ints, stamp_ns=np.full(count, stamp_ns, np.int64), shapes=[b""] * count, vehicle_id=np.full(count, -1, np.int64),
+            attributes=attributes, label=np.argmax(table.label_votes[map_rows], axis=1) if count else ints, codec=codec, rf=rf,
+            num_points=num_points, stamp_ns=np.full(count, stamp_ns, np.int64), shapes=blobs, vehicle_id=np.full(count, -1, np.int64),
         )
 
     def _area_points(self, report: VehicleReport, key: str) -> int:
@@ -222,7 +245,7 @@ class EdgeRuntime:
         for arrival in batch:
             parts.append(arrival.columns)
             if arrival.keep_alive is not None and len(arrival.keep_alive):
-                parts.append(self._keep_alive_columns(arrival.keep_alive, stamp_ns=arrival.report.stamp_ns))
+                parts.append(self._keep_alive_columns(arrival.keep_alive, stamp_ns=arrival.report.stamp_ns, shapes=arrival.row_shapes))
             if arrival.seen is not None and len(arrival.seen):
                 seen_ids.append(arrival.seen)
                 seen_by.append(np.full(len(arrival.seen), arrival.report.vehicle_id))
@@ -245,7 +268,9 @@ class EdgeRuntime:
         vehicle_ms = report.timings_ms.get("compute_ms", 0.0) if report else 0.0
         columns = arrival.columns if arrival.columns is not None else DescriptorColumns.empty()
         rf_counts: dict[str, int] = {}
-        for rf, codec in zip(columns.rf.tolist(), columns.codec.tolist()):
+        _, row_codecs, row_rfs, _, row_blobs = arrival.row_shapes if arrival.row_shapes is not None else ((), (), (), (), ())
+        codecs, rfs = [*columns.codec.tolist(), *list(row_codecs)], [*columns.rf.tolist(), *list(row_rfs)]
+        for rf, codec in zip(rfs, codecs):
             name = SHAPE_CODECS[codec]
             key = str(rf) if name.startswith("vae") else name
             rf_counts[key] = rf_counts.get(key, 0) + 1
@@ -263,8 +288,8 @@ class EdgeRuntime:
             edge_queue_ms=queue_ms, edge_ms=edge_ms,
             total_ms=vehicle_ms + message.delay_ms + queue_ms + edge_ms, lost=message.lost,
             objects_detected=detected, objects_sent=len(columns) + sum(len(part) for part in (arrival.keep_alive, arrival.seen) if part is not None),
-            objects_with_latent=int(np.count_nonzero(columns.codec != 0)), rf_counts=rf_counts, area_points=arrival.area_points,
-            shape_bytes=sum(map(len, columns.shapes)) + (len(report.area_points or b"") if report else 0),
+            objects_with_latent=sum(1 for codec in codecs if codec != 0), rf_counts=rf_counts, area_points=arrival.area_points,
+            shape_bytes=sum(map(len, columns.shapes)) + sum(map(len, row_blobs)) + (len(report.area_points or b"") if report else 0),
             vehicle_parts_ms={k: v for k, v in report.timings_ms.items() if k.endswith("_ms")} if report else {},
             transmission_parts_ms=dict(message.delay_parts_ms),
             compute_clock=report.compute_clock if report else "thread_cpu",

@@ -260,6 +260,10 @@ def _check_value(spec, value, where: str):
         return [_check_num(item, number, f"{where}[{i}]") for i, number in enumerate(value)]
     if isinstance(spec, Descriptors):
         return value
+    if isinstance(spec, RowShapes):
+        if not _row_shape_arrays(value):
+            raise _fail(where, f"expected a list of at most {MAX_OBJECTS} 5-item arrays")
+        return value
     if isinstance(spec, ListOf):
         if not isinstance(value, list):
             raise _fail(where, f"expected a list, got {type(value).__name__}")
@@ -741,6 +745,47 @@ class Descriptors:
     """Field spec of a report's object list: compact descriptor arrays, stamped from the report."""
 
 
+class RowShapes:
+    """Field spec of a report's `row_shapes`: a list of at most MAX_OBJECTS 5-item arrays
+    (`unpack_row_shapes` reads them against the report's keep-alive rows)."""
+
+
+def _row_shape_arrays(value) -> bool:
+    return type(value) is list and len(value) <= MAX_OBJECTS and all(type(item) is list and len(item) == 5 for item in value)
+
+
+def pack_row_shapes(row_indices, codecs, rfs, num_points, shapes) -> list | None:
+    """A report's `row_shapes`: per shape, [index of its keep-alive row, codec (an index of
+    SHAPE_CODECS), RF, the object's raw points, shape bytes]; None when there are none."""
+    entries = [[int(index), SHAPE_CODECS.index(codec), int(rf), int(points), bytes(shape)]
+               for index, codec, rf, points, shape in zip(row_indices, codecs, rfs, num_points, shapes)]
+    return entries or None
+
+
+def unpack_row_shapes(value, *, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+    """(row index, codec, RF, raw points, each (K,) int64; shape bytes (K,)) of a report's
+    `row_shapes` with `rows` keep-alive rows; SchemaError if malformed (an index out of its rows
+    or given twice, a codec, RF or count out of range, a shape that is not at most 4 MiB of bytes)."""
+    where = "VehicleReport.row_shapes"
+    if value is None:
+        empty = np.zeros(0, np.int64)
+        return empty, empty, empty, empty, []
+    if not _row_shape_arrays(value):
+        raise _fail(where, f"expected a list of at most {MAX_OBJECTS} 5-item arrays")
+    bounds = ((0, rows - 1, "row index"), (1, len(SHAPE_CODECS) - 1, "codec"), (0, 1024, "rf"), (0, 10_000_000, "num_points"))
+    for i, item in enumerate(value):
+        for (lo, hi, name), number in zip(bounds, item[:4]):
+            if type(number) is not int or not lo <= number <= hi:
+                raise _fail(f"{where}[{i}].{name}", f"{number!r} is not an integer in [{lo}, {hi}]")
+        if type(item[4]) is not bytes or len(item[4]) > 4 * 1024 * 1024:
+            raise _fail(f"{where}[{i}].shape", "expected at most 4 MiB of bytes")
+    indices = np.array([item[0] for item in value], np.int64)
+    if len(np.unique(indices)) != len(indices):
+        raise _fail(where, "a keep-alive row with two shapes")
+    columns = np.array([item[:4] for item in value], np.int64).reshape(-1, 4)
+    return columns[:, 0], columns[:, 1], columns[:, 2], columns[:, 3], [item[4] for item in value]
+
+
 KEEP_ALIVE_DTYPE = np.dtype([("object_id", "<u2"), ("offset_cm", "<i2", (2,)), ("yaw_rad", "<f2"),
                              ("velocity_mps", "<f2", (2,)), ("position_std", "u1"), ("velocity_std", "u1")])
 KEEP_ALIVE_BYTES = KEEP_ALIVE_DTYPE.itemsize
@@ -872,12 +917,15 @@ class VehicleReport(Envelope):
     names the map objects the CAV sees where the map predicts them (`pack_seen`: about a byte an
     object, where a keep-alive row takes 16): the edge marks each seen at the report's stamp,
     without a measurement (`GlobalMap.mark_seen`), which keeps the object confirmed (AdaMap-Reuse,
-    for an object the map saw too long ago).
+    for an object the map saw too long ago). `row_shapes` (absent for most systems) gives shapes
+    to some keep-alive rows (`pack_row_shapes`: the row's index, codec, RF, raw points and shape
+    bytes): a shape of an object the map holds goes with its row, where a descriptor would repeat
+    the box the map already has (AdaMap-Reuse).
 
     It travels positionally (`TYPE_CODE`), its policy, compute clock and timing names by code
-    (`POLICY_CODES`, `TIMING_CODES`): a report without objects, timed by its compute time alone,
-    is 65 bytes (27 when it leaves its ego state to dead reckoning; 4 less while its stamp is below
-    2^32 ns), where a map
+    (`POLICY_CODES`, `TIMING_CODES`): a report without objects, timed by its compute time alone
+    in whole milliseconds, is 61 bytes (23 when it leaves its ego state to dead reckoning; 4 less
+    while its stamp is below 2^32 ns), where a map
     with field names, array maps and float64 numbers took about 350 (wire version 1) and the
     positional array with names as strings 130 (version 2).
     """
@@ -897,6 +945,7 @@ class VehicleReport(Envelope):
     area_points: bytes | None = None
     keep_alive: bytes | None = None
     seen: list | None = None
+    row_shapes: list | None = None
 
     SPEC: ClassVar = {
         "vehicle_id": Num(0, MAX_VEHICLE_ID, integer=True),
@@ -912,8 +961,9 @@ class VehicleReport(Envelope):
         "area_points": Blob(),
         "keep_alive": Blob(max_len=MAX_OBJECTS * KEEP_ALIVE_BYTES),
         "seen": IntList(0, MAX_SEEN_ID, MAX_OBJECTS),
+        "row_shapes": RowShapes(),
     }
-    OPTIONAL: ClassVar = frozenset({"ego_pose", "ego_velocity_mps", "area_points", "keep_alive", "seen"})
+    OPTIONAL: ClassVar = frozenset({"ego_pose", "ego_velocity_mps", "area_points", "keep_alive", "seen", "row_shapes"})
 
     @property
     def reckoned(self) -> bool:
@@ -929,13 +979,14 @@ class VehicleReport(Envelope):
     def _decode_fast(cls, data, *, header_only: bool = False, columns: bool = False):
         """The header checked field by field without the generic dispatch (the edge decodes every
         report); None for anything unusual (a missing or odd value), which `_from_wire` judges."""
-        if type(data) is not list or not 12 <= len(data) <= 15 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
+        if type(data) is not list or not 12 <= len(data) <= 16 or data[0] != SCHEMA_VERSION or data[1] != cls.TYPE_CODE \
                 or type(data[1]) is not int:
             return None
         vehicle_id, frame, stamp_ns, pose, velocity, timings, clock, policy, objects, cell_id = data[2:12]
         area_points = data[12] if len(data) >= 13 else None
         keep_alive = data[13] if len(data) >= 14 else None
-        seen = data[14] if len(data) == 15 else None
+        seen = data[14] if len(data) >= 15 else None
+        row_shapes = data[15] if len(data) == 16 else None
         spec = cls.SPEC
         integers = ((vehicle_id, spec["vehicle_id"]), (frame, spec["frame"]), (stamp_ns, spec["stamp_ns"]), (cell_id, spec["cell_id"]))
         if not (all(type(value) is int and kind.lo <= value <= kind.hi for value, kind in integers)
@@ -943,7 +994,8 @@ class VehicleReport(Envelope):
                 and (area_points is None or (type(area_points) is bytes and len(area_points) <= spec["area_points"].max_len))
                 and (keep_alive is None or (type(keep_alive) is bytes and len(keep_alive) <= spec["keep_alive"].max_len))
                 and (seen is None or (type(seen) is list and len(seen) <= MAX_OBJECTS
-                                      and all(type(step) is int and 0 <= step <= MAX_SEEN_ID for step in seen)))):
+                                      and all(type(step) is int and 0 <= step <= MAX_SEEN_ID for step in seen)))
+                and (row_shapes is None or _row_shape_arrays(row_shapes))):
             return None
         if (pose is None) != (velocity is None):
             return None
@@ -954,7 +1006,8 @@ class VehicleReport(Envelope):
                           ego_pose=None if pose is None else _check_packed(spec["ego_pose"], pose, ""),
                           ego_velocity_mps=None if velocity is None else _check_packed(spec["ego_velocity_mps"], velocity, ""),
                           timings_ms=_check_coded_map(spec["timings_ms"], timings, ""), compute_clock=clock, policy=policy,
-                          objects=[], cell_id=cell_id, area_points=area_points, keep_alive=keep_alive, seen=seen)
+                          objects=[], cell_id=cell_id, area_points=area_points, keep_alive=keep_alive, seen=seen,
+                          row_shapes=row_shapes)
             if header_only:
                 return cls(**values) if _descriptor_arrays(objects) else None
             table = DescriptorColumns.from_wire(objects, f"{cls.__name__}.objects", stamp_ns)

@@ -10,6 +10,7 @@ compute.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -24,8 +25,8 @@ from adamap.policies import Decision, DecisionContext, make_policy
 from adamap.control.rate import RatePredictor
 from adamap.control.visibility import ObjectBoxes
 from adamap.representation.frames import to_box_frame, to_metric_box_frame
-from adamap.schema import (KEEP_ALIVE_BYTES, KEEP_ALIVE_REACH_M, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives, pack_seen,
-                           reckon_ego)
+from adamap.schema import (KEEP_ALIVE_BYTES, KEEP_ALIVE_REACH_M, LABELS, ObjectDescriptor, VehicleReport, pack_keep_alives,
+                           pack_row_shapes, pack_seen, reckon_ego)
 from adamap.shapes import ShapeEncoder, ShapeRequest, encode_raw
 from adamap.world.source import SensorFrame, background_of
 
@@ -33,9 +34,10 @@ from adamap.world.source import SensorFrame, background_of
 
 REPORTED_TIMINGS = ("compute_ms",)
 """What a report's `timings_ms` carries over the radio: the total compute (the channel emulator
-and the edge's latency records need it); every stage's time, the detected count (the selected
-share) and the localization used stay on board, in the agent's diagnostics (joined into the
-records afterwards): 4 bytes a report less."""
+and the edge's latency records need it), in whole milliseconds rounded up (an integer below 128
+packs in one byte, a float32 in five; rounding up never makes a latency shorter than it was);
+every stage's exact time, the detected count (the selected share) and the localization used
+stay on board, in the agent's diagnostics (joined into the records afterwards)."""
 
 SCORE_POINTS = 1024
 """Raw points an object's reconstruction is scored against at most (`VehicleRuntime.score_last`)."""
@@ -114,13 +116,21 @@ class VehicleRuntime:
         decision, scan_lidar, map_ids, predicts = self._decide(localized, frame, local_map, stamp_ns)
         control_ms = _ms(start)
         start = time.thread_time()
-        descriptors = self._describe(localized, frame, decision, stamp_ns)
+        descriptors, described = self._describe(localized, frame, decision, stamp_ns)
         area_points = _encode_areas(scan_lidar, decision.send_scan)
         pose, velocity, known_pose = self._ego(frame_index, stamp_ns, ego_pose(frame), np.asarray(frame.ego_velocity, dtype=np.float64),
                                                listed=local_map.vehicle(self.vehicle_id), always=area_points is not None)
-        kept = decision.keep_alive if decision.keep_alive is not None else None
-        keep_alive = _keep_alives(localized.objects, map_ids, None if kept is None else kept & ~predicts, origin_m=known_pose)
-        seen = pack_seen(map_ids[kept & predicts]) if kept is not None else None
+        kept, objects, row_shapes = decision.keep_alive, descriptors, None
+        keep_alive = seen = None
+        if kept is not None:  # AdaMap-Reuse: rows, and a shape of an object the map holds goes with its row
+            with_row = np.zeros(len(kept), bool)
+            with_row[[i for i, d in zip(described, descriptors) if map_ids[i] >= 0 and d.shape]] = True
+            keep_alive, in_rows = _keep_alives(localized.objects, map_ids, (kept & ~predicts) | with_row, origin_m=known_pose)
+            row_of = {int(i): k for k, i in enumerate(in_rows)}
+            shaped = [(row_of[i], d) for i, d in zip(described, descriptors) if with_row[i] and i in row_of]
+            row_shapes = pack_row_shapes(*zip(*[(k, d.shape_codec, d.rf, d.num_points, d.shape) for k, d in shaped])) if shaped else None
+            objects = [d for i, d in zip(described, descriptors) if not (with_row[i] and i in row_of)]
+            seen = pack_seen(map_ids[kept & predicts])
         encode_ms = _ms(start)
         timings = {
             "localize_ms": localized.latency_ms,
@@ -135,14 +145,15 @@ class VehicleRuntime:
         }
         report = VehicleReport(
             vehicle_id=self.vehicle_id, frame=frame_index, stamp_ns=stamp_ns, ego_pose=pose, ego_velocity_mps=velocity,
-            timings_ms={name: timings[name] for name in REPORTED_TIMINGS},
-            compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=descriptors, area_points=area_points,
-            keep_alive=keep_alive, seen=seen,
+            timings_ms={name: float(math.ceil(timings[name])) for name in REPORTED_TIMINGS},
+            compute_clock="thread_cpu", policy=self.config.fleet.policy, objects=objects, area_points=area_points,
+            keep_alive=keep_alive, seen=seen, row_shapes=row_shapes,
         )
         diagnostic = {"frame": frame_index, "vehicle_id": self.vehicle_id, "objects_detected": len(localized.objects),
                       "used_tracking": bool(localized.used_tracking),
-                      "objects_sent": len(descriptors), "objects_kept_alive": len(keep_alive or b"") // KEEP_ALIVE_BYTES,
-                      "objects_seen": len(seen or ()),
+                      "objects_sent": len(descriptors) + len(keep_alive or b"") // KEEP_ALIVE_BYTES - len(row_shapes or ()),
+                      "objects_kept_alive": len(keep_alive or b"") // KEEP_ALIVE_BYTES - len(row_shapes or ()),
+                      "objects_shaped_rows": len(row_shapes or ()), "objects_seen": len(seen or ()),
                       "predicted_p": decision.predicted_p,
                       "parts_ms": {name: value for name, value in timings.items() if name.endswith("_ms")}}
         self._to_score = (descriptors, localized, frame) if self.score else None
@@ -250,7 +261,10 @@ class VehicleRuntime:
         self._previous_lambda = float(decision.final_lambda) if np.isfinite(decision.final_lambda) else 0.0
         return decision, scan_lidar, map_ids, predicts
 
-    def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision, stamp_ns: int) -> list[ObjectDescriptor]:
+    def _describe(self, localized: LocalizationResult, frame: SensorFrame, decision: Decision,
+                  stamp_ns: int) -> tuple[list[ObjectDescriptor], list[int]]:
+        """Descriptors of the objects the decision sends other than as keep-alive rows, and the
+        index of each among the detected objects."""
         keep_alive = decision.keep_alive if decision.keep_alive is not None else np.zeros(len(decision.send), bool)
         chosen = [i for i, send in enumerate(decision.send) if send and not keep_alive[i]]
         requests = [
@@ -272,7 +286,7 @@ class VehicleRuntime:
                 shape_codec=codec, rf=request.rf if codec.startswith("vae") else 0, shape=shape,
                 num_points=int(len(obj.point_indices)), stamp_ns=stamp_ns,
             ))
-        return descriptors
+        return descriptors, chosen
 
     def _score(self, descriptors: list[ObjectDescriptor], localized: LocalizationResult, frame: SensorFrame) -> dict:
         """Reconstruction CD (metres, true scale) of what was sent; not part of the timed work.
@@ -318,19 +332,21 @@ def _within(reckoned: np.ndarray, pose: np.ndarray, fleet, *, slack: float = 0.0
                 and np.abs(wrap_angle(reckoned[3:] - pose[3:])).max() <= fleet.ego_tolerance_rad + slack)
 
 
-def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray | None, *, origin_m) -> bytes | None:
+def _keep_alives(objects, map_ids: np.ndarray, keep_alive: np.ndarray, *, origin_m) -> tuple[bytes | None, np.ndarray]:
     """The report's keep-alive rows (`pack_keep_alives`, centred on the ego position `origin_m`
-    its receivers take) of the objects `keep_alive` marks (None when none)."""
-    if keep_alive is None or not keep_alive.any():
-        return None
+    its receivers take) of the objects `keep_alive` marks (None when none), and the index of each
+    row's object (those within a row's reach)."""
+    none = (None, np.zeros(0, np.int64))
+    if not keep_alive.any():
+        return none
     centers = np.array([o.center_m[:2] for o in objects], np.float64).reshape(len(objects), 2)
     near = np.all(np.abs(centers - np.asarray(origin_m, np.float64)[:2]) < KEEP_ALIVE_REACH_M, axis=1)  # NaN is not near
     chosen = np.flatnonzero(keep_alive & near)  # a LiDAR sees 50 m: a track beyond a row's reach is a broken one
     if not len(chosen):
-        return None
+        return none
     picked = [objects[i] for i in chosen]
     return pack_keep_alives(map_ids[chosen], [o.center_m for o in picked], [o.yaw_rad for o in picked],
-                            [o.velocity_mps for o in picked], [o.kalman_covariance for o in picked], origin_m=origin_m)
+                            [o.velocity_mps for o in picked], [o.kalman_covariance for o in picked], origin_m=origin_m), chosen
 
 
 def _encode_areas(scan_lidar: np.ndarray | None, send: np.ndarray | None) -> bytes | None:

@@ -30,6 +30,7 @@ from adamap.schema import (
     Num,
     NumMap,
     Packed,
+    RowShapes,
     SchemaError,
     Text,
     VehicleReport,
@@ -202,7 +203,15 @@ def _int_list_check(name: str, spec: IntList):
     return check
 
 
+def _row_shapes_check(name: str, spec: RowShapes):
+    def check(value):
+        if not (type(value) is list and len(value) <= MAX_OBJECTS and all(type(item) is list and len(item) == 5 for item in value)):
+            raise _fail(name, f"expected a list of at most {MAX_OBJECTS} 5-item arrays")
+        return value
+    return check
+
+
 _CHECKERS = {Num: _number_check, Text: _text_check, NumMap: _map_check, Arr: _vector_check, Packed: _packed_check,
-             Descriptors: _objects_check, Blob: _blob_check, IntList: _int_list_check}
+             Descriptors: _objects_check, Blob: _blob_check, IntList: _int_list_check, RowShapes: _row_shapes_check}
 _CHECKS = tuple((name, _CHECKERS[type(VehicleReport.SPEC[name])](name, VehicleReport.SPEC[name])) for name in _NAMES)
 """One check per header field, from `VehicleReport.SPEC` (a spec kind this module does not know fails here, at import)."""

@@ -247,6 +247,37 @@ def test_a_seen_id_keeps_its_object_confirmed_where_the_map_predicts_it_and_a_ba
     assert edge.refusals.total == 1 and result.records[0].objects_sent == 0 and table.last_seen_ns[0] == later
 
 
+def test_a_keep_alive_row_with_a_shape_fuses_it_into_its_object_and_counts_it():
+    """A shape in `row_shapes` reaches the decoder with its row (codec, RF, bytes) and fuses into
+    the row's map object; the record counts it as a latent and its bytes as shape bytes."""
+    from adamap.schema import pack_keep_alives, pack_row_shapes
+
+    class Seen(NoShapes):
+        def __init__(self):
+            self.asked = []
+
+        def decode(self, columns, indices, **_):
+            self.asked += [(int(columns.codec[i]), int(columns.rf[i]), columns.shapes[i]) for i in indices]
+            return [np.random.default_rng(0).uniform(-1, 1, (64, 3)) for _ in indices]
+
+    edge, stamp_ns, object_id = _edge_with_one_object()
+    edge.decoder = decoder = Seen()
+    later = stamp_ns + 300_000_000
+    covariance = np.diag([0.01, 0.01, 0.04, 0.04])
+    report = VehicleReport(vehicle_id=0, frame=3, stamp_ns=later, ego_pose=np.zeros(6), ego_velocity_mps=np.zeros(3),
+                           timings_ms={"compute_ms": 10.0}, compute_clock="thread_cpu", policy="adamap-reuse", objects=[],
+                           keep_alive=pack_keep_alives([object_id + 99, object_id], [[0.0, 0.0], [23.0, 5.0]], [0.0, 0.0],
+                                                       [[0.0, 0.0], [10.0, 0.0]], [covariance, covariance], origin_m=np.zeros(2)),
+                           row_shapes=pack_row_shapes([1], ["vae-int8"], [64], [120], [b"z" * 18]))
+    result = edge.process_frame(frame=3, stamp_ns=later, delivered=[_delivered(report, delay_ms=5.0)])
+    assert decoder.asked == [(2, 64, b"z" * 18)] and edge.map.table.shape_stamp_ns[0] == later
+    record = result.records[0]
+    assert record.objects_with_latent == 1 and record.rf_counts == {"64": 1} and record.shape_bytes == 18
+    report.frame, report.stamp_ns, report.row_shapes = 4, later + 100_000_000, [[5, 2, 64, 120, b"z" * 18]]  # no row 5
+    result = edge.process_frame(frame=4, stamp_ns=report.stamp_ns, delivered=[_delivered(report, delay_ms=5.0)])
+    assert edge.refusals.total == 1 and result.records[0].objects_sent == 2 and result.records[0].shape_bytes == 0
+
+
 def test_object_table_resolves_a_rows_low_id_bits_to_the_nearest_object_with_them():
     from adamap.mapping.table import ObjectTable
 

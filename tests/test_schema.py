@@ -194,7 +194,7 @@ def _payload(**changes):
         ({"cell_id": None}, "missing field 'cell_id'"),
         ({"objects": [[1, 2, 3]]}, "9-item descriptor"),
         ({"objects": [None] * 5000}, "at most 1024"),
-        ({"extra": 1, "area_points": b"", "keep_alive": b"", "seen": [3]}, "16 values, expected 2 to 15"),
+        ({"extra": 1, "area_points": b"", "keep_alive": b"", "seen": [3], "row_shapes": []}, "17 values, expected 2 to 16"),
         ({"keep_alive": "rows"}, "keep_alive"),
         ({"ego_velocity_mps": None}, "travel together"),
         ({"ego_pose": None}, "travel together"),
@@ -292,7 +292,7 @@ def test_the_control_planes_byte_estimates_match_the_wire():
     from adamap.vehicle import REPORTED_TIMINGS
 
     report = sample_report(np.random.default_rng(5), objects=0, vehicle_id=123, frame=57)
-    report.timings_ms = {name: value for name, value in zip(REPORTED_TIMINGS, (14.23,))}
+    report.timings_ms = {name: value for name, value in zip(REPORTED_TIMINGS, (15.0,))}  # whole milliseconds
     sizes = {}
     for policy in ("adamap", "adamap-reuse", "no-represent"):
         report.policy = policy
@@ -323,6 +323,24 @@ def test_seen_lists_round_trip_as_differences_and_bad_ones_are_refused():
         pack_seen([3, 3])
     with pytest.raises(SchemaError, match="seen"):
         VehicleReport.decode(_payload(seen=[1.5]))
+
+
+def test_row_shapes_round_trip_and_bad_ones_are_refused():
+    from adamap.schema import pack_row_shapes, unpack_row_shapes
+
+    assert pack_row_shapes([], [], [], [], []) is None
+    report = sample_report(np.random.default_rng(0), objects=0)
+    report.row_shapes = pack_row_shapes([2, 0], ["vae-int8", "vae-float16"], [64, 4], [180, 35], [b"a" * 18, b"b" * 512])
+    indices, codecs, rfs, points, shapes = unpack_row_shapes(VehicleReport.decode(report.encode()).row_shapes, rows=3)
+    assert indices.tolist() == [2, 0] and codecs.tolist() == [2, 1] and rfs.tolist() == [64, 4] and points.tolist() == [180, 35]
+    assert shapes == [b"a" * 18, b"b" * 512]
+    bad = [([[3, 2, 64, 1, b""]], "row index"), ([[0, 9, 64, 1, b""]], "codec"), ([[0, 2, 2048, 1, b""]], "rf"),
+           ([[0, 2, 64, 1, "text"]], "shape"), ([[0, 2, 64, 1, b""], [0, 2, 64, 1, b""]], "two shapes"), ([[0, 2]], "5-item")]
+    for value, message in bad:
+        with pytest.raises(SchemaError, match=message):
+            unpack_row_shapes(value, rows=3)
+    with pytest.raises(SchemaError, match="row_shapes"):
+        VehicleReport.decode(_payload(row_shapes=[[1, 2, 3]]))
 
 
 def test_keep_alive_rows_round_trip_and_bad_ones_are_refused():

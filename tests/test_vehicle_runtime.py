@@ -1,5 +1,7 @@
 """The vehicle runtime in-process: a CAV of the real town localizes, decides, encodes and reports."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -40,8 +42,8 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
         assert decoded.vehicle_id == 1 and decoded.frame == frame and decoded.policy == policy
         t, parts = decoded.timings_ms, diagnostic["parts_ms"]
         assert set(t) == {"compute_ms"}  # stage times, counts and the localization used stay on board
-        assert t["compute_ms"] == pytest.approx(parts["localize_ms"] + parts["control_ms"] + parts["encode_ms"], rel=1e-3)
-        assert parts["compute_ms"] == pytest.approx(t["compute_ms"], rel=1e-6)  # float32 on the wire
+        assert parts["compute_ms"] == pytest.approx(parts["localize_ms"] + parts["control_ms"] + parts["encode_ms"], rel=1e-9)
+        assert t["compute_ms"] == math.ceil(parts["compute_ms"])  # whole milliseconds on the wire, rounded up
         assert diagnostic["objects_sent"] == len(decoded.objects) <= diagnostic["objects_detected"]
         codecs = {o.shape_codec for o in decoded.objects}
         assert codecs <= ({"vae-float16", "vae-int8"} if policy == "adamap-lite" else {"zstd-float32", "none"})
@@ -79,6 +81,40 @@ def test_reuse_names_an_object_the_map_predicts_but_saw_too_long_ago_in_its_seen
         for update in result.updates:
             local_map.apply(update)
     assert named  # the town's vehicles drive on track: some refreshes go by id alone
+
+
+def test_reuse_sends_the_shape_of_an_object_the_map_holds_with_its_row_not_as_a_descriptor(runtime_parts):
+    """Through a real edge: at the first frame AdaMap-Reuse sends descriptors (the map holds
+    nothing); then an object the map holds whose shape it still lacks goes as a row with the
+    shape (`row_shapes`), at the cheapest level, and the edge takes it without a refusal."""
+    from adamap.edge import EdgeRuntime
+    from adamap.schema import DeliveredReport, unpack_row_shapes
+    from adamap.shapes import ShapeDecoder
+
+    source, representation = runtime_parts
+    config = replace(AdaMapConfig(), fleet__policy="adamap-reuse", fleet__cavs=4)
+    runtime = VehicleRuntime(1, source=source, config=config, representation=representation)
+    edge, local_map, sizes = EdgeRuntime(config, decoder=ShapeDecoder(representation)), LocalMap(), []
+    for frame in range(3):
+        stamp_ns = frame * 100_000_000
+        report, diagnostic = runtime.step(frame, stamp_ns=stamp_ns, local_map=local_map)
+        payload = report.encode()
+        delivered = DeliveredReport(vehicle_id=1, frame=frame, size_bytes=len(payload), delay_ms=5.0,
+                                    delay_parts_ms={"transmission_ms": 5.0}, sinr_db=10.0, rate_bps=1e6, lost=False, report=payload)
+        result = edge.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=[delivered])
+        decoded = VehicleReport.decode(payload)
+        indices, codecs, rfs, _, shapes = unpack_row_shapes(decoded.row_shapes, rows=len(decoded.keep_alive or b"") // 14)
+        if frame == 0:
+            assert decoded.objects and decoded.row_shapes is None and all(o.shape for o in decoded.objects)
+        else:
+            assert len(indices) == diagnostic["objects_shaped_rows"] > 0 and not decoded.objects  # the untrained VAE's shapes never count as good
+            assert set(codecs.tolist()) == {2} and set(rfs.tolist()) == {64} and all(len(shape) == 18 for shape in shapes)
+        sizes.append((len(payload), len(decoded.objects) + len(indices)))
+        assert result.records[0].shape_bytes == sum(len(o.shape) for o in decoded.objects) + sum(map(len, shapes))
+        for update in result.updates:
+            local_map.apply(update)
+    assert edge.refusals.total == 0
+    assert sizes[1][0] / sizes[1][1] < 0.7 * sizes[0][0] / sizes[0][1]  # bytes an object: a row and a shape, against a descriptor
 
 
 def test_a_tracking_frames_report_goes_out_before_its_detector_runs(runtime_parts):

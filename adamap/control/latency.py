@@ -19,10 +19,11 @@ import numpy as np
 from adamap.control.profile_model import ProfileModel
 from adamap.control.rate import RateSamples
 
-HEADER_BYTES = 65
+HEADER_BYTES = 61
 """About what a `VehicleReport` costs on the wire without objects, with its ego pose and velocity
-and a sensing stamp of 2^32 ns or more (measured in tests/test_schema.py); 38 bytes less when it leaves them to dead reckoning, which
-the optimiser does not count on (it decides before the report is built)."""
+and a sensing stamp of 2^32 ns or more (measured in tests/test_schema.py); 38 bytes less when it
+leaves them to dead reckoning, which the optimiser does not count on (it decides before the
+report is built)."""
 DESCRIPTOR_BYTES = 70
 """About what an `ObjectDescriptor` costs on the wire without its shape bytes."""
 
