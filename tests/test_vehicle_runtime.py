@@ -52,12 +52,24 @@ def test_reports_are_valid_and_timed(runtime_parts, policy):
         assert np.min(np.linalg.norm(truth.centers[:, :2] - obj.center_m[:2], axis=1)) < 2.0
 
 
+def _through_edge(runtime, edge, local_map, frame, stamp_ns):
+    """One frame of a CAV's report straight to an edge (5 ms on the air): (payload, diagnostic,
+    the edge's frame result)."""
+    from adamap.schema import DeliveredReport
+
+    report, diagnostic = runtime.step(frame, stamp_ns=stamp_ns, local_map=local_map)
+    payload = report.encode()
+    delivered = DeliveredReport(vehicle_id=runtime.vehicle_id, frame=frame, size_bytes=len(payload), delay_ms=5.0,
+                                delay_parts_ms={"transmission_ms": 5.0}, sinr_db=10.0, rate_bps=1e6, lost=False, report=payload)
+    return payload, diagnostic, edge.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=[delivered])
+
+
 def test_reuse_names_an_object_the_map_predicts_but_saw_too_long_ago_in_its_seen_list(runtime_parts):
     """Through a real edge: AdaMap-Reuse refreshes an object whose shape the map holds and which
     it predicts where the CAV sees it by its id in `seen` (no row) when `reuse_seen_position_m`
     turns that on, and the map takes it as seen."""
     from adamap.edge import EdgeRuntime
-    from adamap.schema import DeliveredReport, unpack_seen
+    from adamap.schema import unpack_seen
     from adamap.shapes import ShapeDecoder
 
     source, representation = runtime_parts
@@ -67,11 +79,7 @@ def test_reuse_names_an_object_the_map_predicts_but_saw_too_long_ago_in_its_seen
     edge, local_map, named = EdgeRuntime(config, decoder=ShapeDecoder(representation)), LocalMap(), []
     for frame in range(6):
         stamp_ns = frame * 100_000_000
-        report, diagnostic = runtime.step(frame, stamp_ns=stamp_ns, local_map=local_map)
-        payload = report.encode()
-        delivered = DeliveredReport(vehicle_id=1, frame=frame, size_bytes=len(payload), delay_ms=5.0,
-                                    delay_parts_ms={"transmission_ms": 5.0}, sinr_db=10.0, rate_bps=1e6, lost=False, report=payload)
-        result = edge.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=[delivered])
+        payload, diagnostic, result = _through_edge(runtime, edge, local_map, frame, stamp_ns)
         ids = unpack_seen(VehicleReport.decode(payload).seen).tolist()
         assert diagnostic["objects_seen"] == len(ids)
         if ids:
@@ -88,7 +96,7 @@ def test_reuse_sends_the_shape_of_an_object_the_map_holds_with_its_row_not_as_a_
     nothing); then an object the map holds whose shape it still lacks goes as a row with the
     shape (`row_shapes`), at the cheapest level, and the edge takes it without a refusal."""
     from adamap.edge import EdgeRuntime
-    from adamap.schema import DeliveredReport, unpack_row_shapes
+    from adamap.schema import unpack_row_shapes
     from adamap.shapes import ShapeDecoder
 
     source, representation = runtime_parts
@@ -97,11 +105,7 @@ def test_reuse_sends_the_shape_of_an_object_the_map_holds_with_its_row_not_as_a_
     edge, local_map, sizes = EdgeRuntime(config, decoder=ShapeDecoder(representation)), LocalMap(), []
     for frame in range(3):
         stamp_ns = frame * 100_000_000
-        report, diagnostic = runtime.step(frame, stamp_ns=stamp_ns, local_map=local_map)
-        payload = report.encode()
-        delivered = DeliveredReport(vehicle_id=1, frame=frame, size_bytes=len(payload), delay_ms=5.0,
-                                    delay_parts_ms={"transmission_ms": 5.0}, sinr_db=10.0, rate_bps=1e6, lost=False, report=payload)
-        result = edge.process_frame(frame=frame, stamp_ns=stamp_ns, delivered=[delivered])
+        payload, diagnostic, result = _through_edge(runtime, edge, local_map, frame, stamp_ns)
         decoded = VehicleReport.decode(payload)
         indices, codecs, rfs, _, shapes = unpack_row_shapes(decoded.row_shapes, rows=len(decoded.keep_alive or b"") // 14)
         if frame == 0:
