@@ -44,7 +44,8 @@ class LatencyRecord:
     lost: bool
     objects_detected: int | None
     """Objects the CAV detected; None where its report does not say (reports carry only their
-    compute time: `join_diagnostics` fills it in from the vehicle's diagnostics) or it was lost."""
+    compute time: `join_diagnostics` fills it in from the vehicle's diagnostics, for a report the
+    channel lost too) or it was lost."""
     objects_sent: int
     objects_with_latent: int
     rf_counts: dict = field(default_factory=dict)

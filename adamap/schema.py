@@ -865,7 +865,7 @@ def unpack_keep_alives(payload: bytes, *, origin_m) -> np.ndarray:
 
 
 MAX_SEEN_ID = 2**32 - 1
-"""The largest map object id a report's `seen` list can name (a keep-alive row's is uint32 too)."""
+"""The largest map object id a report's `seen` list can name (ids count the map's objects from 0)."""
 
 
 def pack_seen(object_ids) -> list | None:
@@ -915,7 +915,7 @@ class VehicleReport(Envelope):
     of it, where a descriptor would repeat the size, label and shape the map already has
     (AdaMap-Reuse); the edge fills in the rest from the map. `seen` (absent for most systems)
     names the map objects the CAV sees where the map predicts them (`pack_seen`: about a byte an
-    object, where a keep-alive row takes 16): the edge marks each seen at the report's stamp,
+    object, where a keep-alive row takes 14): the edge marks each seen at the report's stamp,
     without a measurement (`GlobalMap.mark_seen`), which keeps the object confirmed (AdaMap-Reuse,
     for an object the map saw too long ago). `row_shapes` (absent for most systems) gives shapes
     to some keep-alive rows (`pack_row_shapes`: the row's index, codec, RF, raw points and shape

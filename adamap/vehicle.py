@@ -396,13 +396,13 @@ def _map_agreement(local_map: LocalMap, ids: np.ndarray, objects, stamp_ns: int,
     object, since what the map would learn from it is already in it: the map dead-reckons it to
     within `reuse_position_m` (XY) and `reuse_speed_mps` of this CAV's estimate and saw it lately
     (an object it predicts off gets a row at once: waiting a frame for another CAV's correction
-    saved 6 of 64 bytes a CAV-frame and cost 1.7 % of the map's completeness). Lately is less than `reuse_refresh_s` ago for the object's lead, the
-    lowest-id CAV among those the map lists as its last viewers (or for any CAV where the map
-    lists none), and `reuse_backup_s` more for `vehicle_id` when it is not the lead: one CAV
-    refreshes an object that several see, and the others take over a frame later if the lead no
-    longer does. predicts: the map dead-reckons it within `reuse_seen_position_m` and
-    `reuse_seen_speed_mps` (off at 0 m): an object it predicts but saw too long ago goes by its id
-    in the report's `seen` list, not as a row."""
+    saved 6 of 64 bytes a CAV-frame and cost 1.7 % of the map's completeness). Lately is less
+    than `reuse_refresh_s` ago for the object's lead, the lowest-id CAV among those the map lists
+    as its last viewers (or for any CAV where the map lists none), and `reuse_backup_s` more for
+    `vehicle_id` when it is not the lead: one CAV refreshes an object that several see, and the
+    others take over a frame later if the lead no longer does. predicts: the map dead-reckons it
+    within `reuse_seen_position_m` and `reuse_seen_speed_mps` (off at 0 m): an object it
+    predicts but saw too long ago goes by its id in the report's `seen` list, not as a row."""
     mapping = config.mapping
     agrees, predicts = np.zeros(len(ids), dtype=bool), np.zeros(len(ids), dtype=bool)
     if len(ids) == 0 or not np.any(ids >= 0):
