@@ -7,10 +7,11 @@
 - reuse: an object the map already tracks where the CAV sees it, with a good shape, is not sent;
   any other object whose shape the map holds goes as a keep-alive row (its map id and the CAV's
   measurement: the edge takes size, height and label from the map), whether the map saw it too
-  long ago or predicts it off; only an object without a good shape in the map goes as a
-  descriptor, with a latent (at a fleet's first frame, every object a CAV selects: the map
-  holds nothing yet). The map keeps a shape for the object's life, so AdaMap-Reuse sends it at the
-  cheapest level (with the shipped D: RF 64 in int8, 18 bytes; its mean loss in D 6 % above RF
+  long ago or predicts it off; only an object without a good shape in the map goes with a
+  latent (at a fleet's first frame, every object a CAV selects: the map holds nothing yet),
+  which the vehicle sends with the object's row where the map holds the object and in a
+  descriptor where it does not (`VehicleReport.row_shapes`). The map keeps a shape for the
+  object's life, so AdaMap-Reuse sends it at the cheapest level (with the shipped D: RF 64 in int8, 18 bytes; its mean loss in D 6 % above RF
   4's), where the optimiser would spend on it whatever the latency budget leaves.
 """
 

@@ -25,7 +25,8 @@ class DecisionContext:
     objects: the K boxes in the world frame (from the shared map where matched, so that every
     CAV sees the same box), or the same as centers_m (K, 3), sizes_m (K, 3), yaws_rad (K,);
     num_points (K,) raw points of each; has_good_shape (K,) the map already holds a good shape
-    of it; map_agrees (K,) the map saw it lately and predicts it where the CAV sees it; viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
+    of it; map_agrees (K,) the map saw it lately and predicts it where the CAV sees it;
+    viewers: vehicle id -> LiDAR position (3,) of the CAVs, to which the ego's
     lidar_position_m is added when given; occluders: the boxes that may block a view (the
     map's objects; default: the detected objects); rates: the ego's `RatePredictor`; profile:
     the dataset D (default: the policy's own, else the shipped one); budget: the RF-independent
