@@ -36,6 +36,7 @@ from adamap.schema import (
     VehicleReport,
     _check_coded_map,
     _check_text,
+    _row_shape_arrays,
 )
 
 _WHERE = "VehicleReport"
@@ -205,7 +206,7 @@ def _int_list_check(name: str, spec: IntList):
 
 def _row_shapes_check(name: str, spec: RowShapes):
     def check(value):
-        if not (type(value) is list and len(value) <= MAX_OBJECTS and all(type(item) is list and len(item) == 5 for item in value)):
+        if not _row_shape_arrays(value):
             raise _fail(name, f"expected a list of at most {MAX_OBJECTS} 5-item arrays")
         return value
     return check
