@@ -65,7 +65,7 @@ def _positions(frame):
 TINY = Preset(name="tiny", cavs=2, frames=3, cavs_fractions=(0.5, 1.0), cavs_systems=("adamap",),
               budgets_ms=(50.0,), bandwidth_factors=(1.0, 1.5), bandwidth_systems=("adamap", "vips"),
               bs_offsets_m=((0.0, 0.0), (100.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1),
-              distance_bins_m=(0.0, 5.0))
+              seed_systems=("adamap", "adamap-reuse"), distance_bins_m=(0.0, 5.0))
 
 
 def test_metrics_of_a_run_folder(tmp_path):
@@ -107,7 +107,9 @@ def test_the_base_point_is_shared_by_every_sweep():
         (points,) = [points for value, points in plan.sweeps[sweep] if value == x]
         assert all(point == base[point.system] for point in points)
     names = [p.name for p in plan.points()]
-    assert len(names) == len(set(names)) == 9 + 4 * 2 + 4 + 4 + 2 + 2  # (the moved BS: AdaMap only)
+    # base, CAVs (the four baselines and AdaMap-Reuse at 50 and 100), H, 300 kHz, then the systems of the
+    # targets at the two moved BSs and the two other seeds
+    assert len(names) == len(set(names)) == 9 + 5 * 2 + 4 + 4 + 4 * 2 + 4 * 2
 
 
 def test_overrides_move_the_whole_plan():
@@ -167,6 +169,14 @@ def test_checks_are_computed_not_asserted():
     assert [(c.name, c.passed) for c in moved] == [
         ("AdaMap within H (50 CAVs)", True), ("AdaMap mean latency (50 CAVs)", True),
         ("AdaMap within H (seed 3)", False), ("AdaMap mean latency (seed 3)", True)]
+    # where a scenario point ran the systems a transmission target compares, the target is checked there too
+    sweeps["seed"][1]["systems"] = {"adamap": {**good, "bytes_per_cav_frame_mean": 100.0},
+                                    "vips": {"bytes_per_cav_frame_mean": 900.0},
+                                    "adamap-reuse": {"bytes_per_cav_frame_mean": 4.0}}
+    moved = checks(systems, cavs=150, bandwidth_hz=200e3, sweeps=sweeps, base_seed=0)[8:]
+    assert [(c.name, c.passed) for c in moved] == [
+        ("AdaMap within H (seed 3)", True), ("AdaMap mean latency (seed 3)", True),
+        ("transmission: adamap vs vips (seed 3)", False), ("transmission: adamap-reuse vs adamap (seed 3)", True)]
 
 
 def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
@@ -201,13 +211,14 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     images = [part.split("'")[0] for part in html.split("<img src='")[1:]]
     assert len(images) >= 10 and all((tmp_path / name).is_file() for name in images)
     assert [e["x"] for e in results["sweeps"]["seed"]] == [0, 1]
-    # the five base checks, then AdaMap's two latency targets at 1 CAV, the moved BS and seed 1
-    assert "paper" in html and len(results["checks"]) == 6 + 3 * 2 and "failed" in html
+    # the six base checks, then AdaMap's two latency targets at 1 CAV, the moved BS and seed 1, and at seed 1
+    # AdaMap-Reuse's bytes against AdaMap's (the one transmission target whose systems ran there)
+    assert "paper" in html and len(results["checks"]) == 6 + 3 * 2 + 1 and "failed" in html
     assert [c["name"] for c in results["checks"][6::2]] == ["AdaMap within H (1 CAVs)", "AdaMap within H (BS moved (100, 0) m)",
-                                                           "AdaMap within H (seed 1)"]
-    assert len(fleet.calls) == len(result.computed) == 8 + 1 + 1 + 1 + 1 + 1
+                                                           "AdaMap within H (seed 1)", "transmission: adamap-reuse vs adamap (seed 1)"]
+    assert len(fleet.calls) == len(result.computed) == 8 + 1 + 1 + 1 + 1 + 2
 
     again = evaluate(TINY, out_dir=tmp_path, runner=fleet, benches=False, positions=_positions)
     assert sorted(again.computed) == sorted(result.failed) and len(again.reused) == len(result.computed)
-    assert not again.failed and len(fleet.calls) == 15
+    assert not again.failed and len(fleet.calls) == 16
     assert set(json.loads(again.results_path.read_text())["systems"]) == set(ALL_SYSTEMS)

@@ -23,6 +23,11 @@ BASELINES = ("adamap", "adamap-lite", "vips", "where2comm")
 ABLATIONS = ("adamap", "no-represent", "no-select", "no-track", "no-adapt")
 """AdaMap beside its ablations (Sec. 6.5)."""
 
+TARGET_SYSTEMS = ("adamap", "adamap-reuse", "vips", "where2comm")
+"""The systems the targets compare (AdaMap's latency; its bytes against VIPS and Where2comm,
+AdaMap-Reuse's against AdaMap): run at every point of the sweeps that change the scenario, since
+the targets must hold wherever the scenario goes, not at the base point alone."""
+
 
 @dataclass(frozen=True)
 class Preset:
@@ -36,7 +41,7 @@ class Preset:
     systems: tuple[str, ...] = ALL_SYSTEMS
     """Systems run at the base point (the overall comparison, transmission size, ablations)."""
     cavs_fractions: tuple[float, ...] = (1 / 3, 2 / 3, 1.0)
-    cavs_systems: tuple[str, ...] = BASELINES
+    cavs_systems: tuple[str, ...] = BASELINES + ("adamap-reuse",)
     budgets_ms: tuple[float, ...] = (60.0, 80.0, 100.0, 150.0, 300.0)
     """H of the Pareto sweep (AdaMap only)."""
     budget_systems: tuple[str, ...] = ("adamap",)
@@ -45,7 +50,7 @@ class Preset:
     bs_offsets_m: tuple[tuple[float, float], ...] = ((0.0, 0.0), (100.0, 0.0), (200.0, 0.0))
     """Base-station offsets from the base position of the moved-BS sweep (the targets must hold
     wherever the base station stands)."""
-    distance_systems: tuple[str, ...] = ("adamap",)
+    distance_systems: tuple[str, ...] = TARGET_SYSTEMS
     distance_bins_m: tuple[float, ...] = (0.0, 50.0, 100.0, 150.0, 200.0)
     """Lower edges of the vehicle-to-BS distance bins (the last one open): the base point's CAV-frames
     of `binned_systems`, binned by their CAV's distance to the base station (`bs_distance` in
@@ -53,7 +58,7 @@ class Preset:
     binned_systems: tuple[str, ...] = BASELINES
     seed_offsets: tuple[int, ...] = (0, 1, 2)
     """Seeds of the seed sweep, as offsets from the base seed (town, traffic and channel all change)."""
-    seed_systems: tuple[str, ...] = ("adamap",)
+    seed_systems: tuple[str, ...] = TARGET_SYSTEMS
     localization_cavs: int = 10
     """CAVs x frames of scans the localization bench (Table 1, localization-error CDF) runs."""
     localization_frames: int = 30
@@ -84,14 +89,14 @@ PRESETS: dict[str, Preset] = {
         cavs_fractions=(0.5, 1.0), cavs_systems=("adamap",),
         budgets_ms=(50.0, 100.0), budget_systems=("adamap",),
         bandwidth_factors=(1.0, 1.5), bandwidth_systems=("adamap",),
-        bs_offsets_m=((0.0, 0.0), (150.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1),
+        bs_offsets_m=((0.0, 0.0), (150.0, 0.0)), distance_systems=("adamap",), seed_offsets=(0, 1), seed_systems=("adamap",),
         localization_cavs=2, localization_frames=4, vehicles_per_process=10, jobs=2,
     ),
 }
 """The presets by name: `paper` (hours; resumable) and `quick` (CI, a few minutes). The paper
 preset runs 60 frames (6 s of traffic, 9,000 CAV-frames a point at 150 CAVs, so that the p99
-rests on 90 of them), which lets its 29 fleets run within a working session on a 2-core machine;
-`--frames` sets any other length."""
+rests on 90 of them): its 43 fleets take about two and a half hours on a 2-core machine, and a
+run stopped part way resumes where it stopped; `--frames` sets any other length."""
 
 
 @dataclass(frozen=True)
