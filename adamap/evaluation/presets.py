@@ -95,7 +95,7 @@ PRESETS: dict[str, Preset] = {
 }
 """The presets by name: `paper` (hours; resumable) and `quick` (CI, a few minutes). The paper
 preset runs 60 frames (6 s of traffic, 9,000 CAV-frames a point at 150 CAVs, so that the p99
-rests on 90 of them): its 43 fleets take about two and a half hours on a 2-core machine, and a
+rests on 90 of them): its 43 fleets take about three hours on a 2-core machine, and a
 run stopped part way resumes where it stopped; `--frames` sets any other length."""
 
 
