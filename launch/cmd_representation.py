@@ -28,8 +28,13 @@ def train_vae_command(
     seed: int = typer.Option(0, "--seed", help="Seed of the split, batches and initial weights."),
     config: str = typer.Option(None, "--config", help="A TOML file to apply over the defaults."),
     evaluate_only: bool = typer.Option(False, "--evaluate-only", help="Keep OUT/vae.npz (and OUT/train.log) and only score it and write the other files."),
-    lr: float = typer.Option(2e-3, "--lr", min=1e-7, help="Adam learning rate at the start of each stage (cosine decay)."),
-    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads."),
+    lr: float = typer.Option(2e-3, "--lr", min=1e-7, help="Adam learning rate at the start of each stage."),
+    schedule: str = typer.Option("cosine", "--schedule", help="Learning-rate schedule of each stage: cosine, or wsd (held, then a cosine decay over the last --decay-steps; resumable with more steps until it decays)."),
+    decay_steps: int = typer.Option(0, "--decay-steps", min=0, help="Steps the wsd schedule decays over at the end of each stage (at most the stage; 0: a fifth of it)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads per worker."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Processes training together on the CPU, each on --batch objects a step, gradients averaged."),
+    resume: bool = typer.Option(False, "--resume", help="Go on from OUT/checkpoint.pt (written every --checkpoint-every steps) with the same settings; start afresh if there is none."),
+    checkpoint_every: int = typer.Option(250, "--checkpoint-every", min=1, help="Steps between checkpoints."),
     device: str = typer.Option("cpu", "--device", help="Torch device to train on: cpu, cuda or cuda:N."),
     conv: str = typer.Option("64,128,256", "--conv", help="Widths of the PointNet encoder's per-point layers."),
     decoder: str = typer.Option("512", "--decoder", help="Widths of the base decoder's hidden layers."),
@@ -41,7 +46,7 @@ def train_vae_command(
     from adamap.representation.dataset import TownDatasetSpec
     from adamap.representation.model import ModelShape
     from adamap.representation.release import train_release
-    from adamap.representation.train import TrainSettings
+    from adamap.representation.train import SCHEDULES, TrainSettings
 
     try:
         kind = torch.device(device).type
@@ -49,24 +54,31 @@ def train_vae_command(
         raise typer.BadParameter(f"{device!r} is not a torch device (cpu, cuda or cuda:N)", param_hint="--device") from None
     if kind == "cuda" and not torch.cuda.is_available():
         raise typer.BadParameter(f"{device!r}: this torch sees no CUDA device", param_hint="--device")
+    if schedule not in SCHEDULES:
+        raise typer.BadParameter(f"{schedule!r}: choose one of {', '.join(SCHEDULES)}", param_hint="--schedule")
+    if workers > 1 and kind != "cpu":
+        raise typer.BadParameter("several workers train on the CPU only; on an accelerator raise --batch instead", param_hint="--workers")
     resolved = common.load(config)
     spec = TownDatasetSpec(seeds=tuple(int(s) for s in seeds.split(",") if s.strip()), cavs=cavs, frames=frames, frame_step=frame_step)
     settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed,
-                             lr=lr, threads=threads, device=device)
+                             lr=lr, schedule=schedule, decay_steps=decay_steps, threads=threads, workers=workers, device=device,
+                             checkpoint_every=checkpoint_every)
     rep = resolved.representation
     shape = ModelShape(num_points=rep.num_points, rfs=tuple(rep.rfs), conv=_widths(conv, "--conv"),
                        decoder=_widths(decoder, "--decoder"), tunnel_hidden=tunnel_hidden)
     command = (
         f"adamap train vae --steps {steps} --tunnel-steps {tunnel_steps} --batch {batch} --out {out} --seeds {seeds} "
         f"--cavs {cavs} --frames {frames} --frame-step {frame_step} --cache {cache} --eval-objects {eval_objects} --seed {seed}"
-        f" --lr {lr:g} --threads {threads} --device {device} --conv {conv} --decoder {decoder} --tunnel-hidden {tunnel_hidden}"
+        f" --lr {lr:g}" + (f" --schedule {schedule} --decay-steps {decay_steps}" if schedule != "cosine" else "")
+        + f" --threads {threads}" + (f" --workers {workers}" if workers > 1 else "")
+        + f" --device {device} --conv {conv} --decoder {decoder} --tunnel-hidden {tunnel_hidden}"
         + (f" --config {config}" if config else "")
     )
     if evaluate_only:
         command = command.replace(" --evaluate-only", "")
         command = f"{command} > {out}/train.log  # trains and writes vae.npz\n{command} --evaluate-only  # scores it, writes the rest"
     result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command,
-                           evaluate_only=evaluate_only, shape=shape, log=typer.echo)
+                           evaluate_only=evaluate_only, resume=resume, shape=shape, log=typer.echo)
     for rf, row in result.metrics["per_rf"].items():
         typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
 

@@ -14,7 +14,7 @@ from adamap.representation.losses import cd_l1
 from adamap.representation.model import ModelShape, TunnelVAE
 from adamap.representation.profile import Profile, build_profile, load_profile
 from adamap.representation.runtime import Representation, load_model, save_weights
-from adamap.representation.train import TrainSettings, train_vae
+from adamap.representation.train import TrainSettings, lr_factor, train_vae
 
 
 def _objects(count: int, *, seed: int = 0):
@@ -125,6 +125,7 @@ def test_cli_registers_train_vae_and_bench_representation(untrained, tmp_path):
         (["--device", "abacus"], "is not a torch device"),
         (["--decoder", "512,0"], "positive layer widths"),
         (["--conv", "wide"], "positive layer widths"),
+        (["--schedule", "linear"], "choose one of cosine, wsd"),
     ],
 )
 def test_train_vae_refuses_a_bad_device_or_shape_before_building_anything(tmp_path, args, message):
@@ -147,3 +148,85 @@ def test_training_on_the_cpu_device_and_a_clear_error_where_cuda_is_missing(tmp_
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="no CUDA device"):
             train_vae(_objects(20), out_dir=tmp_path / "cuda", settings=TrainSettings(device="cuda"), shape=shape, log=lambda line: None)
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_at(text: str):
+    def log(line: str) -> None:
+        if text in line:
+            raise _Stop(line)
+    return log
+
+
+def _weights(path) -> dict:
+    with np.load(path) as data:
+        return {name: data[name] for name in data.files if name != "__shape__"}
+
+
+def test_a_resumed_run_takes_the_steps_of_an_uninterrupted_one(tmp_path):
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    settings = TrainSettings(base_steps=6, tunnel_steps=3, batch=4, eval_objects=4, log_every=1, emd_points=16, emd_warmup=2, checkpoint_every=2)
+    objects = _objects(20)
+    whole = train_vae(objects, out_dir=tmp_path / "whole", settings=settings, shape=shape, log=lambda line: None)
+    with pytest.raises(_Stop):  # stopped during step 5 of the base stage: the checkpoint holds step 4
+        train_vae(objects, out_dir=tmp_path / "parts", settings=settings, shape=shape, log=_stop_at(" 5/6 "))
+    with pytest.raises(_Stop):  # and again in RF 16's stage, after the checkpoint at the end of RF 8's
+        train_vae(objects, out_dir=tmp_path / "parts", settings=settings, shape=shape, resume=True, log=_stop_at("RF 16 [" ))
+    lines = []
+    parts = train_vae(objects, out_dir=tmp_path / "parts", settings=settings, shape=shape, resume=True, log=lines.append)
+    assert any("resuming" in line and "stage 1 (RF 8) after step 3" in line for line in lines)
+    first, second = _weights(whole.weights_path), _weights(parts.weights_path)
+    assert first.keys() == second.keys()
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+    history = [(line["rf"], line["step"]) for line in json.loads(parts.config_path.read_text())["history"]]
+    assert history == [(line["rf"], line["step"]) for line in json.loads(whole.config_path.read_text())["history"]]
+    assert [(r["tunnel"], r["step"]) for r in json.loads(parts.config_path.read_text())["resumes"]] == [(0, 5), (2, 1)]
+
+
+def test_resume_refuses_a_plan_that_would_not_have_written_the_checkpoint(tmp_path):
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    base = dict(tunnel_steps=1, batch=4, eval_objects=4, log_every=1, emd_points=16, checkpoint_every=2)
+    objects = _objects(20)
+    for schedule, out in (("cosine", "c"), ("wsd", "w")):
+        settings = TrainSettings(base_steps=10, schedule=schedule, decay_steps=5, **base)
+        with pytest.raises(_Stop):
+            train_vae(objects, out_dir=tmp_path / out, settings=settings, shape=shape, log=_stop_at(" 5/10 "))
+    longer = dict(base_steps=12, decay_steps=6, **base)
+    with pytest.raises(ValueError, match="would not have used"):  # cosine: step 1 to 4 would have had other rates
+        train_vae(objects, out_dir=tmp_path / "c", settings=TrainSettings(schedule="cosine", **longer), shape=shape, resume=True, log=lambda line: None)
+    with pytest.raises(ValueError, match="batch 4"):
+        train_vae(objects, out_dir=tmp_path / "w", settings=TrainSettings(schedule="wsd", **{**longer, "batch": 8}), shape=shape, resume=True, log=lambda line: None)
+    with pytest.raises(ValueError, match="past the 3 steps"):
+        train_vae(objects, out_dir=tmp_path / "w", settings=TrainSettings(schedule="wsd", **{**longer, "base_steps": 3}), shape=shape, resume=True, log=lambda line: None)
+    lines = []  # wsd: held until step 6 of 12, so a run at step 4 of 10 goes on to 12
+    result = train_vae(objects, out_dir=tmp_path / "w", settings=TrainSettings(schedule="wsd", **longer), shape=shape, resume=True, log=lines.append)
+    assert any("12/12" in line for line in lines)
+    assert json.loads(result.config_path.read_text())["settings"]["base_steps"] == 12
+
+
+def test_learning_rate_schedules():
+    cosine = [lr_factor(s, 10) for s in range(10)]
+    assert cosine[0] == 1.0 and all(a > b for a, b in zip(cosine, cosine[1:])) and lr_factor(10, 10) == pytest.approx(0.05)
+    wsd = [lr_factor(s, 10, schedule="wsd", decay_steps=4) for s in range(11)]
+    assert lr_factor(7, 10, schedule="wsd") == 1.0 and lr_factor(9, 10, schedule="wsd") < 1.0  # 0: a fifth of the stage
+    assert wsd[:7] == [1.0] * 7 and all(a > b for a, b in zip(wsd[6:], wsd[7:])) and wsd[10] == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="unknown schedule"):
+        lr_factor(0, 10, schedule="linear")
+
+
+def test_two_workers_train_together(tmp_path):
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    settings = TrainSettings(base_steps=4, tunnel_steps=1, batch=4, eval_objects=4, log_every=2, emd_points=16, emd_warmup=1, workers=2)
+    objects = _objects(20)
+    result = train_vae(objects, out_dir=tmp_path / "two", settings=settings, shape=shape, log=print)
+    config = json.loads(result.config_path.read_text())
+    assert config["settings"]["workers"] == 2 and [line["step"] for line in config["history"] if line["rf"] == 4] == [2, 4]
+    one = train_vae(objects, out_dir=tmp_path / "one", settings=TrainSettings(**{**settings.__dict__, "workers": 1}), shape=shape, log=lambda line: None)
+    # the same first weights, but each step of two workers averages two batches, one of which a single worker never draws
+    first, second = _weights(result.weights_path), _weights(one.weights_path)
+    assert any(not np.array_equal(first[name], second[name]) for name in first if name.startswith("decoder"))
+    assert np.isfinite(result.metrics["per_rf"]["4"]["cd_l1_m_mean"])

@@ -29,6 +29,7 @@ def train_release(
     profile_objects: int = 64,
     command: str = "",
     evaluate_only: bool = False,
+    resume: bool = False,
     shape=None,
     log=print,
 ) -> TrainResult:
@@ -45,7 +46,7 @@ def train_release(
         train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
         result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, train_s=train_s, history=history, log=log)
     else:
-        result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, shape=shape, dataset_info=info, log=log)
+        result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, shape=shape, dataset_info=info, resume=resume, log=log)
     _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
     order = np.random.default_rng(settings.seed + 3).permutation(test_idx)
     rep = Representation.load(result.weights_path, threads=settings.threads)
@@ -107,8 +108,11 @@ def write_readme(out_dir: str | Path, *, command: str) -> Path:
         f"Data: {dataset.get('objects')} object clouds of {dataset.get('vehicles')} vehicles cut from the built-in town "
         f"(seeds {dataset.get('seeds')}, {dataset.get('cavs')} CAVs, every {dataset.get('frame_step')}th of {dataset.get('frames')} frames, "
         f">= {dataset.get('min_points')} points); {int(settings['held_out'] * 100)} % of the vehicles held out.",
-        f"Training: {settings['base_steps']} steps of the base stage, {settings['tunnel_steps']} per later tunnel, batch {settings['batch']}, "
-        f"{metrics['train_s'] / 60:.1f} minutes on {settings['threads']} thread(s).",
+        f"Training: {settings['base_steps']} steps of the base stage, {settings['tunnel_steps']} per later tunnel, batch {settings['batch']}"
+        + (f" on each of {settings['workers']} workers" if settings.get("workers", 1) > 1 else "")
+        + f", {settings.get('schedule', 'cosine')} schedule, {metrics['train_s'] / 60:.1f} minutes on {settings['threads']} thread(s)"
+        + (" per worker" if settings.get("workers", 1) > 1 else "")
+        + (f", resumed {len(config['resumes'])} time(s) from its checkpoint" if config.get("resumes") else "") + ".",
         "",
         f"Quality on {metrics['objects']} held-out objects (vehicles never seen in training), float16 weights, float32 latents,",
         "true scale, from `metrics.json`:",
