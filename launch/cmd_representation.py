@@ -46,7 +46,7 @@ def train_vae_command(
     from adamap.representation.dataset import TownDatasetSpec
     from adamap.representation.model import ModelShape
     from adamap.representation.release import train_release
-    from adamap.representation.train import SCHEDULES, TrainSettings
+    from adamap.representation.train import SCHEDULES, ResumeError, TrainSettings
 
     try:
         kind = torch.device(device).type
@@ -77,8 +77,11 @@ def train_vae_command(
     if evaluate_only:
         command = command.replace(" --evaluate-only", "")
         command = f"{command} > {out}/train.log  # trains and writes vae.npz\n{command} --evaluate-only  # scores it, writes the rest"
-    result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command,
-                           evaluate_only=evaluate_only, resume=resume, shape=shape, log=typer.echo)
+    try:
+        result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command,
+                               evaluate_only=evaluate_only, resume=resume, shape=shape, log=typer.echo)
+    except ResumeError as error:
+        raise typer.BadParameter(f"{error} ({out}/checkpoint.pt)", param_hint="--resume") from None
     for rf, row in result.metrics["per_rf"].items():
         typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
 

@@ -230,3 +230,26 @@ def test_two_workers_train_together(tmp_path):
     first, second = _weights(result.weights_path), _weights(one.weights_path)
     assert any(not np.array_equal(first[name], second[name]) for name in first if name.startswith("decoder"))
     assert np.isfinite(result.metrics["per_rf"]["4"]["cd_l1_m_mean"])
+
+
+def test_cli_resume_refuses_changed_settings_with_a_message(tmp_path):
+    from adamap.representation.dataset import TownDatasetSpec
+    from launch import cmd_representation
+
+    app, bench, train = typer.Typer(), typer.Typer(), typer.Typer()
+    cmd_representation.register(app, bench, train)
+    app.add_typer(train, name="train")
+    spec = TownDatasetSpec(seeds=(0,), cavs=2, frames=5, frame_step=5)
+    _objects(20).save(tmp_path / "cache" / f"vae_objects_{spec.key()}.npz")  # the cached dataset: no town is built
+    (tmp_path / "small.toml").write_text("[representation]\nnum_points = 64\n")
+    args = ["train", "vae", "--steps", "4", "--tunnel-steps", "1", "--batch", "4", "--eval-objects", "4", "--seeds", "0", "--cavs", "2",
+            "--frames", "5", "--frame-step", "5", "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "out"), "--conv", "8,16",
+            "--decoder", "32", "--tunnel-hidden", "0", "--config", str(tmp_path / "small.toml"), "--checkpoint-every", "2"]
+    runner = CliRunner()
+    first = runner.invoke(app, args)
+    assert first.exit_code == 0, first.output
+    assert (tmp_path / "out" / "checkpoint.pt").exists() and (tmp_path / "out" / "profile.npz").exists()
+    refused = runner.invoke(app, [*args, "--resume", "--batch", "8"], env={"COLUMNS": "400"})  # no wrapped message
+    assert refused.exit_code != 0 and "resume with the checkpoint's settings: batch 4 (asked 8)" in refused.output, refused.output
+    again = runner.invoke(app, [*args, "--resume"])  # the finished run: nothing left to train, scored again
+    assert again.exit_code == 0 and "resuming" in again.output and "RF  4 [" not in again.output, again.output

@@ -99,6 +99,10 @@ class TrainResult:
 
 CHECKPOINT = "checkpoint.pt"
 
+class ResumeError(ValueError):
+    """A checkpoint that the asked-for settings would not have written."""
+
+
 PLAN_FIELDS = ("batch", "lr", "schedule", "emd_points", "emd_warmup", "held_out", "seed", "workers")
 """Settings a resumed run must share with its checkpoint: they decide what every step does."""
 
@@ -256,27 +260,27 @@ def _save_checkpoint(model: TunnelVAE, optimizer, run: _Run, *, tunnel: int, ste
 
 
 def _check_resume(state: dict, settings: TrainSettings, shape: ModelShape, objects: ObjectClouds) -> None:
-    """Refuse a checkpoint that the settings would not have written; ValueError says what differs."""
+    """Refuse a checkpoint that the settings would not have written; ResumeError says what differs."""
     if state["shape"] != asdict(shape):
-        raise ValueError(f"checkpoint's model shape {state['shape']} differs from the one asked for {asdict(shape)}")
+        raise ResumeError(f"checkpoint's model shape {state['shape']} differs from the one asked for {asdict(shape)}")
     if state["objects"] != len(objects):
-        raise ValueError(f"checkpoint was trained on {state['objects']} objects, this dataset has {len(objects)}")
+        raise ResumeError(f"checkpoint was trained on {state['objects']} objects, this dataset has {len(objects)}")
     saved = state["settings"]
     changed = [name for name in PLAN_FIELDS if saved[name] != getattr(settings, name)]
     if changed:
-        raise ValueError("resume with the checkpoint's settings: " + ", ".join(f"{name} {saved[name]!r} (asked {getattr(settings, name)!r})" for name in changed))
+        raise ResumeError("resume with the checkpoint's settings: " + ", ".join(f"{name} {saved[name]!r} (asked {getattr(settings, name)!r})" for name in changed))
     tunnel, step = state["tunnel"], state["step"]
-    old = TrainSettings(**saved)
+    old = TrainSettings(**{name: value for name, value in saved.items() if name in TrainSettings.__dataclass_fields__})
     for earlier in range(tunnel):
         if _stage_steps(old, earlier) != _stage_steps(settings, earlier):
-            raise ValueError(f"stage {earlier} ran {_stage_steps(old, earlier)} steps in the checkpoint; keep that length (asked {_stage_steps(settings, earlier)})")
+            raise ResumeError(f"stage {earlier} ran {_stage_steps(old, earlier)} steps in the checkpoint; keep that length (asked {_stage_steps(settings, earlier)})")
     old_steps, new_steps = _stage_steps(old, tunnel), _stage_steps(settings, tunnel)
     if step > new_steps:
-        raise ValueError(f"checkpoint is at step {step} of stage {tunnel}, past the {new_steps} steps asked")
+        raise ResumeError(f"checkpoint is at step {step} of stage {tunnel}, past the {new_steps} steps asked")
     used = [lr_factor(s, old_steps, schedule=old.schedule, decay_steps=old.decay_steps) for s in range(step)]
     planned = [lr_factor(s, new_steps, schedule=settings.schedule, decay_steps=settings.decay_steps) for s in range(step)]
     if not np.allclose(used, planned, rtol=0, atol=1e-12):
-        raise ValueError(
+        raise ResumeError(
             f"stage {tunnel} ran {step} of {old_steps} steps on a {old.schedule} schedule whose learning rates a "
             f"{new_steps}-step plan would not have used; resume with {old_steps} steps (or, on the wsd schedule, "
             f"more steps before its decay has begun)"
