@@ -73,7 +73,8 @@ class TrainSettings:
     workers: int = 1
     """Processes that train together, each on its own `batch` objects a step, their gradients
     averaged (torch.distributed over gloo on 127.0.0.1): `workers` x `batch` objects a step. On
-    this 2-core machine two workers did 1.5x the work of one."""
+    this 2-core machine two workers of batch 16 took 0.44 s a step, one alone 0.30 s: 1.36x the
+    objects an hour (batch 32 in one worker took 0.74 s)."""
     device: str = "cpu"
     """Torch device the model trains on ("cpu", "cuda", "cuda:1"...); the exact EMD assignment
     and the metrics run on the CPU whatever it is, and the weights are written from the CPU."""
