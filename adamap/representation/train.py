@@ -312,7 +312,8 @@ def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Pat
             first_tunnel, first_step, optimizer_state = state["tunnel"], state["step"] + 1, state["optimizer"]
             if first_step > _stage_steps(settings, first_tunnel):
                 first_tunnel, first_step, optimizer_state = first_tunnel + 1, 1, None
-            record["resumes"].append({"tunnel": first_tunnel, "step": first_step, "elapsed_s": record["elapsed_s"]})
+            if first_tunnel < len(shape.rfs):  # a finished run resumed trains nothing: no resume to record
+                record["resumes"].append({"tunnel": first_tunnel, "step": first_step, "elapsed_s": record["elapsed_s"]})
             if rank == 0:
                 log(f"resuming {path}: stage {state['tunnel']} (RF {shape.rfs[state['tunnel']]}) after step {state['step']}, {record['elapsed_s']:.0f}s trained")
         elif resume and rank == 0:
