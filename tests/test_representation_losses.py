@@ -85,3 +85,14 @@ def test_kl_is_zero_for_the_prior_and_positive_otherwise():
     zeros = torch.zeros(2, 8)
     assert torch.allclose(kl_divergence(zeros, zeros), torch.zeros(2))
     assert (kl_divergence(torch.ones(2, 8), zeros) > 0).all()
+
+
+def test_training_emd_solved_in_a_thread_pool_equals_one_by_one():
+    from concurrent.futures import ThreadPoolExecutor
+
+    a = torch.from_numpy(np.random.default_rng(4).normal(size=(6, 80, 3)).astype(np.float32))
+    b = torch.from_numpy(np.random.default_rng(5).normal(size=(6, 80, 3)).astype(np.float32))
+    alone = emd_train(a, b, points=48, rng=np.random.default_rng(6))
+    with ThreadPoolExecutor(3) as pool:
+        shared = emd_train(a, b, points=48, rng=np.random.default_rng(6), pool=pool)
+    assert torch.equal(alone, shared) and float(alone.min()) > 0

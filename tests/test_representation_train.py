@@ -143,7 +143,8 @@ def test_train_vae_refuses_a_bad_device_or_shape_before_building_anything(tmp_pa
 def test_training_on_the_cpu_device_and_a_clear_error_where_cuda_is_missing(tmp_path):
     # `device="cpu"` goes through the same moves of the model and the batches that a CUDA device takes
     shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
-    settings = TrainSettings(base_steps=2, tunnel_steps=1, batch=4, eval_objects=4, log_every=1, emd_points=16, device="cpu")
+    settings = TrainSettings(base_steps=2, tunnel_steps=1, batch=4, eval_objects=4, log_every=1, emd_points=16, emd_warmup=0, device="cpu",
+                             threads=2)  # and the EMD assignments in a pool of two threads, as beside an accelerator
     result = train_vae(_objects(20), out_dir=tmp_path, settings=settings, shape=shape, log=lambda line: None)
     assert load_model(result.weights_path).shape == shape
     if not torch.cuda.is_available():

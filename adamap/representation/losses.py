@@ -7,6 +7,8 @@ assignment; F-score at tau from unsquared nearest-neighbour distances.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
+
 import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
@@ -44,11 +46,12 @@ def chamfer_l1(a: torch.Tensor, b: torch.Tensor, *, search: str = "cdist") -> to
     return (forward + backward) / 2
 
 
-def emd_train(a: torch.Tensor, b: torch.Tensor, *, points: int = 256, rng: np.random.Generator) -> torch.Tensor:
+def emd_train(a: torch.Tensor, b: torch.Tensor, *, points: int = 256, rng: np.random.Generator, pool: Executor | None = None) -> torch.Tensor:
     """EMD per cloud (B,) on a random `points`-point subsample of each, exact assignment.
 
-    The assignment is solved by `linear_sum_assignment` on the subsample; the gradient flows
-    through the matched pairs' distances.
+    The assignment is solved by `linear_sum_assignment` on the subsample, one cloud after the
+    other or, given a thread `pool`, side by side (scipy lets go of the GIL while it solves); the
+    gradient flows through the matched pairs' distances.
     """
     batch, count_a, _ = a.shape
     take = min(points, count_a, b.shape[1])
@@ -57,9 +60,14 @@ def emd_train(a: torch.Tensor, b: torch.Tensor, *, points: int = 256, rng: np.ra
     sub_a, sub_b = _gather(a, index_a), _gather(b, index_b)
     with torch.no_grad():
         cost = torch.cdist(sub_a, sub_b).cpu().numpy()
-    match = np.stack([linear_sum_assignment(cost[i])[1] for i in range(batch)])
+    match = np.stack(list((pool.map if pool is not None else map)(_assignment, cost)))
     matched = _gather(sub_b, torch.as_tensor(match, device=a.device))
     return (sub_a - matched).norm(dim=-1).mean(dim=1)
+
+
+def _assignment(cost: np.ndarray) -> np.ndarray:
+    """The column matched to each row of a square cost matrix (exact, `linear_sum_assignment`)."""
+    return linear_sum_assignment(cost)[1]
 
 
 def emd_exact(a: np.ndarray, b: np.ndarray, *, points: int | None = None, rng: np.random.Generator | None = None) -> float:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -69,7 +70,9 @@ class TrainSettings:
     seed: int = 0
     """Seed of the split, the batches and the initial weights."""
     threads: int = 1
-    """Torch threads (per worker)."""
+    """Torch threads (per worker), and above 1 as many threads solving the training EMD's
+    assignments side by side (for an accelerator beside many cores, where they are the CPU's
+    share of a step: an assignment of 128 points took about 2 ms here, 0.5 s for a batch of 256)."""
     workers: int = 1
     """Processes that train together, each on its own `batch` objects a step, their gradients
     averaged (torch.distributed over gloo on 127.0.0.1): `workers` x `batch` objects a step. On
@@ -117,13 +120,14 @@ def _batch(objects: ObjectClouds, indices: np.ndarray, *, rng, num_points: int) 
     return torch.from_numpy(clouds), torch.from_numpy(half.astype(np.float32))
 
 
-def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng, with_emd: bool = True) -> dict:
+def step_loss(model: TunnelVAE, clouds: torch.Tensor, half: torch.Tensor, *, rf: int, config: RepresentationConfig, emd_points: int, rng,
+              with_emd: bool = True, pool: Executor | None = None) -> dict:
     """The training loss of one batch and its parts (tensors). The Chamfer neighbours come from a
-    KD-tree on the CPU and from `torch.cdist` on an accelerator."""
+    KD-tree on the CPU and from `torch.cdist` on an accelerator; `pool` solves the EMD assignments."""
     recon, mu, logvar = model(clouds, rf=rf)
     recon_m, clouds_m = recon * half, clouds * half
     cd = chamfer_l1(recon_m, clouds_m, search="kdtree" if clouds.device.type == "cpu" else "cdist").mean()
-    emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng).mean() if with_emd else torch.zeros(())
+    emd = emd_train(recon_m, clouds_m, points=emd_points, rng=rng, pool=pool).mean() if with_emd else torch.zeros(())
     kl = kl_divergence(mu, logvar).mean()
     return {"loss": cd + config.beta * emd + config.kl_weight * kl, "cd": cd, "emd": emd, "kl": kl}
 
@@ -173,6 +177,8 @@ class _Run:
     log: object
     record: dict
     """What the checkpoint carries besides the weights: history, elapsed_s, resumes."""
+    pool: Executor | None = None
+    """Threads solving the EMD assignments (`settings.threads` > 1), else None: one by one."""
 
     @property
     def lead(self) -> bool:
@@ -208,7 +214,7 @@ def train_stage(model: TunnelVAE, run: _Run, *, tunnel: int, first_step: int = 1
         clouds, half = _batch(run.objects, rng.choice(run.train_idx, settings.batch), rng=rng, num_points=model.shape.num_points)
         clouds, half = clouds.to(device), half.to(device)
         with_emd = tunnel > 0 or step > settings.emd_warmup
-        parts = step_loss(model, clouds, half, rf=rf, config=run.config, emd_points=settings.emd_points, rng=rng, with_emd=with_emd)
+        parts = step_loss(model, clouds, half, rf=rf, config=run.config, emd_points=settings.emd_points, rng=rng, with_emd=with_emd, pool=run.pool)
         optimizer.zero_grad()
         parts["loss"].backward()
         if run.world > 1:
@@ -318,14 +324,19 @@ def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Pat
                 log(f"resuming {path}: stage {state['tunnel']} (RF {shape.rfs[state['tunnel']]}) after step {state['step']}, {record['elapsed_s']:.0f}s trained")
         elif resume and rank == 0:
             log(f"no checkpoint at {path}: starting afresh")
+        pool = ThreadPoolExecutor(settings.threads) if settings.threads > 1 else None
         run = _Run(rank=rank, world=world, objects=objects, train_idx=train_idx, val=(val_clouds.to(device), val_half.to(device)),
-                   out_dir=out_dir, settings=settings, config=config, log=log, record=record)
-        for tunnel in range(first_tunnel, len(shape.rfs)):
-            train_stage(model, run, tunnel=tunnel, first_step=first_step if tunnel == first_tunnel else 1,
-                        optimizer_state=optimizer_state if tunnel == first_tunnel else None)
-            if rank == 0:
-                save_weights(model, out_dir / "vae.npz")
-                log(f"checkpoint after RF {shape.rfs[tunnel]}: {out_dir / 'vae.npz'} ({record['elapsed_s']:.0f}s)")
+                   out_dir=out_dir, settings=settings, config=config, log=log, record=record, pool=pool)
+        try:
+            for tunnel in range(first_tunnel, len(shape.rfs)):
+                train_stage(model, run, tunnel=tunnel, first_step=first_step if tunnel == first_tunnel else 1,
+                            optimizer_state=optimizer_state if tunnel == first_tunnel else None)
+                if rank == 0:
+                    save_weights(model, out_dir / "vae.npz")
+                    log(f"checkpoint after RF {shape.rfs[tunnel]}: {out_dir / 'vae.npz'} ({record['elapsed_s']:.0f}s)")
+        finally:
+            if pool is not None:
+                pool.shutdown()
         return record
     finally:
         if world > 1:
