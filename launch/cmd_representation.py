@@ -56,6 +56,8 @@ def train_vae_command(
         raise typer.BadParameter(f"{device!r}: this torch sees no CUDA device", param_hint="--device")
     if schedule not in SCHEDULES:
         raise typer.BadParameter(f"{schedule!r}: choose one of {', '.join(SCHEDULES)}", param_hint="--schedule")
+    if decay_steps and schedule != "wsd":
+        raise typer.BadParameter("--decay-steps belongs to the wsd schedule: add --schedule wsd, or leave it out", param_hint="--decay-steps")
     if workers > 1 and kind != "cpu":
         raise typer.BadParameter("several workers train on the CPU only; on an accelerator raise --batch instead", param_hint="--workers")
     resolved = common.load(config)

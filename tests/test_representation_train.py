@@ -127,6 +127,7 @@ def test_cli_registers_train_vae_and_bench_representation(untrained, tmp_path):
         (["--decoder", "512,0"], "positive layer widths"),
         (["--conv", "wide"], "positive layer widths"),
         (["--schedule", "linear"], "choose one of cosine, wsd"),
+        (["--decay-steps", "100"], "belongs to the wsd schedule"),
     ],
 )
 def test_train_vae_refuses_a_bad_device_or_shape_before_building_anything(tmp_path, args, message):
