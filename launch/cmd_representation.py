@@ -41,30 +41,22 @@ def train_vae_command(
     tunnel_hidden: int = typer.Option(256, "--tunnel-hidden", min=0, help="Least hidden width of every tunnel's tail and head."),
 ) -> None:
     """Train the VAE with early-exit tunnels stage by stage on town scans and write its files."""
-    import torch
-
     from adamap.representation.dataset import TownDatasetSpec
     from adamap.representation.model import ModelShape
     from adamap.representation.release import train_release
-    from adamap.representation.train import SCHEDULES, ResumeError, TrainSettings
+    from adamap.representation.train import ResumeError, TrainSettings, check_settings
 
-    try:
-        kind = torch.device(device).type
-    except RuntimeError:
-        raise typer.BadParameter(f"{device!r} is not a torch device (cpu, cuda or cuda:N)", param_hint="--device") from None
-    if kind == "cuda" and not torch.cuda.is_available():
-        raise typer.BadParameter(f"{device!r}: this torch sees no CUDA device", param_hint="--device")
-    if schedule not in SCHEDULES:
-        raise typer.BadParameter(f"{schedule!r}: choose one of {', '.join(SCHEDULES)}", param_hint="--schedule")
-    if decay_steps and schedule != "wsd":
+    if decay_steps and schedule != "wsd":  # the settings take it and leave it unused; on the command line it is a slip
         raise typer.BadParameter("--decay-steps belongs to the wsd schedule: add --schedule wsd, or leave it out", param_hint="--decay-steps")
-    if workers > 1 and kind != "cpu":
-        raise typer.BadParameter("several workers train on the CPU only; on an accelerator raise --batch instead", param_hint="--workers")
     resolved = common.load(config)
     spec = TownDatasetSpec(seeds=tuple(int(s) for s in seeds.split(",") if s.strip()), cavs=cavs, frames=frames, frame_step=frame_step)
     settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed,
                              lr=lr, schedule=schedule, decay_steps=decay_steps, threads=threads, workers=workers, device=device,
                              checkpoint_every=checkpoint_every)
+    try:
+        check_settings(settings)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from None
     rep = resolved.representation
     shape = ModelShape(num_points=rep.num_points, rfs=tuple(rep.rfs), conv=_widths(conv, "--conv"),
                        decoder=_widths(decoder, "--decoder"), tunnel_hidden=tunnel_hidden)

@@ -15,7 +15,7 @@ from adamap.representation.dataset import TownDatasetSpec, split_by_vehicle, tow
 from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
 from adamap.representation.runtime import Representation
-from adamap.representation.train import CHECKPOINT, TrainResult, TrainSettings, evaluate_weights, train_vae
+from adamap.representation.train import TrainResult, TrainSettings, checkpoint_resumes, evaluate_weights, train_vae
 
 
 def train_release(
@@ -44,7 +44,7 @@ def train_release(
     if evaluate_only:
         history = history_from_log(Path(out_dir) / "train.log")
         train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
-        resumes = _checkpoint_resumes(Path(out_dir))
+        resumes = checkpoint_resumes(Path(out_dir))
         result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, train_s=train_s, history=history,
                                   resumes=resumes, log=log)
     else:
@@ -81,16 +81,6 @@ def history_from_log(path: Path) -> list[dict]:
         values = match.groups()
         history.append({name: (int(v) if name in ("rf", "step", "steps") else float(v)) for name, v in zip(names, values)})
     return history
-
-
-def _checkpoint_resumes(out_dir: Path) -> list[dict]:
-    """Where the run in out_dir was resumed, from its checkpoint ([] without one)."""
-    path = out_dir / CHECKPOINT
-    if not path.exists():
-        return []
-    import torch
-
-    return list(torch.load(path, map_location="cpu", weights_only=True).get("resumes", []))
 
 
 def _last_per_rf(history: list[dict]) -> list[dict]:

@@ -91,6 +91,22 @@ class TrainSettings:
 SCHEDULES = ("cosine", "wsd")
 
 
+def check_settings(settings: TrainSettings) -> None:
+    """ValueError naming what to fix in settings that no run could take (before any work)."""
+    if settings.schedule not in SCHEDULES:
+        raise ValueError(f"schedule {settings.schedule!r}: choose one of {', '.join(SCHEDULES)}")
+    if settings.workers < 1:
+        raise ValueError(f"workers must be at least 1, got {settings.workers}")
+    try:
+        kind = torch.device(settings.device).type
+    except RuntimeError:
+        raise ValueError(f"{settings.device!r} is not a torch device (cpu, cuda or cuda:N)") from None
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {settings.device!r}: this torch sees no CUDA device (use --device cpu)")
+    if settings.workers > 1 and kind != "cpu":
+        raise ValueError("several workers train on the CPU only; on an accelerator raise --batch instead")
+
+
 @dataclass
 class TrainResult:
     """What `train_vae` wrote and measured."""
@@ -266,6 +282,12 @@ def _save_checkpoint(model: TunnelVAE, optimizer, run: _Run, *, tunnel: int, ste
     return path
 
 
+def checkpoint_resumes(out_dir: Path) -> list[dict]:
+    """Where the run in out_dir was resumed, from its checkpoint ([] without one)."""
+    path = Path(out_dir) / CHECKPOINT
+    return list(torch.load(path, map_location="cpu", weights_only=True).get("resumes", [])) if path.exists() else []
+
+
 def _check_resume(state: dict, settings: TrainSettings, shape: ModelShape, objects: ObjectClouds) -> None:
     """Refuse a checkpoint that the settings would not have written; ResumeError says what differs."""
     if state["shape"] != asdict(shape):
@@ -343,10 +365,6 @@ def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Pat
             torch.distributed.destroy_process_group()
 
 
-def _worker(rank: int, *args) -> None:
-    _train(rank, *args)
-
-
 def train_vae(
     objects: ObjectClouds,
     *,
@@ -367,15 +385,7 @@ def train_vae(
 
     The metrics are measured on held-out vehicles with the float16 weights as written.
     """
-    if settings.schedule not in SCHEDULES:
-        raise ValueError(f"unknown schedule {settings.schedule!r} ({' or '.join(SCHEDULES)})")
-    if settings.workers < 1:
-        raise ValueError(f"workers must be at least 1, got {settings.workers}")
-    device = torch.device(settings.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device {settings.device!r}: this torch sees no CUDA device (use --device cpu)")
-    if settings.workers > 1 and device.type != "cpu":
-        raise ValueError("several workers train on the CPU only; on an accelerator raise --batch instead")
+    check_settings(settings)
     torch.set_num_threads(settings.threads)
     shape = shape or ModelShape(num_points=config.num_points, rfs=tuple(config.rfs))
     out_dir = Path(out_dir)
@@ -386,7 +396,7 @@ def train_vae(
     if settings.workers == 1:
         record = _train(0, *args)
     else:
-        torch.multiprocessing.spawn(_worker, args=args, nprocs=settings.workers, join=True)
+        torch.multiprocessing.spawn(_train, args=args, nprocs=settings.workers, join=True)
         record = {key: value for key, value in torch.load(out_dir / CHECKPOINT, map_location="cpu", weights_only=True).items()
                   if key in ("history", "elapsed_s", "resumes")}
     weights_path = out_dir / "vae.npz"
