@@ -25,10 +25,18 @@ from adamap.mapping.synthetic import descriptor_at
 from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
+from adamap.geometry import world_from_lidar
 from adamap.representation.codec import latent_size_bytes
+from adamap.representation.scan import lidar_from_box, snap_box_clouds
 from adamap.schema import (LABELS, ROW_ID_MODULUS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate,
                            SchemaError, VehicleReport, VehicleState, unpack_keep_alives, unpack_row_shapes, unpack_seen)
 from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
+
+
+def _world_from_pose(pose) -> np.ndarray:
+    """T_l2g (4, 4) of an ego pose [x, y, z, roll, pitch, yaw]."""
+    x, y, z, roll, pitch, yaw = (float(v) for v in pose)
+    return world_from_lidar(x, y, z, roll=roll, pitch=pitch, yaw=yaw)
 
 
 @dataclass
@@ -252,8 +260,11 @@ class EdgeRuntime:
             vehicle_ids.extend([arrival.report.vehicle_id] * (len(parts) - len(vehicle_ids)))
         columns = DescriptorColumns.concat(parts, vehicle_ids)
 
+        poses = {arrival.report.vehicle_id: arrival.report.ego_pose for arrival in batch if arrival.report.ego_pose is not None}
+
         def decode_shapes(indices, points_per_view, offset):
-            return self.decoder.decode(columns, indices, points=points_per_view, offset=offset)
+            clouds = self.decoder.decode(columns, indices, points=points_per_view, offset=offset)
+            return self._on_rays(clouds, columns, indices, poses) if self.config.representation.snap_to_rays else clouds
 
         start = time.thread_time()
         if seen_ids:
@@ -262,6 +273,27 @@ class EdgeRuntime:
         stats = self.map.ingest_columns(frame=batch[0].report.frame, stamp_ns=stamp_ns, columns=columns,
                                         decode_shapes=decode_shapes)
         return stats.decode_ms, stats.match_ms + stats.fuse_ms + seen_ms, stats
+
+    def _on_rays(self, clouds: list, columns: DescriptorColumns, indices, poses: dict) -> list:
+        """The VAE-decoded `clouds` of rows `indices` moved onto the rays of the LiDAR that saw
+        them (`representation/scan.py`), from their reports' ego poses (the LiDAR in the world)."""
+        rows = np.arange(len(columns)) if indices is None else np.asarray(indices, np.int64)
+        picked = [k for k, cloud in enumerate(clouds)
+                  if cloud is not None and SHAPE_CODECS[int(columns.codec[rows[k]])].startswith("vae")
+                  and int(columns.vehicle_id[rows[k]]) in poses and bool((columns.size_m[rows[k]] > 0).all())]
+        by_count: dict[int, list[int]] = {}
+        for k in picked:
+            by_count.setdefault(len(clouds[k]), []).append(k)
+        out = list(clouds)
+        for members in by_count.values():
+            at = rows[members]
+            transforms = np.stack([lidar_from_box(_world_from_pose(poses[int(columns.vehicle_id[r])]), center=columns.center_m[r],
+                                                  yaw=float(columns.yaw_rad[r])) for r in at])
+            snapped = snap_box_clouds(np.stack([clouds[k] for k in members]), sizes=columns.size_m[at], lidar_from_box=transforms,
+                                      lidar=self.config.lidar)
+            for k, cloud in zip(members, snapped):
+                out[k] = cloud
+        return out
 
     def _record(self, arrival: Arrival, *, queue_ms: float, edge_ms: float) -> LatencyRecord:
         message, report = arrival.delivered, arrival.report

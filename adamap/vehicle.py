@@ -289,13 +289,15 @@ class VehicleRuntime:
         return descriptors, chosen
 
     def _score(self, descriptors: list[ObjectDescriptor], localized: LocalizationResult, frame: SensorFrame) -> dict:
-        """Reconstruction CD (metres, true scale) of what was sent; not part of the timed work.
+        """Reconstruction CD (metres, true scale) of what was sent, as the edge reconstructs it
+        (moved onto this scan's rays with `[representation] snap_to_rays`); not part of the timed work.
 
         Against at most `SCORE_POINTS` of the object's raw points (a seeded random subset of
         larger clouds: the cost of the nearest-neighbour queries grows with the raw points, and a
         subset makes the reconstruction-to-input direction, if anything, larger)."""
         from adamap.representation.codec import decode_latent
         from adamap.representation.losses import cd_l1
+        from adamap.representation.scan import lidar_from_box, snap_box_clouds
 
         by_track = {o.track_id: o for o in localized.objects}
         vae = [d for d in descriptors if d.shape_codec.startswith("vae")]
@@ -303,6 +305,9 @@ class VehicleRuntime:
             return {"cd_m_mean": None, "cd_m": []}
         latents = [decode_latent(d.shape, rf=d.rf, precision=d.shape_codec.removeprefix("vae-")) for d in vae]
         clouds = self.representation.decode(latents, [d.rf for d in vae])
+        if self.config.representation.snap_to_rays:  # as the edge reconstructs them
+            clouds = snap_box_clouds(clouds, sizes=np.array([d.size_m for d in vae]), lidar=self.config.lidar, lidar_from_box=np.stack(
+                [lidar_from_box(frame.world_from_lidar, center=d.center_m, yaw=d.yaw_rad) for d in vae]))
         cds = []
         for d, cloud in zip(vae, clouds):
             obj = by_track[d.track_id]

@@ -98,20 +98,23 @@ def bench_representation_command(
     holdout: str = typer.Option(None, "--holdout", help="Held-out objects .npz; default the sample shipped with the weights."),
     no_emd: bool = typer.Option(False, "--no-emd", help="Skip the exact EMD (the slow part)."),
     objects: int = typer.Option(None, "--objects", min=1, help="Use only the first this many held-out objects."),
+    decoder_only: bool = typer.Option(False, "--decoder-only", help="Measure the decoder's output as it is, not moved onto the LiDAR's rays as the edge does."),
 ) -> None:
     """Every level (RF x precision) beside zstd and Draco, on held-out objects, one thread."""
     from adamap.representation.bench import bench_representation
 
-    result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure)
+    result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure, on_rays=not decoder_only)
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return
-    typer.echo(f"{result['objects']} held-out objects, {result['raw_points_mean']:.0f} raw points on average, {result['threads']} thread")
-    typer.echo(f"{'level':<16}{'CD mean m':>10}{'CD p95 m':>10}{'EMD m':>9}{'bytes':>7}{'ratio':>8}{'enc ms':>8}{'dec ms':>8}")
+    typer.echo(f"{result['objects']} held-out objects, {result['raw_points_mean']:.0f} raw points on average, {result['threads']} thread; "
+               + ("reconstructions on the LiDAR's rays, as the edge makes them" if result["on_rays"] else "the decoder's output as it is"))
+    typer.echo(f"{'level':<16}{'CD mean m':>10}{'CD p95 m':>10}{'EMD m':>9}{'bytes':>7}{'ratio':>8}{'enc ms':>8}{'dec ms':>8}{'decoder CD':>11}")
     for name, row in result["levels"].items():
         typer.echo(
             f"{name:<16}{row['cd_m_mean']:>10.4f}{row['cd_m_p95']:>10.4f}{row['emd_m_mean']:>9.4f}{row['bytes_per_object']:>7}"
             f"{row['compression_ratio_mean']:>8.1f}{row['encode_ms_per_object']:>8.3f}{row['decode_ms_per_object']:>8.3f}"
+            f"{row['decoder_cd_m_mean']:>11.4f}"
         )
     for name, row in result["baselines"].items():
         typer.echo(f"{name:<16}{row['cd_m_mean']:>10.4f}{'':>19}{row['bytes_per_object']:>7.0f}{row['compression_ratio_mean']:>8.2f}")

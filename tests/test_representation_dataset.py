@@ -93,3 +93,26 @@ def test_cache_round_trip_subset_and_concatenate(tmp_path):
     np.testing.assert_array_equal(both.raw(len(objects) + 1), objects.raw(0))
     clouds = both.resampled(64, rng=np.random.default_rng(0))
     assert clouds.shape == (len(both), 64, 3) and clouds.dtype == np.float32
+
+
+def test_each_object_keeps_where_its_scans_lidar_stood(tmp_path):
+    source = StandInSource()
+    objects = extract_objects(frames_of(source, frame_indices=[2], cav_ids=[11]))
+    frame = source.frame(11, 2)
+    for i in range(len(objects)):
+        metric = objects.raw(i) * objects.sizes[i] / 2
+        in_lidar = transform_points(objects.lidar_from_box[i], metric)
+        hit = frame.points_in_lidar[frame.hit_vehicle == objects.vehicle_keys[i], :3]
+        np.testing.assert_allclose(in_lidar, hit, atol=1e-4)
+    loaded = load_objects(objects.save(tmp_path / "objects.npz"))
+    np.testing.assert_array_equal(loaded.lidar_from_box, objects.lidar_from_box)
+    np.testing.assert_array_equal(loaded.subset(np.array([1])).lidar_from_box[0], objects.lidar_from_box[1])
+
+
+def test_samples_written_before_the_lidar_poses_load_without_them(tmp_path):
+    source = StandInSource()
+    objects = extract_objects(frames_of(source, frame_indices=[0], cav_ids=[10]))
+    objects.lidar_from_box = None
+    loaded = load_objects(objects.save(tmp_path / "old.npz"))
+    assert loaded.lidar_from_box is None and loaded.subset(np.array([0])).lidar_from_box is None
+    np.testing.assert_array_equal(loaded.points, objects.points)

@@ -321,3 +321,42 @@ def test_a_report_leaves_out_the_ego_state_only_where_the_receivers_dead_reckon_
     truth = ego_pose(source.frame(1, 0))
     assert not any(strict.step(frame, stamp_ns=frame * 100_000_000, local_map=_listing(1, frame=0, pose=truth))[0].reckoned
                    for frame in range(3))
+
+
+@pytest.mark.parametrize("on_rays", [True, False])
+def test_the_edge_puts_decoded_shapes_on_the_rays_of_the_lidar_that_saw_them(runtime_parts, on_rays):
+    """Through a real edge: with `snap_to_rays` every VAE-decoded point the map is given lies on a
+    ray of the reporting CAV's LiDAR (at its ego pose, in the descriptor's box); without, the
+    decoder's points do not."""
+    from adamap.edge import EdgeRuntime
+    from adamap.geometry import transform_points
+    from adamap.representation.frames import from_box_frame
+    from adamap.representation.scan import snap_to_rays
+    from adamap.shapes import ShapeDecoder
+
+    source, representation = runtime_parts
+    config = replace(AdaMapConfig(), fleet__policy="adamap-lite", fleet__cavs=4, representation__snap_to_rays=on_rays)
+    runtime = VehicleRuntime(1, source=source, config=config, representation=representation)
+    edge, given = EdgeRuntime(config, decoder=ShapeDecoder(representation)), []
+    ingest = edge.map.ingest_columns
+
+    def capture(*, columns, decode_shapes, **kwargs):
+        given.append((columns, decode_shapes(np.arange(len(columns)), None, 0)))
+        return ingest(columns=columns, decode_shapes=decode_shapes, **kwargs)
+
+    edge.map.ingest_columns = capture
+    _through_edge(runtime, edge, LocalMap(), 0, 0)
+    frame = source.frame(1, 0)
+    lidar_from_world = np.linalg.inv(frame.world_from_lidar)
+    off_ray = []
+    for columns, clouds in given:
+        for k, cloud in enumerate(clouds):
+            assert cloud is not None
+            world = from_box_frame(cloud, center=columns.center_m[k], size=columns.size_m[k], yaw=float(columns.yaw_rad[k]))
+            in_lidar = transform_points(lidar_from_world, world)
+            off_ray.append(np.linalg.norm(snap_to_rays(in_lidar, config.lidar) - in_lidar, axis=1).max())
+    assert off_ray, "the CAV sent shapes"
+    if on_rays:
+        assert max(off_ray) < 1e-3  # the pose travels as float32
+    else:
+        assert min(off_ray) > 1e-2

@@ -14,12 +14,14 @@ import numpy as np
 import torch
 import zstandard
 
+from adamap.config import LidarConfig
 from adamap.representation.codec import PRECISIONS, latent_size_bytes, quantize
 from adamap.representation.dataset import ObjectClouds, load_objects
 from adamap.representation.frames import to_metric_box_frame
 from adamap.representation.evaluate import EMD_POINTS
 from adamap.representation.losses import cd_l1, emd_exact
 from adamap.representation.runtime import WEIGHTS_DIR, Representation
+from adamap.representation.scan import snapper
 
 DEFAULT_HOLDOUT = WEIGHTS_DIR / "holdout.npz"
 HOLDOUT_SEED = 2
@@ -72,10 +74,15 @@ def bench_baselines(objects: ObjectClouds) -> dict:
     return result
 
 
-def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, with_emd: bool = True) -> dict:
+def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, with_emd: bool = True, snap=None) -> dict:
     """Per level: CD (mean, p95) and EMD in metres, bytes, compression ratio, ms per object
     (`encode_ms_per_object` on what a vehicle encodes, `encoder_clouds`; `encode_1024_ms_per_object`
-    on the clouds resampled to 1024 points)."""
+    on the clouds resampled to 1024 points).
+
+    With `snap` (`scan.snapper`: the edge moves each decoded point onto its LiDAR's rays) the CD,
+    EMD and decode time are those of the snapped reconstructions, what the edge uses;
+    `decoder_cd_m_mean` and `decoder_cd_m_p95` are the decoder's output alone, `snap_ms_per_object`
+    the snapping's share of the decode time."""
     result = {}
     raw_bytes = objects.num_points * 12
     truth_m = to_metric_box_frame(clouds, size=objects.sizes)
@@ -94,6 +101,13 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
             start = time.perf_counter()
             recon = rep.decode(wire, rfs)
             decode_ms = (time.perf_counter() - start) * 1e3 / len(clouds)
+            decoder_m = to_metric_box_frame(recon, size=objects.sizes)
+            decoder_cd = np.array([cd_l1(truth_m[i], decoder_m[i]) for i in range(len(clouds))])
+            snap_ms = 0.0
+            if snap is not None:
+                start = time.perf_counter()
+                recon = snap(recon)
+                snap_ms = (time.perf_counter() - start) * 1e3 / len(clouds)
             recon_m = to_metric_box_frame(recon, size=objects.sizes)
             cd = np.array([cd_l1(truth_m[i], recon_m[i]) for i in range(len(clouds))])
             cd_raw = np.array([cd_l1(_raw_metric(objects, i), recon_m[i]) for i in range(len(clouds))])
@@ -104,9 +118,11 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
                 "rf": rf, "precision": precision,
                 "cd_m_mean": float(cd.mean()), "cd_m_p95": float(np.percentile(cd, 95)),
                 "cd_vs_raw_m_mean": float(cd_raw.mean()), "emd_m_mean": float(np.mean(emd)),
+                "on_rays": snap is not None,
+                "decoder_cd_m_mean": float(decoder_cd.mean()), "decoder_cd_m_p95": float(np.percentile(decoder_cd, 95)),
                 "bytes_per_object": size, "compression_ratio_mean": float(np.mean(raw_bytes / size)),
                 "encode_ms_per_object": encode_ms, "encode_1024_ms_per_object": encode_1024_ms,
-                "decode_ms_per_object": decode_ms,
+                "decode_ms_per_object": decode_ms + snap_ms, "snap_ms_per_object": snap_ms,
             }
     return result
 
@@ -123,9 +139,11 @@ def holdout_clouds(objects: ObjectClouds, *, num_points: int = 1024) -> np.ndarr
     return objects.resampled(num_points, rng=np.random.default_rng(HOLDOUT_SEED))
 
 
-def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, objects_max: int | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1) -> dict:
+def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, objects_max: int | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1,
+                         on_rays: bool = True, lidar: LidarConfig = LidarConfig()) -> dict:
     """Measure every level and the baselines on held-out objects (the first `objects_max` of
-    them, if given); optionally draw the figure."""
+    them, if given); optionally draw the figure. `on_rays`: measure the reconstructions as the
+    edge makes them, on the rays of `lidar` (possible when the sample keeps its LiDAR poses)."""
     torch.set_num_threads(threads)
     rep = Representation.load(weights, threads=threads)
     objects = load_objects(holdout or DEFAULT_HOLDOUT)
@@ -133,20 +151,24 @@ def bench_representation(*, weights: str | Path | None = None, holdout: str | Pa
     if objects_max is not None and objects_max < len(objects):
         keep = np.arange(objects_max)
         objects, clouds = objects.subset(keep), clouds[keep]
+    snap = snapper(objects.sizes, objects.lidar_from_box, lidar) if on_rays else None
     result = {
         "objects": len(objects),
         "raw_points_mean": float(objects.num_points.mean()),
         "threads": threads,
-        "levels": bench_levels(rep, objects, clouds, with_emd=with_emd),
+        "on_rays": snap is not None,
+        "levels": bench_levels(rep, objects, clouds, with_emd=with_emd, snap=snap),
         "baselines": bench_baselines(objects),
     }
     if figure:
-        result["figure"] = str(draw_figure(rep, objects, clouds, path=figure))
+        result["figure"] = str(draw_figure(rep, objects, clouds, path=figure, lidar=lidar if on_rays else None))
     return result
 
 
-def draw_figure(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, path: str | Path, rfs=(4, 64)) -> Path:
-    """PNG of one object's input cloud beside its reconstructions at `rfs`, in metres."""
+def draw_figure(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, *, path: str | Path, rfs=(4, 64),
+                lidar: LidarConfig | None = None) -> Path:
+    """PNG of one object's input cloud beside its reconstructions at `rfs`, in metres (moved
+    onto the rays of `lidar`, as the edge does, when given and the sample keeps its poses)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -156,7 +178,10 @@ def draw_figure(rep: Representation, objects: ObjectClouds, clouds: np.ndarray, 
     size = objects.sizes[index]
     panels = [("input", to_metric_box_frame(objects.raw(index), size=size))]
     for rf in rfs:
-        recon = rep.decode(rep.encode(clouds[index : index + 1], [rf]), [rf])[0]
+        recon = rep.decode(rep.encode(clouds[index : index + 1], [rf]), [rf])
+        one = objects.subset(np.array([index]))
+        snap = snapper(one.sizes, one.lidar_from_box, lidar) if lidar is not None else None
+        recon = (snap(recon) if snap is not None else recon)[0]
         panels.append((f"RF {rf} ({latent_size_bytes(rf, 'float16')} B)", to_metric_box_frame(recon, size=size)))
     fig = plt.figure(figsize=(4 * len(panels), 4))
     for k, (title, points) in enumerate(panels):

@@ -2,7 +2,7 @@
 
 Every vehicle that a CAV's scan hit with at least `min_points` points becomes one sample: its
 points in the box frame of its ground-truth box (see `frames.py`), with the box size, the vehicle
-type, the viewing distance and the raw point count. Samples are split by vehicle (never by
+type, the viewing distance, the raw point count and where the scan's LiDAR stood (`scan.py`). Samples are split by vehicle (never by
 view), so that the held-out split holds vehicles the model never saw.
 """
 
@@ -18,6 +18,7 @@ import numpy as np
 
 from adamap.geometry import transform_points
 from adamap.representation.frames import resample, to_box_frame
+from adamap.representation.scan import lidar_from_box
 
 
 @dataclass
@@ -27,7 +28,9 @@ class ObjectClouds:
     `points` (P, 3) float32 box-frame points of every object in a row; object i owns
     points[offsets[i]:offsets[i + 1]]. Per object (K,): `sizes` (K, 3) full box sizes in metres,
     `vehicle_keys` int64 (unique per vehicle across towns), `type_codes` int64, `distance_m`
-    float32 from the sensor to the box centre, `num_points` int64 raw point count.
+    float32 from the sensor to the box centre, `num_points` int64 raw point count and
+    `lidar_from_box` (K, 4, 4) float64, the true-scale box frame in the LiDAR frame of the scan
+    (`scan.lidar_from_box`); None in samples written before it was kept.
     """
 
     points: np.ndarray
@@ -36,6 +39,7 @@ class ObjectClouds:
     vehicle_keys: np.ndarray
     type_codes: np.ndarray
     distance_m: np.ndarray
+    lidar_from_box: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.sizes)
@@ -60,6 +64,7 @@ class ObjectClouds:
             vehicle_keys=self.vehicle_keys[indices],
             type_codes=self.type_codes[indices],
             distance_m=self.distance_m[indices],
+            lidar_from_box=None if self.lidar_from_box is None else self.lidar_from_box[indices],
         )
 
     def resampled(self, n: int, *, rng: np.random.Generator, indices: np.ndarray | None = None) -> np.ndarray:
@@ -70,17 +75,18 @@ class ObjectClouds:
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, **self.__dict__)
+        np.savez_compressed(path, **{name: value for name, value in self.__dict__.items() if value is not None})
         return path
 
 
 def load_objects(path: str | Path) -> ObjectClouds:
     with np.load(path) as data:
-        return ObjectClouds(**{name: data[name] for name in ObjectClouds.__dataclass_fields__})
+        return ObjectClouds(**{name: data[name] for name in ObjectClouds.__dataclass_fields__ if name in data.files})
 
 
 def objects_of_frame(frame, *, min_points: int, key_base: int = 0) -> list[tuple]:
-    """(box-frame points, size, vehicle key, type code, distance) per vehicle hit >= min_points."""
+    """(box-frame points, size, vehicle key, type code, distance, lidar_from_box) per vehicle hit
+    >= min_points."""
     hit = frame.hit_vehicle
     if len(hit) == 0:
         return []
@@ -95,7 +101,8 @@ def objects_of_frame(frame, *, min_points: int, key_base: int = 0) -> list[tuple
         center, size, yaw = frame.truth.centers[row], frame.truth.sizes[row], float(frame.truth.yaws[row])
         box_points = to_box_frame(world[hit == vehicle_id], center=center, size=size, yaw=yaw)
         distance = float(np.linalg.norm(center - sensor))
-        found.append((box_points, size, key_base + int(vehicle_id), int(frame.truth.type_codes[row]), distance))
+        found.append((box_points, size, key_base + int(vehicle_id), int(frame.truth.type_codes[row]), distance,
+                      lidar_from_box(frame.world_from_lidar, center=center, yaw=yaw)))
     return found
 
 
@@ -114,13 +121,16 @@ def _pack(found: list[tuple]) -> ObjectClouds:
         vehicle_keys=np.array([item[2] for item in found], dtype=np.int64),
         type_codes=np.array([item[3] for item in found], dtype=np.int64),
         distance_m=np.array([item[4] for item in found], dtype=np.float32),
+        lidar_from_box=(np.array([item[5] for item in found], dtype=np.float64).reshape(-1, 4, 4)
+                        if all(len(item) > 5 and item[5] is not None for item in found) else None),
     )
 
 
 def concatenate(parts: list[ObjectClouds]) -> ObjectClouds:
-    """All objects of `parts`, one after the other."""
+    """All objects of `parts`, one after the other (their LiDAR poses if every part has them)."""
     found = [
-        (part.raw(i), part.sizes[i], part.vehicle_keys[i], part.type_codes[i], part.distance_m[i])
+        (part.raw(i), part.sizes[i], part.vehicle_keys[i], part.type_codes[i], part.distance_m[i],
+         part.lidar_from_box[i] if part.lidar_from_box is not None else None)
         for part in parts
         for i in range(len(part))
     ]
@@ -166,7 +176,10 @@ def town_objects(spec: TownDatasetSpec, *, cache_dir: str | Path = "runs/cache",
 
     path = Path(cache_dir) / f"vae_objects_{spec.key()}.npz"
     if path.exists():
-        return load_objects(path)
+        cached = load_objects(path)
+        if cached.lidar_from_box is not None:
+            return cached
+        log(f"{path} was written before the scans' LiDAR poses were kept: building it again")
     parts = []
     for seed in spec.seeds:
         source = open_source("town", seed=seed, cavs=spec.cavs, frames=spec.frames)

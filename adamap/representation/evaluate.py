@@ -62,9 +62,12 @@ def summarize(errors: ObjectErrors) -> dict:
     }
 
 
-def evaluate(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, *, precision: str | None = None, with_emd: bool = True) -> dict:
-    """Summary per RF (keyed by str(rf)) on clouds (K, N, 3) with box `sizes` (K, 3)."""
+def evaluate(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, *, precision: str | None = None, with_emd: bool = True,
+             snap=None) -> dict:
+    """Summary per RF (keyed by str(rf)) on clouds (K, N, 3) with box `sizes` (K, 3); `snap`
+    (reconstructions -> the same) applied to the reconstructions first, as the edge does."""
+    snap = snap or (lambda recon: recon)
     return {
-        str(rf): summarize(object_errors(clouds, reconstruct(rep, clouds, rf=rf, precision=precision), sizes, with_emd=with_emd))
+        str(rf): summarize(object_errors(clouds, snap(reconstruct(rep, clouds, rf=rf, precision=precision)), sizes, with_emd=with_emd))
         for rf in rep.rfs
     }

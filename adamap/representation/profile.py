@@ -80,13 +80,21 @@ def _timed(function, *args) -> tuple[object, float]:
     return result, (time.perf_counter() - start) * 1e3
 
 
-def profile_level(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, rf: int, precision: str, beta: float) -> ProfileLevel:
-    """Measure one level on clouds (K, N, 3) box frame with box sizes (K, 3) and raw counts (K,)."""
+def profile_level(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, rf: int, precision: str, beta: float,
+                  snap=None) -> ProfileLevel:
+    """Measure one level on clouds (K, N, 3) box frame with box sizes (K, 3) and raw counts (K,).
+
+    `snap` (box-frame reconstructions (K, N, 3) -> the same) is what the edge does to a decoded
+    cloud before it uses it (`scan.snap_box_clouds` with the objects' LiDAR poses); its time is
+    part of the decode time."""
     rfs = [rf] * len(clouds)
     rep.decode(rep.encode(clouds[:8], rfs[:8]), rfs[:8])
     latents, encode_ms = _timed(rep.encode, clouds, rfs)
     wire = list(quantize(np.stack(latents), precision=precision))
     recon, decode_ms = _timed(rep.decode, wire, rfs)
+    if snap is not None:
+        recon, snap_ms = _timed(snap, recon)
+        decode_ms += snap_ms
     errors = object_errors(clouds, recon, sizes)
     return ProfileLevel(
         rf=rf, precision=precision, latent_bytes=latent_size_bytes(rf, precision),
@@ -96,10 +104,11 @@ def profile_level(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, nu
     )
 
 
-def build_profile(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, beta: float = 1e-4, precisions=PRECISIONS) -> Profile:
-    """Every (RF, precision) level of `rep` on the given held-out objects."""
+def build_profile(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, beta: float = 1e-4, precisions=PRECISIONS,
+                  snap=None) -> Profile:
+    """Every (RF, precision) level of `rep` on the given held-out objects (`snap` as in `profile_level`)."""
     return Profile([
-        profile_level(rep, clouds, sizes, num_points, rf=rf, precision=precision, beta=beta)
+        profile_level(rep, clouds, sizes, num_points, rf=rf, precision=precision, beta=beta, snap=snap)
         for rf in rep.rfs
         for precision in precisions
     ])

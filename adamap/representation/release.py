@@ -9,12 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from adamap.config import RepresentationConfig
+from adamap.config import LidarConfig, RepresentationConfig
 from adamap.representation.bench import holdout_clouds
 from adamap.representation.dataset import TownDatasetSpec, split_by_vehicle, town_objects
 from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
 from adamap.representation.runtime import Representation
+from adamap.representation.scan import snapper
 from adamap.representation.train import TrainResult, TrainSettings, checkpoint_resumes, evaluate_weights, train_vae
 
 
@@ -31,6 +32,7 @@ def train_release(
     evaluate_only: bool = False,
     resume: bool = False,
     shape=None,
+    lidar: LidarConfig = LidarConfig(),
     log=print,
 ) -> TrainResult:
     """Build (or read the cached) town dataset, train, and write the files shipped in weights/.
@@ -38,6 +40,8 @@ def train_release(
     Besides `train_vae`'s files: holdout.npz (a sample of held-out objects, raw points) with its
     per-RF CD in metrics.json under "shipped_sample", and profile.npz (the profile dataset D).
     `shape` (a `ModelShape`; default its defaults at the config's points and RFs) sizes the model.
+    With `config.snap_to_rays`, the sample's CD is also measured as the edge reconstructs it (on
+    the rays of `lidar`, "shipped_sample_on_rays") and the profile holds those reconstructions.
     """
     objects = town_objects(spec, cache_dir=cache_dir, log=log)
     info = {**asdict(spec), "objects": len(objects), "vehicles": int(len(np.unique(objects.vehicle_keys)))}
@@ -56,11 +60,15 @@ def train_release(
     sample.save(Path(out_dir) / "holdout.npz")
     clouds = holdout_clouds(sample, num_points=rep.num_points)
     result.metrics["shipped_sample"] = evaluate(rep, clouds, sample.sizes, precision="float16", with_emd=False)
+    snap = snapper(sample.sizes, sample.lidar_from_box, lidar) if config.snap_to_rays else None
+    if snap is not None:
+        result.metrics["shipped_sample_on_rays"] = evaluate(rep, clouds, sample.sizes, precision="float16", with_emd=False, snap=snap)
     result.metrics_path.write_text(json.dumps(result.metrics, indent=2))
     log(f"held-out sample of {len(sample)} objects written")
     profiled = objects.subset(order[:profile_objects])
     profile_clouds = profiled.resampled(rep.num_points, rng=np.random.default_rng(settings.seed + 4))
-    profile = build_profile(rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta)
+    profile_snap = snapper(profiled.sizes, profiled.lidar_from_box, lidar) if config.snap_to_rays else None
+    profile = build_profile(rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta, snap=profile_snap)
     profile.save(Path(out_dir) / "profile.npz")
     log(f"profile of {len(profiled)} objects x {len(profile.levels)} levels written")
     if command:
@@ -131,6 +139,10 @@ def write_readme(out_dir: str | Path, *, command: str) -> Path:
     if sample:
         lines += ["", "CD-L1 mean (m) of the shipped held-out sample through the float16 wire format (checked by "
                   "`tests/test_representation_shipped.py`): " + ", ".join(f"RF {rf} {row['cd_l1_m_mean']:.4f}" for rf, row in sample.items()) + "."]
+    on_rays = metrics.get("shipped_sample_on_rays", {})
+    if on_rays:
+        lines += ["", "The same, as the edge reconstructs it (each decoded point moved onto the nearest ray of the LiDAR that "
+                  "saw the object, `adamap/representation/scan.py`): " + ", ".join(f"RF {rf} {row['cd_l1_m_mean']:.4f}" for rf, row in on_rays.items()) + "."]
     path = out_dir / "README.md"
     path.write_text("\n".join(lines) + "\n")
     return path
