@@ -73,7 +73,7 @@ def train_vae_command(
         command = f"{command} > {out}/train.log  # trains and writes vae.npz\n{command} --evaluate-only  # scores it, writes the rest"
     try:
         result = train_release(out_dir=out, spec=spec, settings=settings, config=resolved.representation, cache_dir=cache, command=command,
-                               evaluate_only=evaluate_only, resume=resume, shape=shape, log=typer.echo)
+                               evaluate_only=evaluate_only, resume=resume, shape=shape, lidar=resolved.lidar, log=typer.echo)
     except ResumeError as error:
         raise typer.BadParameter(f"{error} ({out}/checkpoint.pt)", param_hint="--resume") from None
     for rf, row in result.metrics["per_rf"].items():

@@ -256,3 +256,26 @@ def test_cli_resume_refuses_changed_settings_with_a_message(tmp_path):
     assert refused.exit_code != 0 and "resume with the checkpoint's settings: batch 4 (asked 8)" in refused.output, refused.output
     again = runner.invoke(app, [*args, "--resume"])  # the finished run: nothing left to train, scored again
     assert again.exit_code == 0 and "resuming" in again.output and "RF  4 [" not in again.output, again.output
+
+
+def test_bench_measures_the_reconstructions_on_the_rays_where_the_sample_keeps_its_poses(untrained, tmp_path):
+    from adamap.config import LidarConfig
+    from adamap.geometry import world_from_lidar
+    from adamap.representation.bench import bench_representation
+    from adamap.representation.scan import lidar_from_box, snapper
+
+    weights, rep = untrained
+    objects = _objects(3, seed=2)
+    clouds = objects.resampled(1024, rng=np.random.default_rng(0))
+    plain = bench_levels(rep, objects, clouds, with_emd=False)["rf4_float16"]
+    assert not plain["on_rays"] and plain["cd_m_mean"] == plain["decoder_cd_m_mean"] and plain["snap_ms_per_object"] == 0
+    sensor = world_from_lidar(0.0, 0.0, 1.9, roll=0.0, pitch=0.0, yaw=0.0)
+    objects.lidar_from_box = np.stack([lidar_from_box(sensor, center=np.array([12.0 + 9 * k, 4.0, 0.8]), yaw=0.3 * k) for k in range(3)])
+    snap = snapper(objects.sizes, objects.lidar_from_box, LidarConfig())
+    moved = bench_levels(rep, objects, clouds, with_emd=False, snap=snap)["rf4_float16"]
+    assert moved["on_rays"] and moved["decoder_cd_m_mean"] == pytest.approx(plain["cd_m_mean"])
+    assert moved["cd_m_mean"] != pytest.approx(moved["decoder_cd_m_mean"])
+    assert moved["decode_ms_per_object"] >= moved["snap_ms_per_object"] > 0
+    path = objects.save(tmp_path / "posed.npz")
+    assert bench_representation(weights=weights, holdout=path, with_emd=False)["on_rays"]
+    assert not bench_representation(weights=weights, holdout=path, with_emd=False, on_rays=False)["on_rays"]
