@@ -14,7 +14,7 @@ from adamap.representation.losses import cd_l1
 from adamap.representation.model import ModelShape, TunnelVAE
 from adamap.representation.profile import Profile, build_profile, load_profile
 from adamap.representation.runtime import Representation, load_model, save_weights
-from adamap.representation.train import TrainSettings, checkpoint_resumes, lr_factor, train_vae
+from adamap.representation.train import TrainSettings, checkpoint_record, lr_factor, train_vae
 
 
 def _objects(count: int, *, seed: int = 0):
@@ -187,7 +187,10 @@ def test_a_resumed_run_takes_the_steps_of_an_uninterrupted_one(tmp_path):
     history = [(line["rf"], line["step"]) for line in json.loads(parts.config_path.read_text())["history"]]
     assert history == [(line["rf"], line["step"]) for line in json.loads(whole.config_path.read_text())["history"]]
     assert [(r["tunnel"], r["step"]) for r in json.loads(parts.config_path.read_text())["resumes"]] == [(0, 5), (2, 1)]
-    assert [(r["tunnel"], r["step"]) for r in checkpoint_resumes(tmp_path / "parts")] == [(0, 5), (2, 1)]  # what --evaluate-only records
+    record = checkpoint_record(tmp_path / "parts")  # what --evaluate-only records
+    assert [(r["tunnel"], r["step"]) for r in record["resumes"]] == [(0, 5), (2, 1)]
+    assert [(line["rf"], line["step"]) for line in record["history"]] == history
+    assert record["elapsed_s"] == pytest.approx(json.loads(parts.metrics_path.read_text())["train_s"])
 
 
 def test_resume_refuses_a_plan_that_would_not_have_written_the_checkpoint(tmp_path):

@@ -6,6 +6,8 @@ Modules (imported on demand, so that `codec` stays free of torch):
 - `model`: `TunnelVAE` (PointNet base encoder, tails, heads, FC base decoder), `set_stage`.
 - `losses`: `chamfer_l1` (torch), `emd_train` (exact assignment on a subsample), `emd_exact`.
 - `runtime`: `Representation.load()`, batched `encode(clouds, rfs)` / `decode(latents, rfs)`.
+- `scan`: `snap_box_clouds` (decoded clouds moved onto the rays of the LiDAR that saw them, as
+  the edge does with `[representation] snap_to_rays`), `lidar_from_box`.
 - `codec`: `latent_size_bytes`, `encode_latent`, `decode_latent` (float16 / int8 wire format).
 - `profile`: `ProfileLevel`, `Profile`, `load_profile()` (the offline profile dataset D).
 - `dataset`, `train`, `release`: town object clouds, stage-wise `train_vae`, `train_release`.

@@ -16,7 +16,7 @@ from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
 from adamap.representation.runtime import Representation
 from adamap.representation.scan import snapper
-from adamap.representation.train import TrainResult, TrainSettings, checkpoint_resumes, evaluate_weights, train_vae
+from adamap.representation.train import TrainResult, TrainSettings, checkpoint_record, evaluate_weights, train_vae
 
 
 def train_release(
@@ -46,9 +46,13 @@ def train_release(
     objects = town_objects(spec, cache_dir=cache_dir, log=log)
     info = {**asdict(spec), "objects": len(objects), "vehicles": int(len(np.unique(objects.vehicle_keys)))}
     if evaluate_only:
-        history = history_from_log(Path(out_dir) / "train.log")
-        train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
-        resumes = checkpoint_resumes(Path(out_dir))
+        record = checkpoint_record(Path(out_dir))  # a run's own record; its log restarts the clock at every resume
+        if record is not None:
+            history, train_s, resumes = record["history"], record["elapsed_s"], record["resumes"]
+        else:
+            history = history_from_log(Path(out_dir) / "train.log")
+            train_s = sum(line["elapsed_s"] for line in _last_per_rf(history)) if history else None
+            resumes = []
         result = evaluate_weights(objects, out_dir=out_dir, settings=settings, config=config, dataset_info=info, train_s=train_s, history=history,
                                   resumes=resumes, log=log)
     else:

@@ -282,10 +282,14 @@ def _save_checkpoint(model: TunnelVAE, optimizer, run: _Run, *, tunnel: int, ste
     return path
 
 
-def checkpoint_resumes(out_dir: Path) -> list[dict]:
-    """Where the run in out_dir was resumed, from its checkpoint ([] without one)."""
+def checkpoint_record(out_dir: Path) -> dict | None:
+    """The record of the run in out_dir from its checkpoint (None without one): its progress
+    `history`, `elapsed_s` of training over all its parts and the `resumes`."""
     path = Path(out_dir) / CHECKPOINT
-    return list(torch.load(path, map_location="cpu", weights_only=True).get("resumes", [])) if path.exists() else []
+    if not path.exists():
+        return None
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    return {"history": list(state["history"]), "elapsed_s": float(state["elapsed_s"]), "resumes": list(state.get("resumes", []))}
 
 
 def _check_resume(state: dict, settings: TrainSettings, shape: ModelShape, objects: ObjectClouds) -> None:
