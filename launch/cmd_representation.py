@@ -99,11 +99,18 @@ def bench_representation_command(
     no_emd: bool = typer.Option(False, "--no-emd", help="Skip the exact EMD (the slow part)."),
     objects: int = typer.Option(None, "--objects", min=1, help="Use only the first this many held-out objects."),
     decoder_only: bool = typer.Option(False, "--decoder-only", help="Measure the decoder's output as it is, not moved onto the LiDAR's rays as the edge does."),
+    held_out_of: str = typer.Option(None, "--held-out-of", help="A dataset cache (adamap train vae --cache): measure every held-out object of it, split as the weights' train_config.json says."),
 ) -> None:
     """Every level (RF x precision) beside zstd and Draco, on held-out objects, one thread."""
     from adamap.representation.bench import bench_representation
 
-    result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure, on_rays=not decoder_only)
+    if holdout and held_out_of:
+        raise typer.BadParameter("give --holdout or --held-out-of, not both", param_hint="--held-out-of")
+    try:
+        result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure,
+                                      on_rays=not decoder_only, held_out_of=held_out_of)
+    except (ValueError, FileNotFoundError) as error:
+        raise typer.BadParameter(str(error), param_hint="--held-out-of" if held_out_of else "--holdout") from None
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return

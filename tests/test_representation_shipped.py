@@ -39,6 +39,21 @@ def test_shipped_weights_reconstruct_held_out_sample_within_recorded_cd(rep, met
         assert measured[rf]["cd_l1_m_mean"] <= row["cd_l1_m_mean"] * 1.01 + 1e-4, rf
 
 
+def test_shipped_weights_reconstruct_held_out_sample_on_the_rays_within_recorded_cd(rep, metrics):
+    """As the edge reconstructs them (`[representation] snap_to_rays`): closer than the decoder's own points."""
+    from adamap.config import LidarConfig
+    from adamap.representation.scan import snapper
+
+    sample = load_objects(DEFAULT_HOLDOUT)
+    assert sample.lidar_from_box is not None, "the shipped sample keeps its scans' LiDAR poses"
+    clouds = holdout_clouds(sample)
+    measured = evaluate(rep, clouds, sample.sizes, precision="float16", with_emd=False, snap=snapper(sample.sizes, sample.lidar_from_box, LidarConfig()))
+    for rf, row in metrics["shipped_sample_on_rays"].items():
+        assert measured[rf]["objects"] == row["objects"] == len(sample)
+        assert measured[rf]["cd_l1_m_mean"] <= row["cd_l1_m_mean"] * 1.01 + 1e-4, rf
+        assert row["cd_l1_m_mean"] < metrics["shipped_sample"][rf]["cd_l1_m_mean"], rf
+
+
 def test_held_out_sample_is_of_vehicles_never_trained_on(metrics):
     assert metrics["split"] == "held-out vehicles"
     config = json.loads((WEIGHTS_DIR / "train_config.json").read_text())

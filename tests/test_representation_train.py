@@ -29,6 +29,20 @@ def _objects(count: int, *, seed: int = 0):
     return _pack(found)
 
 
+def _objects_with_poses(count: int, *, seed: int = 0):
+    """`_objects` seen by a LiDAR 8 to 30 m away, each with its scan's `lidar_from_box`."""
+    from adamap.geometry import world_from_lidar
+    from adamap.representation.scan import lidar_from_box
+
+    objects = _objects(count, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    sensor = world_from_lidar(0.0, 0.0, 1.9, roll=0.0, pitch=0.0, yaw=0.0)
+    objects.lidar_from_box = np.stack([
+        lidar_from_box(sensor, center=np.array([*rng.uniform(8, 30, 2) * rng.choice([-1, 1], 2), 0.8]), yaw=float(rng.uniform(-np.pi, np.pi)))
+        for _ in range(count)])
+    return objects
+
+
 def test_train_vae_writes_weights_metrics_and_config(tmp_path):
     shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
     settings = TrainSettings(base_steps=4, tunnel_steps=2, batch=4, eval_objects=4, log_every=2, emd_points=16)
@@ -263,17 +277,15 @@ def test_cli_resume_refuses_changed_settings_with_a_message(tmp_path):
 
 def test_bench_measures_the_reconstructions_on_the_rays_where_the_sample_keeps_its_poses(untrained, tmp_path):
     from adamap.config import LidarConfig
-    from adamap.geometry import world_from_lidar
     from adamap.representation.bench import bench_representation
-    from adamap.representation.scan import lidar_from_box, snapper
+    from adamap.representation.scan import snapper
 
     weights, rep = untrained
     objects = _objects(3, seed=2)
     clouds = objects.resampled(1024, rng=np.random.default_rng(0))
     plain = bench_levels(rep, objects, clouds, with_emd=False)["rf4_float16"]
     assert not plain["on_rays"] and plain["cd_m_mean"] == plain["decoder_cd_m_mean"] and plain["snap_ms_per_object"] == 0
-    sensor = world_from_lidar(0.0, 0.0, 1.9, roll=0.0, pitch=0.0, yaw=0.0)
-    objects.lidar_from_box = np.stack([lidar_from_box(sensor, center=np.array([12.0 + 9 * k, 4.0, 0.8]), yaw=0.3 * k) for k in range(3)])
+    objects.lidar_from_box = _objects_with_poses(3, seed=2).lidar_from_box
     snap = snapper(objects.sizes, objects.lidar_from_box, LidarConfig())
     moved = bench_levels(rep, objects, clouds, with_emd=False, snap=snap)["rf4_float16"]
     assert moved["on_rays"] and moved["decoder_cd_m_mean"] == pytest.approx(plain["cd_m_mean"])
@@ -282,3 +294,43 @@ def test_bench_measures_the_reconstructions_on_the_rays_where_the_sample_keeps_i
     path = objects.save(tmp_path / "posed.npz")
     assert bench_representation(weights=weights, holdout=path, with_emd=False)["on_rays"]
     assert not bench_representation(weights=weights, holdout=path, with_emd=False, on_rays=False)["on_rays"]
+
+
+def test_bench_takes_the_held_out_split_of_a_dataset_cache_as_the_weights_record_it(untrained, tmp_path):
+    import shutil
+
+    from adamap.representation.bench import bench_representation
+    from adamap.representation.dataset import split_by_vehicle
+
+    weights, _ = untrained
+    folder = tmp_path / "weights"
+    folder.mkdir()
+    shutil.copy(weights, folder / "vae.npz")
+    cache = _objects(8, seed=4).save(tmp_path / "cache.npz")
+    (folder / "train_config.json").write_text(json.dumps({"dataset": {"objects": 8}, "settings": {"held_out": 0.5, "seed": 1}}))
+    _, test = split_by_vehicle(_objects(8, seed=4), held_out=0.5, seed=1)
+    result = bench_representation(weights=folder / "vae.npz", held_out_of=cache, with_emd=False)
+    assert result["objects"] == len(test) == 4 and not result["on_rays"]
+    (folder / "train_config.json").write_text(json.dumps({"dataset": {"objects": 9}, "settings": {"held_out": 0.5, "seed": 1}}))
+    with pytest.raises(ValueError, match="holds 8 objects"):
+        bench_representation(weights=folder / "vae.npz", held_out_of=cache, with_emd=False)
+    with pytest.raises(ValueError, match="no .*train_config.json"):
+        bench_representation(weights=weights, held_out_of=cache, with_emd=False)
+
+
+def test_profile_times_what_a_vehicle_encodes_and_scores_what_the_edge_reconstructs(untrained):
+    from adamap.representation.bench import encoder_clouds
+
+    _, rep = untrained
+    from adamap.config import LidarConfig
+    from adamap.representation.scan import snapper
+
+    objects = _objects_with_poses(3, seed=5)
+    clouds = objects.resampled(1024, rng=np.random.default_rng(0))
+
+    plain = build_profile(rep, clouds, objects.sizes, objects.num_points, precisions=("float16",))
+    edge = build_profile(rep, clouds, objects.sizes, objects.num_points, precisions=("float16",),
+                         snap=snapper(objects.sizes, objects.lidar_from_box, LidarConfig()), own=encoder_clouds(objects, clouds))
+    for a, b in zip(plain.levels, edge.levels):
+        assert b.encode_ms > 0 and b.decode_ms > 0
+        assert not np.allclose(a.cd_m, b.cd_m)  # the reconstructions on the rays are scored

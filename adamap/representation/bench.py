@@ -7,6 +7,7 @@ zstd on float32 xyz, zstd on int16 xyz quantised to 1 cm, and Draco at 1 cm.
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import zstandard
 
 from adamap.config import LidarConfig
 from adamap.representation.codec import PRECISIONS, latent_size_bytes, quantize
-from adamap.representation.dataset import ObjectClouds, load_objects
+from adamap.representation.dataset import ObjectClouds, load_objects, split_by_vehicle
 from adamap.representation.frames import to_metric_box_frame
 from adamap.representation.evaluate import EMD_POINTS
 from adamap.representation.losses import cd_l1, emd_exact
@@ -139,14 +140,32 @@ def holdout_clouds(objects: ObjectClouds, *, num_points: int = 1024) -> np.ndarr
     return objects.resampled(num_points, rng=np.random.default_rng(HOLDOUT_SEED))
 
 
+def held_out_split(cache: str | Path, *, weights: str | Path | None = None) -> ObjectClouds:
+    """Every held-out object of a dataset cache (`adamap train vae --cache`), split by vehicle as
+    the weights' `train_config.json` (beside them) records; ValueError for another dataset."""
+    config_path = (Path(weights).parent if weights else WEIGHTS_DIR) / "train_config.json"
+    if not config_path.is_file():
+        raise ValueError(f"no {config_path} beside the weights: it says how their dataset was split")
+    config = json.loads(config_path.read_text())
+    objects = load_objects(cache)
+    if len(objects) != config["dataset"]["objects"]:
+        raise ValueError(f"{cache} holds {len(objects)} objects; the weights were trained on a dataset of {config['dataset']['objects']}")
+    _, test = split_by_vehicle(objects, held_out=config["settings"]["held_out"], seed=config["settings"]["seed"])
+    return objects.subset(test)
+
+
 def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, objects_max: int | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1,
-                         on_rays: bool = True, lidar: LidarConfig = LidarConfig()) -> dict:
+                         on_rays: bool = True, lidar: LidarConfig = LidarConfig(), held_out_of: str | Path | None = None) -> dict:
     """Measure every level and the baselines on held-out objects (the first `objects_max` of
-    them, if given); optionally draw the figure. `on_rays`: measure the reconstructions as the
-    edge makes them, on the rays of `lidar` (possible when the sample keeps its LiDAR poses)."""
+    them, if given): the sample at `holdout` (default the one shipped with the weights), or with
+    `held_out_of` every held-out object of that dataset cache; optionally draw the figure.
+    `on_rays`: measure the reconstructions as the edge makes them, on the rays of `lidar`
+    (possible when the objects keep their LiDAR poses)."""
+    if holdout and held_out_of:
+        raise ValueError("give either a held-out sample or a dataset cache to take the held-out split of, not both")
     torch.set_num_threads(threads)
     rep = Representation.load(weights, threads=threads)
-    objects = load_objects(holdout or DEFAULT_HOLDOUT)
+    objects = held_out_split(held_out_of, weights=weights) if held_out_of else load_objects(holdout or DEFAULT_HOLDOUT)
     clouds = holdout_clouds(objects, num_points=rep.num_points)
     if objects_max is not None and objects_max < len(objects):
         keep = np.arange(objects_max)

@@ -81,15 +81,19 @@ def _timed(function, *args) -> tuple[object, float]:
 
 
 def profile_level(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, rf: int, precision: str, beta: float,
-                  snap=None) -> ProfileLevel:
+                  snap=None, own: list | None = None) -> ProfileLevel:
     """Measure one level on clouds (K, N, 3) box frame with box sizes (K, 3) and raw counts (K,).
 
     `snap` (box-frame reconstructions (K, N, 3) -> the same) is what the edge does to a decoded
     cloud before it uses it (`scan.snap_box_clouds` with the objects' LiDAR poses); its time is
-    part of the decode time."""
+    part of the decode time. `own` (K clouds): what a vehicle's encoder takes of each object
+    (`bench.encoder_clouds`: its own points, at most N), whose encoding is then the one timed."""
     rfs = [rf] * len(clouds)
     rep.decode(rep.encode(clouds[:8], rfs[:8]), rfs[:8])
     latents, encode_ms = _timed(rep.encode, clouds, rfs)
+    if own is not None:
+        rep.encode_points(own[:8], rfs[:8])
+        _, encode_ms = _timed(rep.encode_points, own, rfs)
     wire = list(quantize(np.stack(latents), precision=precision))
     recon, decode_ms = _timed(rep.decode, wire, rfs)
     if snap is not None:
@@ -105,10 +109,10 @@ def profile_level(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, nu
 
 
 def build_profile(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, beta: float = 1e-4, precisions=PRECISIONS,
-                  snap=None) -> Profile:
-    """Every (RF, precision) level of `rep` on the given held-out objects (`snap` as in `profile_level`)."""
+                  snap=None, own: list | None = None) -> Profile:
+    """Every (RF, precision) level of `rep` on the given held-out objects (`snap`, `own` as in `profile_level`)."""
     return Profile([
-        profile_level(rep, clouds, sizes, num_points, rf=rf, precision=precision, beta=beta, snap=snap)
+        profile_level(rep, clouds, sizes, num_points, rf=rf, precision=precision, beta=beta, snap=snap, own=own)
         for rf in rep.rfs
         for precision in precisions
     ])

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from adamap.config import LidarConfig, RepresentationConfig
-from adamap.representation.bench import holdout_clouds
+from adamap.representation.bench import encoder_clouds, holdout_clouds
 from adamap.representation.dataset import TownDatasetSpec, split_by_vehicle, town_objects
 from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
@@ -72,7 +72,8 @@ def train_release(
     profiled = objects.subset(order[:profile_objects])
     profile_clouds = profiled.resampled(rep.num_points, rng=np.random.default_rng(settings.seed + 4))
     profile_snap = snapper(profiled.sizes, profiled.lidar_from_box, lidar) if config.snap_to_rays else None
-    profile = build_profile(rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta, snap=profile_snap)
+    profile = build_profile(rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta, snap=profile_snap,
+                            own=encoder_clouds(profiled, profile_clouds))
     profile.save(Path(out_dir) / "profile.npz")
     log(f"profile of {len(profiled)} objects x {len(profile.levels)} levels written")
     if command:

@@ -30,31 +30,50 @@ def lidar_from_box(world_from_lidar: np.ndarray, *, center: np.ndarray, yaw: flo
 
 def snap_to_rays(points_lidar: np.ndarray, lidar: LidarConfig) -> np.ndarray:
     """Points (..., 3) in the LiDAR frame moved to the nearest of the LiDAR's rays, range kept."""
-    p = np.asarray(points_lidar, np.float64)
-    planar = np.hypot(p[..., 0], p[..., 1])
-    distance = np.sqrt(planar**2 + p[..., 2] ** 2)
-    up, down = np.radians(lidar.fov_up_deg), np.radians(lidar.fov_down_deg)
-    gap = (up - down) / max(lidar.channels - 1, 1)
-    channel = np.clip(np.round((up - np.arctan2(p[..., 2], planar)) / gap), 0, lidar.channels - 1)
-    elevation = up - channel * gap
-    step = 2 * np.pi / lidar.azimuth_steps
-    azimuth = np.round(np.arctan2(p[..., 1], p[..., 0]) / step) * step
+    p = np.asarray(points_lidar)
+    p = p if p.dtype in (np.float32, np.float64) else p.astype(np.float64)
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    planar = np.hypot(x, y)
+    distance = np.sqrt(planar * planar + z * z)
+    ray = _rays(lidar, p.dtype)
+    up, gap = ray["up"], ray["gap"]
+    channel = np.clip(np.rint((up - np.arctan2(z, planar)) / gap), 0, lidar.channels - 1).astype(np.intp)
+    step = np.rint(np.arctan2(y, x) * ray["per_rad"]).astype(np.intp) % lidar.azimuth_steps
+    across = distance * ray["cos_elevation"][channel]
     out = np.empty_like(p)
-    out[..., 0] = distance * np.cos(elevation) * np.cos(azimuth)
-    out[..., 1] = distance * np.cos(elevation) * np.sin(azimuth)
-    out[..., 2] = distance * np.sin(elevation)
+    out[..., 0] = across * ray["cos_azimuth"][step]
+    out[..., 1] = across * ray["sin_azimuth"][step]
+    out[..., 2] = distance * ray["sin_elevation"][channel]
     return out
+
+
+_RAYS: dict = {}
+
+
+def _rays(lidar: LidarConfig, dtype) -> dict:
+    """The channels' elevations and the azimuth steps of `lidar`, their sines and cosines as
+    `dtype` (cached)."""
+    key = (lidar.channels, lidar.azimuth_steps, lidar.fov_up_deg, lidar.fov_down_deg, np.dtype(dtype).name)
+    if key not in _RAYS:
+        up, down = np.radians(lidar.fov_up_deg), np.radians(lidar.fov_down_deg)
+        gap = (up - down) / max(lidar.channels - 1, 1)
+        elevation = up - np.arange(lidar.channels) * gap
+        azimuth = np.arange(lidar.azimuth_steps) * (2 * np.pi / lidar.azimuth_steps)
+        _RAYS[key] = {"up": up, "gap": gap, "per_rad": lidar.azimuth_steps / (2 * np.pi),
+                      "cos_elevation": np.cos(elevation).astype(dtype), "sin_elevation": np.sin(elevation).astype(dtype),
+                      "cos_azimuth": np.cos(azimuth).astype(dtype), "sin_azimuth": np.sin(azimuth).astype(dtype)}
+    return _RAYS[key]
 
 
 def snap_box_clouds(clouds: np.ndarray, *, sizes: np.ndarray, lidar_from_box: np.ndarray, lidar: LidarConfig) -> np.ndarray:
     """Box-frame clouds (K, N, 3) of boxes with full `sizes` (K, 3), each snapped to the rays of
     its scan's LiDAR (`lidar_from_box` (K, 4, 4)); box-frame clouds (K, N, 3) float32."""
-    half = np.asarray(sizes, np.float64)[:, None, :] / 2.0
-    transform = np.asarray(lidar_from_box, np.float64)
+    half = np.asarray(sizes, np.float32)[:, None, :] / 2.0
+    transform = np.asarray(lidar_from_box, np.float32)
     rotation, shift = transform[:, :3, :3], transform[:, None, :3, 3]
-    in_lidar = np.einsum("kij,knj->kni", rotation, np.asarray(clouds, np.float64) * half) + shift
+    in_lidar = (np.asarray(clouds, np.float32) * half) @ rotation.transpose(0, 2, 1) + shift
     snapped = snap_to_rays(in_lidar, lidar)
-    return (np.einsum("kji,knj->kni", rotation, snapped - shift) / half).astype(np.float32)
+    return ((snapped - shift) @ rotation) / half
 
 
 def snapper(sizes: np.ndarray, lidar_from_box: np.ndarray | None, lidar: LidarConfig):
