@@ -27,10 +27,14 @@ from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
 from adamap.geometry import world_from_lidar
 from adamap.representation.codec import latent_size_bytes
-from adamap.representation.scan import lidar_from_box, snap_box_clouds
+from adamap.representation.scan import lidar_from_boxes, snap_box_clouds
 from adamap.schema import (LABELS, ROW_ID_MODULUS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate,
                            SchemaError, VehicleReport, VehicleState, unpack_keep_alives, unpack_row_shapes, unpack_seen)
 from adamap.shapes import MAX_AREA_POINTS, ShapeDecoder, ShapeError, decode_raw
+
+
+VAE_CODECS = np.array([code for code, name in enumerate(SHAPE_CODECS) if name.startswith("vae")])
+"""The shape codecs whose clouds the VAE decodes."""
 
 
 def _world_from_pose(pose) -> np.ndarray:
@@ -278,17 +282,19 @@ class EdgeRuntime:
         """The VAE-decoded `clouds` of rows `indices` moved onto the rays of the LiDAR that saw
         them (`representation/scan.py`), from their reports' ego poses (the LiDAR in the world)."""
         rows = np.arange(len(columns)) if indices is None else np.asarray(indices, np.int64)
-        picked = [k for k, cloud in enumerate(clouds)
-                  if cloud is not None and SHAPE_CODECS[int(columns.codec[rows[k]])].startswith("vae")
-                  and int(columns.vehicle_id[rows[k]]) in poses and bool((columns.size_m[rows[k]] > 0).all())]
+        vehicles = columns.vehicle_id[rows]
+        eligible = (np.isin(columns.codec[rows], VAE_CODECS) & np.isin(vehicles, list(poses))
+                    & (columns.size_m[rows] > 0).all(axis=1))
         by_count: dict[int, list[int]] = {}
-        for k in picked:
-            by_count.setdefault(len(clouds[k]), []).append(k)
+        for k in np.flatnonzero(eligible).tolist():
+            if clouds[k] is not None:
+                by_count.setdefault(len(clouds[k]), []).append(k)
         out = list(clouds)
+        sensors = {vehicle: _world_from_pose(pose) for vehicle, pose in poses.items()}
         for members in by_count.values():
             at = rows[members]
-            transforms = np.stack([lidar_from_box(_world_from_pose(poses[int(columns.vehicle_id[r])]), center=columns.center_m[r],
-                                                  yaw=float(columns.yaw_rad[r])) for r in at])
+            transforms = lidar_from_boxes(np.stack([sensors[int(v)] for v in columns.vehicle_id[at]]), centers=columns.center_m[at],
+                                          yaws=columns.yaw_rad[at])
             snapped = snap_box_clouds(np.stack([clouds[k] for k in members]), sizes=columns.size_m[at], lidar_from_box=transforms,
                                       lidar=self.config.lidar)
             for k, cloud in zip(members, snapped):

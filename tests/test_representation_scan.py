@@ -61,3 +61,14 @@ def test_snapping_keeps_the_range_and_brings_points_onto_channels():
     elevation = np.degrees(np.arcsin(snapped[:, 2] / np.linalg.norm(snapped, axis=1)))
     channels = np.linspace(LIDAR.fov_up_deg, LIDAR.fov_down_deg, LIDAR.channels)
     assert np.abs(elevation[:, None] - channels[None]).min(axis=1).max() < 1e-6
+
+
+def test_the_boxes_lidar_poses_at_once_are_each_ones():
+    from adamap.geometry import world_from_lidar
+    from adamap.representation.scan import lidar_from_box, lidar_from_boxes
+
+    rng = np.random.default_rng(4)
+    sensors = np.stack([world_from_lidar(*rng.uniform(-50, 50, 3), roll=r, pitch=p, yaw=y) for r, p, y in rng.uniform(-0.2, 0.2, (5, 3)) * [1, 1, 15]])
+    centers, yaws = rng.uniform(-60, 60, (5, 3)), rng.uniform(-np.pi, np.pi, 5)
+    each = np.stack([lidar_from_box(sensors[k], center=centers[k], yaw=float(yaws[k])) for k in range(5)])
+    np.testing.assert_allclose(lidar_from_boxes(sensors, centers=centers, yaws=yaws), each, atol=1e-12)

@@ -28,6 +28,21 @@ def lidar_from_box(world_from_lidar: np.ndarray, *, center: np.ndarray, yaw: flo
     return invert(np.asarray(world_from_lidar, np.float64)) @ world_from_box
 
 
+def lidar_from_boxes(world_from_lidar: np.ndarray, *, centers: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """`lidar_from_box` of K boxes at once: (K, 4, 4) from their LiDARs' T_l2g (K, 4, 4), their
+    centres (K, 3) and headings (K,)."""
+    world_from_lidar = np.asarray(world_from_lidar, np.float64)
+    c, s = np.cos(yaws), np.sin(yaws)
+    box = np.zeros((len(c), 3, 3))
+    box[:, 0, 0], box[:, 0, 1], box[:, 1, 0], box[:, 1, 1], box[:, 2, 2] = c, -s, s, c, 1.0
+    to_lidar = world_from_lidar[:, :3, :3].transpose(0, 2, 1)
+    out = np.zeros((len(c), 4, 4))
+    out[:, :3, :3] = to_lidar @ box
+    out[:, :3, 3] = np.einsum("kij,kj->ki", to_lidar, np.asarray(centers, np.float64)[:, :3] - world_from_lidar[:, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def snap_to_rays(points_lidar: np.ndarray, lidar: LidarConfig) -> np.ndarray:
     """Points (..., 3) in the LiDAR frame moved to the nearest of the LiDAR's rays, range kept."""
     p = np.asarray(points_lidar)
