@@ -19,13 +19,13 @@ import numpy as np
 
 from adamap import keys
 from adamap.config import AdaMapConfig
+from adamap.geometry import world_from_lidar
 from adamap.mapping.global_map import GlobalMap
 from adamap.mapping.local_map import LocalMap
 from adamap.mapping.synthetic import descriptor_at
 from adamap.mapping.table import STATE_NAMES
 from adamap.records import LatencyRecord
 from adamap.refusals import Refusals
-from adamap.geometry import world_from_lidar
 from adamap.representation.codec import latent_size_bytes
 from adamap.representation.scan import lidar_from_boxes, snap_box_clouds
 from adamap.schema import (LABELS, ROW_ID_MODULUS, SHAPE_CODECS, DeliveredReport, DescriptorColumns, EgoStates, MapUpdate,

@@ -109,7 +109,9 @@ def bench_representation_command(
     try:
         result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure,
                                       on_rays=not decoder_only, held_out_of=held_out_of)
-    except (ValueError, FileNotFoundError) as error:
+    except FileNotFoundError as error:
+        raise typer.BadParameter(f"no such file: {error.filename}") from None
+    except ValueError as error:
         raise typer.BadParameter(str(error), param_hint="--held-out-of" if held_out_of else "--holdout") from None
     if json_out:
         typer.echo(json.dumps(result, indent=2))

@@ -2,8 +2,9 @@
 
 Every vehicle that a CAV's scan hit with at least `min_points` points becomes one sample: its
 points in the box frame of its ground-truth box (see `frames.py`), with the box size, the vehicle
-type, the viewing distance, the raw point count and where the scan's LiDAR stood (`scan.py`). Samples are split by vehicle (never by
-view), so that the held-out split holds vehicles the model never saw.
+type, the viewing distance, the raw point count and where the scan's LiDAR stood (`scan.py`).
+Samples are split by vehicle (never by view), so that the held-out split holds vehicles the
+model never saw.
 """
 
 from __future__ import annotations
