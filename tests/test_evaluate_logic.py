@@ -222,3 +222,18 @@ def test_evaluate_writes_results_and_report_keeps_going_and_resumes(tmp_path):
     assert sorted(again.computed) == sorted(result.failed) and len(again.reused) == len(result.computed)
     assert not again.failed and len(fleet.calls) == 16
     assert set(json.loads(again.results_path.read_text())["systems"]) == set(ALL_SYSTEMS)
+
+
+def test_the_representation_bench_is_benched_afresh_for_other_weights(tmp_path):
+    from adamap.evaluation import benches
+    from adamap.representation.runtime import DEFAULT_WEIGHTS
+
+    shipped = benches.representation_params(with_emd=False)
+    assert shipped == benches.representation_params(with_emd=False, weights=DEFAULT_WEIGHTS)
+    other = tmp_path / "vae.npz"
+    other.write_bytes(DEFAULT_WEIGHTS.read_bytes() + b"other")
+    assert benches.representation_params(with_emd=False, weights=other)["weights"] != shipped["weights"]
+    calls = []
+    first = benches.cached(tmp_path / "r.json", shipped, lambda: calls.append(1) or {"cd": 1.0})
+    again = benches.cached(tmp_path / "r.json", benches.representation_params(with_emd=False, weights=other), lambda: calls.append(2) or {"cd": 2.0})
+    assert (first, again, calls) == ({"cd": 1.0}, {"cd": 2.0}, [1, 2])

@@ -5,13 +5,15 @@
   thread: Table 1 and the localization-error CDF. It keeps every error, not only the summary.
 - representation: the shipped VAE's levels on the shipped held-out objects (Table 2's
   held-out column) and the reconstruction example at RF 4 and 64.
-A cached result is reused when its parameters are the same.
+A cached result is reused when its parameters are the same (the representation bench's include
+the digests of the shipped weights and held-out sample).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +68,18 @@ def localization(config: configs.AdaMapConfig, *, cavs: int, frames: int) -> dic
                 out[mode]["time_ms"].append(float(result.latency_ms))
     out["setup"] = {"cavs": len(cav_ids), "frames": frames, "clock": CLOCK}
     return out
+
+
+def representation_params(*, with_emd: bool, weights: Path | None = None, holdout: Path | None = None) -> dict:
+    """What the representation bench's result depends on: its EMD switch and the digests of the
+    shipped weights and held-out sample, so that new weights are benched afresh."""
+    from adamap.representation.bench import DEFAULT_HOLDOUT
+    from adamap.representation.runtime import DEFAULT_WEIGHTS
+
+    def digest(path: Path) -> str:
+        return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:16]
+
+    return {"emd": with_emd, "weights": digest(weights or DEFAULT_WEIGHTS), "holdout": digest(holdout or DEFAULT_HOLDOUT)}
 
 
 def representation(*, figure_path: Path, with_emd: bool = False) -> dict:

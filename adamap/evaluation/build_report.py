@@ -209,7 +209,7 @@ def _representation_bench(out_dir: Path, *, preset: Preset, console: Console) ->
     if not figure.exists() and cache.exists():
         cache.unlink()
     try:
-        return benches.cached(cache, {"emd": preset.representation_emd},
+        return benches.cached(cache, benches.representation_params(with_emd=preset.representation_emd),
                               lambda: benches.representation(figure_path=figure, with_emd=preset.representation_emd)), ""
     except (FileNotFoundError, OSError) as error:
         return None, f"The held-out bench could not run: {error}."
