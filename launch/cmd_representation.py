@@ -104,8 +104,6 @@ def bench_representation_command(
     """Every level (RF x precision) beside zstd and Draco, on held-out objects, one thread."""
     from adamap.representation.bench import bench_representation
 
-    if holdout and held_out_of:
-        raise typer.BadParameter("give --holdout or --held-out-of, not both", param_hint="--held-out-of")
     try:
         result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure,
                                       on_rays=not decoder_only, held_out_of=held_out_of)

@@ -64,11 +64,17 @@ def test_snapping_keeps_the_range_and_brings_points_onto_channels():
 
 
 def test_the_boxes_lidar_poses_at_once_are_each_ones():
-    from adamap.geometry import world_from_lidar
+    from adamap.geometry import invert, world_from_lidar, yaw_rotation
     from adamap.representation.scan import lidar_from_box, lidar_from_boxes
 
     rng = np.random.default_rng(4)
     sensors = np.stack([world_from_lidar(*rng.uniform(-50, 50, 3), roll=r, pitch=p, yaw=y) for r, p, y in rng.uniform(-0.2, 0.2, (5, 3)) * [1, 1, 15]])
     centers, yaws = rng.uniform(-60, 60, (5, 3)), rng.uniform(-np.pi, np.pi, 5)
-    each = np.stack([lidar_from_box(sensors[k], center=centers[k], yaw=float(yaws[k])) for k in range(5)])
+    each = []
+    for k in range(5):  # world from box, composed by hand, then into the LiDAR frame
+        world_from_box = np.eye(4)
+        world_from_box[:2, :2], world_from_box[:3, 3] = yaw_rotation(float(yaws[k])), centers[k]
+        each.append(invert(sensors[k]) @ world_from_box)
+    each = np.stack(each)
+    np.testing.assert_allclose(lidar_from_box(sensors[0], center=centers[0], yaw=float(yaws[0])), each[0], atol=1e-12)
     np.testing.assert_allclose(lidar_from_boxes(sensors, centers=centers, yaws=yaws), each, atol=1e-12)

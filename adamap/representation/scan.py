@@ -17,15 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from adamap.config import LidarConfig
-from adamap.geometry import invert
 
 
 def lidar_from_box(world_from_lidar: np.ndarray, *, center: np.ndarray, yaw: float) -> np.ndarray:
     """(4, 4) from a box's true-scale frame (centre `center`, heading `yaw`) to the LiDAR frame."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    world_from_box = np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-    world_from_box[:3, 3] = np.asarray(center, np.float64)[:3]
-    return invert(np.asarray(world_from_lidar, np.float64)) @ world_from_box
+    return lidar_from_boxes(np.asarray(world_from_lidar)[None], centers=np.asarray(center)[None], yaws=np.array([yaw]))[0]
 
 
 def lidar_from_boxes(world_from_lidar: np.ndarray, *, centers: np.ndarray, yaws: np.ndarray) -> np.ndarray:
