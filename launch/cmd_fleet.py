@@ -184,11 +184,12 @@ def demo(
     out: str = typer.Option("runs", "--out", help="Folder under which the run folder is written."),
     view: bool = typer.Option(False, "--view", help="Also start the live map viewer (records an .rrd in the run folder)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    config: str = typer.Option(None, "--config", help="A TOML file applied over the defaults (any section of `adamap config show`); the demo's own options set its fleet's CAVs, frames, policy and seed."),
 ) -> None:
     """The main job: a lock-step fleet on the built-in town, then a summary table."""
     from launch.fleet import run_fleet
     from launch.summary import print_summary
 
-    resolved = _fleet_config(None, cavs, frames, vehicles_per_process, "lockstep", None, seed, policy, "town", out)
+    resolved = _fleet_config(config, cavs, frames, vehicles_per_process, "lockstep", None, seed, policy, "town", out)
     run_dir = run_fleet(resolved, label="demo", view=view)
     print_summary(run_dir, json_out=json_out)

@@ -39,12 +39,13 @@ def train_vae_command(
     conv: str = typer.Option("64,128,256", "--conv", help="Widths of the PointNet encoder's per-point layers."),
     decoder: str = typer.Option("512", "--decoder", help="Widths of the base decoder's hidden layers."),
     tunnel_hidden: int = typer.Option(256, "--tunnel-hidden", min=0, help="Least hidden width of every tunnel's tail and head."),
+    init: str = typer.Option("", "--init", help="Start from these weights (a vae.npz beside its train_config.json) instead of random ones: their training and held-out vehicles keep their sides."),
 ) -> None:
     """Train the VAE with early-exit tunnels stage by stage on town scans and write its files."""
     from adamap.representation.dataset import TownDatasetSpec
     from adamap.representation.model import ModelShape
     from adamap.representation.release import train_release
-    from adamap.representation.train import ResumeError, TrainSettings, check_settings
+    from adamap.representation.train import InitError, ResumeError, TrainSettings, check_settings
 
     if decay_steps and schedule != "wsd":  # the settings take it and leave it unused; on the command line it is a slip
         raise typer.BadParameter("--decay-steps belongs to the wsd schedule: add --schedule wsd, or leave it out", param_hint="--decay-steps")
@@ -52,7 +53,7 @@ def train_vae_command(
     spec = TownDatasetSpec(seeds=tuple(int(s) for s in seeds.split(",") if s.strip()), cavs=cavs, frames=frames, frame_step=frame_step)
     settings = TrainSettings(base_steps=steps, tunnel_steps=tunnel_steps, batch=batch, eval_objects=eval_objects, seed=seed,
                              lr=lr, schedule=schedule, decay_steps=decay_steps, threads=threads, workers=workers, device=device,
-                             checkpoint_every=checkpoint_every)
+                             checkpoint_every=checkpoint_every, init=init)
     try:
         check_settings(settings)
     except ValueError as error:
@@ -66,7 +67,7 @@ def train_vae_command(
         f" --lr {lr:g}" + (f" --schedule {schedule} --decay-steps {decay_steps}" if schedule != "cosine" else "")
         + f" --threads {threads}" + (f" --workers {workers}" if workers > 1 else "")
         + f" --device {device} --conv {conv} --decoder {decoder} --tunnel-hidden {tunnel_hidden}"
-        + (f" --config {config}" if config else "")
+        + (f" --config {config}" if config else "") + (f" --init {init}" if init else "")
     )
     if evaluate_only:
         command = command.replace(" --evaluate-only", "")
@@ -76,6 +77,8 @@ def train_vae_command(
                                evaluate_only=evaluate_only, resume=resume, shape=shape, lidar=resolved.lidar, log=typer.echo)
     except ResumeError as error:
         raise typer.BadParameter(f"{error} ({out}/checkpoint.pt)", param_hint="--resume") from None
+    except InitError as error:
+        raise typer.BadParameter(str(error), param_hint="--init") from None
     for rf, row in result.metrics["per_rf"].items():
         typer.echo(f"RF {rf:>2}: CD-L1 {row['cd_l1_m_mean']:.4f} m, EMD {row['emd_m_mean']:.4f} m, F@5cm {row['fscore_5cm']:.3f}, F@10cm {row['fscore_10cm']:.3f}")
 

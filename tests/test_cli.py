@@ -64,3 +64,23 @@ def test_processes_that_need_no_model_start_without_torch():
              "print(sorted(m for m in ('torch', 'scipy.signal', 'scipy.stats', 'matplotlib') if m in sys.modules))")
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
     assert result.stdout.strip() == "[]", result.stdout
+
+
+def test_demo_takes_a_config_under_its_own_options(tmp_path, monkeypatch):
+    import launch.fleet
+    import launch.summary
+
+    ran = {}
+    monkeypatch.setattr(launch.fleet, "run_fleet", lambda config, **kwargs: ran.setdefault("config", config) and tmp_path)
+    monkeypatch.setattr(launch.summary, "print_summary", lambda run_dir, json_out=False: None)
+    path = tmp_path / "demo.toml"
+    path.write_text("[channel]\nbandwidth_hz = 300000.0\n[fleet]\ncavs = 7\n")
+    result = runner.invoke(app, ["demo", "--config", str(path), "--frames", "3"])
+    assert result.exit_code == 0, result.output
+    config = ran["config"]
+    assert config.channel.bandwidth_hz == 300000.0  # the file's
+    assert config.fleet.frames == 3 and config.fleet.cavs == 20 and config.fleet.clock == "lockstep"  # the demo's options
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[channel]\nbandwidth = 3\n")
+    refused = runner.invoke(app, ["demo", "--config", str(bad)])
+    assert refused.exit_code != 0 and "bandwidth" in refused.output

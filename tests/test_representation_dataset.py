@@ -80,6 +80,19 @@ def test_split_holds_out_whole_vehicles():
     assert len(set(objects.vehicle_keys[test])) == 2
 
 
+def test_a_prior_split_keeps_its_sides_and_only_new_vehicles_are_split():
+    source = StandInSource()
+    objects = extract_objects(frames_of(source, frame_indices=range(3), cav_ids=source.cav_ids))
+    keys = np.unique(objects.vehicle_keys)
+    prior = (keys[:2], keys[2:3])  # an earlier run trained on two vehicles and held out one
+    train, test = split_by_vehicle(objects, held_out=0.5, seed=0, prior=prior)
+    assert set(keys[:2]) <= set(objects.vehicle_keys[train]) and keys[2] in set(objects.vehicle_keys[test])
+    assert not set(objects.vehicle_keys[train]) & set(objects.vehicle_keys[test])
+    new = set(keys[3:])
+    assert len(new & set(objects.vehicle_keys[test])) == round(0.5 * len(new))  # half of the vehicles it never saw
+    assert len(train) + len(test) == len(objects)
+
+
 def test_cache_round_trip_subset_and_concatenate(tmp_path):
     source = StandInSource()
     objects = extract_objects(frames_of(source, frame_indices=range(2), cav_ids=[10]))

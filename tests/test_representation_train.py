@@ -316,6 +316,12 @@ def test_bench_takes_the_held_out_split_of_a_dataset_cache_as_the_weights_record
         bench_representation(weights=folder / "vae.npz", held_out_of=cache, with_emd=False)
     with pytest.raises(ValueError, match="no .*train_config.json"):
         bench_representation(weights=weights, held_out_of=cache, with_emd=False)
+    # weights that list their vehicles: those held out, from any dataset of theirs
+    (folder / "train_config.json").write_text(json.dumps({"dataset": {"objects": 40, "training_vehicles": [0, 1, 2], "held_out_vehicles": [3]}}))
+    assert bench_representation(weights=folder / "vae.npz", held_out_of=cache, with_emd=False)["objects"] == 2  # vehicle 3's two
+    (folder / "train_config.json").write_text(json.dumps({"dataset": {"objects": 40, "training_vehicles": [0, 1], "held_out_vehicles": [3]}}))
+    with pytest.raises(ValueError, match="1 vehicles that the weights' split does not list"):
+        bench_representation(weights=folder / "vae.npz", held_out_of=cache, with_emd=False)
 
 
 def test_profile_times_what_a_vehicle_encodes_and_scores_what_the_edge_reconstructs(untrained):
@@ -334,3 +340,58 @@ def test_profile_times_what_a_vehicle_encodes_and_scores_what_the_edge_reconstru
     for a, b in zip(plain.levels, edge.levels):
         assert b.encode_ms > 0 and b.decode_ms > 0
         assert not np.allclose(a.cd_m, b.cd_m)  # the reconstructions on the rays are scored
+
+
+def _two_towns():
+    """`_objects` of town 0 (ten vehicles) and of town 1 (ten more), as a two-seed dataset holds them."""
+    from adamap.representation.dataset import TOWN_KEY, concatenate
+
+    second = _objects(20, seed=5)
+    second.vehicle_keys = second.vehicle_keys + TOWN_KEY
+    return concatenate([_objects(20), second])
+
+
+def test_a_fine_tune_starts_from_the_weights_and_keeps_their_vehicles_on_their_sides(tmp_path):
+    from adamap.representation.train import InitError, init_split
+
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    quiet = dict(log=lambda line: None, shape=shape)
+    first = train_vae(_objects(20), out_dir=tmp_path / "first", settings=TrainSettings(base_steps=3, tunnel_steps=1, batch=4, eval_objects=4, emd_points=16),
+                      dataset_info={"seeds": [0], "objects": 20}, **quiet)
+    listed = json.loads(first.config_path.read_text())["dataset"]
+    assert len(listed["training_vehicles"]) + len(listed["held_out_vehicles"]) == 10
+    objects = _two_towns()
+    settings = TrainSettings(base_steps=1, tunnel_steps=1, batch=4, eval_objects=4, emd_points=16, lr=1e-9, init=str(first.weights_path))
+    tuned = train_vae(objects, out_dir=tmp_path / "tuned", settings=settings, **quiet)
+    before, after = _weights(first.weights_path), _weights(tuned.weights_path)
+    for name in (name for name in before if "running_" not in name and "num_batches" not in name):
+        # a learning rate of 1e-9 leaves the weights it started from (batch norm's statistics move on)
+        np.testing.assert_allclose(after[name], before[name], rtol=2e-3, atol=1e-6, err_msg=name)
+    split = json.loads(tuned.config_path.read_text())["dataset"]
+    assert set(listed["training_vehicles"]) <= set(split["training_vehicles"])
+    assert set(listed["held_out_vehicles"]) <= set(split["held_out_vehicles"])
+    assert len(split["held_out_vehicles"]) == len(listed["held_out_vehicles"]) + 2  # a fifth of town 1's ten
+    # weights written before the vehicles were listed: the split their settings make of their towns' objects
+    old = {**json.loads(first.config_path.read_text())}
+    old["dataset"] = {"seeds": [0], "objects": 20}
+    first.config_path.write_text(json.dumps(old))
+    train_keys, test_keys = init_split(objects, settings)
+    assert list(train_keys) == listed["training_vehicles"] and list(test_keys) == listed["held_out_vehicles"]
+    with pytest.raises(InitError, match="does not hold its dataset"):
+        init_split(_objects(12), settings)
+    with pytest.raises(InitError, match="holds a model of shape"):
+        train_vae(objects, out_dir=tmp_path / "other", settings=settings, log=lambda line: None,
+                  shape=ModelShape(num_points=64, conv=(8, 16), decoder=(48,)))
+
+
+def test_cli_init_refuses_weights_it_cannot_start_from(tmp_path):
+    from launch import cmd_representation
+
+    app, bench, train = typer.Typer(), typer.Typer(), typer.Typer()
+    cmd_representation.register(app, bench, train)
+    app.add_typer(train, name="train")
+    args = ["train", "vae", "--steps", "1", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")]
+    runner = CliRunner()
+    missing = runner.invoke(app, [*args, "--init", str(tmp_path / "none.npz")], env={"COLUMNS": "400"})
+    assert missing.exit_code == 2 and "no such weights file" in missing.output, missing.output
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()  # refused before any town is built

@@ -142,14 +142,26 @@ def holdout_clouds(objects: ObjectClouds, *, num_points: int = 1024) -> np.ndarr
 
 def held_out_split(cache: str | Path, *, weights: str | Path | None = None) -> ObjectClouds:
     """Every held-out object of a dataset cache (`adamap train vae --cache`), split by vehicle as
-    the weights' `train_config.json` (beside them) records; ValueError for another dataset."""
+    the weights' `train_config.json` (beside them) records; ValueError for another dataset.
+
+    Weights that list their vehicles take the objects of their held-out vehicles from any cache
+    whose every vehicle they list (a dataset of some of their towns); older weights, from the
+    dataset they were trained on alone."""
     config_path = (Path(weights).parent if weights else WEIGHTS_DIR) / "train_config.json"
     if not config_path.is_file():
         raise ValueError(f"no {config_path} beside the weights: it says how their dataset was split")
     config = json.loads(config_path.read_text())
     objects = load_objects(cache)
-    if len(objects) != config["dataset"]["objects"]:
-        raise ValueError(f"{cache} holds {len(objects)} objects; the weights were trained on a dataset of {config['dataset']['objects']}")
+    dataset = config["dataset"]
+    if "held_out_vehicles" in dataset:
+        held_out = np.asarray(dataset["held_out_vehicles"], np.int64)
+        known = np.concatenate([held_out, np.asarray(dataset["training_vehicles"], np.int64)])
+        unknown = np.setdiff1d(objects.vehicle_keys, known)
+        if len(unknown):
+            raise ValueError(f"{cache} holds {len(unknown)} vehicles that the weights' split does not list: it is not a dataset of their towns")
+        return objects.subset(np.flatnonzero(np.isin(objects.vehicle_keys, held_out)))
+    if len(objects) != dataset["objects"]:
+        raise ValueError(f"{cache} holds {len(objects)} objects; the weights were trained on a dataset of {dataset['objects']}")
     _, test = split_by_vehicle(objects, held_out=config["settings"]["held_out"], seed=config["settings"]["seed"])
     return objects.subset(test)
 

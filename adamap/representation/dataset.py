@@ -146,14 +146,27 @@ def frames_of(source, *, frame_indices: Iterable[int], cav_ids: Iterable[int]):
             yield source.frame(cav, index)
 
 
-def split_by_vehicle(objects: ObjectClouds, *, held_out: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the training and held-out objects; no vehicle is in both."""
+def split_by_vehicle(objects: ObjectClouds, *, held_out: float, seed: int,
+                     prior: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the training and held-out objects; no vehicle is in both.
+
+    `prior` (training keys, held-out keys) of an earlier split, such as that of weights a run
+    starts from: its vehicles keep their side, and only the others are split, `held_out` of them
+    held out. Without it every vehicle is split."""
     keys = np.unique(objects.vehicle_keys)
+    if prior is not None:
+        keys = np.setdiff1d(keys, np.concatenate([np.asarray(part, np.int64) for part in prior]))
     rng = np.random.default_rng(seed)
     count = max(1, int(round(held_out * len(keys)))) if len(keys) > 1 else 0
     test_keys = rng.choice(keys, size=count, replace=False)
+    if prior is not None:
+        test_keys = np.concatenate([test_keys, np.asarray(prior[1], np.int64)])
     is_test = np.isin(objects.vehicle_keys, test_keys)
     return np.flatnonzero(~is_test), np.flatnonzero(is_test)
+
+
+TOWN_KEY = 1_000_000
+"""A vehicle's key is TOWN_KEY x its town's seed + its id in that town."""
 
 
 @dataclass(frozen=True)
@@ -185,7 +198,7 @@ def town_objects(spec: TownDatasetSpec, *, cache_dir: str | Path = "runs/cache",
     for seed in spec.seeds:
         source = open_source("town", seed=seed, cavs=spec.cavs, frames=spec.frames)
         frames = frames_of(source, frame_indices=range(0, spec.frames, spec.frame_step), cav_ids=source.cav_ids)
-        parts.append(extract_objects(frames, min_points=spec.min_points, key_base=seed * 1_000_000))
+        parts.append(extract_objects(frames, min_points=spec.min_points, key_base=seed * TOWN_KEY))
         log(f"town seed {seed}: {len(parts[-1])} objects")
     objects = concatenate(parts)
     objects.save(path)

@@ -11,12 +11,12 @@ import numpy as np
 
 from adamap.config import LidarConfig, RepresentationConfig
 from adamap.representation.bench import encoder_clouds, holdout_clouds
-from adamap.representation.dataset import TownDatasetSpec, split_by_vehicle, town_objects
+from adamap.representation.dataset import TownDatasetSpec, town_objects
 from adamap.representation.evaluate import evaluate
 from adamap.representation.profile import build_profile
 from adamap.representation.runtime import Representation
 from adamap.representation.scan import snapper
-from adamap.representation.train import TrainResult, TrainSettings, checkpoint_record, evaluate_weights, train_vae
+from adamap.representation.train import TrainResult, TrainSettings, checkpoint_record, evaluate_weights, run_split, train_vae
 
 
 def train_release(
@@ -57,7 +57,7 @@ def train_release(
                                   resumes=resumes, log=log)
     else:
         result = train_vae(objects, out_dir=out_dir, settings=settings, config=config, shape=shape, dataset_info=info, resume=resume, log=log)
-    _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
+    _, test_idx = run_split(objects, settings)
     order = np.random.default_rng(settings.seed + 3).permutation(test_idx)
     rep = Representation.load(result.weights_path, threads=settings.threads)
     sample = objects.subset(np.sort(order[:holdout_objects]))

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from adamap.config import RepresentationConfig
-from adamap.representation.dataset import ObjectClouds, split_by_vehicle
+from adamap.representation.dataset import TOWN_KEY, ObjectClouds, split_by_vehicle
 from adamap.representation.evaluate import EMD_POINTS, evaluate
 from adamap.representation.losses import chamfer_l1, emd_train, kl_divergence
 from adamap.representation.model import ModelShape, TunnelVAE, set_stage
@@ -86,6 +86,11 @@ class TrainSettings:
     checkpoint_every: int = 250
     """Steps between checkpoints (OUT/checkpoint.pt, also written at the end of every stage),
     from which `resume` goes on."""
+    init: str = ""
+    """Weights (a vae.npz beside its train_config.json) that the run starts from instead of random
+    ones: a fine-tune. Every vehicle they were trained on stays in training and every one they
+    held out stays held out (`init_split`), so that the held-out split is still unseen; the rest
+    of the dataset is split as usual. Empty: random initial weights."""
 
 
 SCHEDULES = ("cosine", "wsd")
@@ -103,6 +108,8 @@ def check_settings(settings: TrainSettings) -> None:
         raise ValueError(f"{settings.device!r} is not a torch device (cpu, cuda or cuda:N)") from None
     if kind == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device {settings.device!r}: this torch sees no CUDA device (use --device cpu)")
+    if settings.init and not Path(settings.init).is_file():
+        raise ValueError(f"init {settings.init!r}: no such weights file (a vae.npz that adamap train vae wrote)")
     if settings.workers > 1 and kind != "cpu":
         raise ValueError("several workers train on the CPU only; on an accelerator raise --batch instead")
 
@@ -123,8 +130,43 @@ class ResumeError(ValueError):
     """A checkpoint that the asked-for settings would not have written."""
 
 
-PLAN_FIELDS = ("batch", "lr", "schedule", "emd_points", "emd_warmup", "held_out", "seed", "workers")
+class InitError(ValueError):
+    """Weights to start from (`TrainSettings.init`) that this run cannot take."""
+
+
+PLAN_FIELDS = ("batch", "lr", "schedule", "emd_points", "emd_warmup", "held_out", "seed", "workers", "init")
 """Settings a resumed run must share with its checkpoint: they decide what every step does."""
+
+
+def init_split(objects: ObjectClouds, settings: TrainSettings) -> tuple[np.ndarray, np.ndarray] | None:
+    """(training, held-out) vehicle keys of the weights `settings.init` starts from; None without.
+
+    From their train_config.json: its vehicle lists, or for weights written before it kept them,
+    the split its settings make of its dataset, found in `objects` as the objects of its towns
+    (which must then be exactly its dataset). InitError when neither tells."""
+    if not settings.init:
+        return None
+    path = Path(settings.init).parent / "train_config.json"
+    if not path.is_file():
+        raise InitError(f"no {path} beside {settings.init}: it says which vehicles those weights were trained on")
+    config = json.loads(path.read_text())
+    dataset = config.get("dataset", {})
+    if "training_vehicles" in dataset and "held_out_vehicles" in dataset:
+        return np.asarray(dataset["training_vehicles"], np.int64), np.asarray(dataset["held_out_vehicles"], np.int64)
+    seeds = dataset.get("seeds")
+    theirs = np.flatnonzero(np.isin(objects.vehicle_keys // TOWN_KEY, seeds or []))
+    if seeds is None or len(theirs) != dataset.get("objects"):
+        raise InitError(f"{path} names no vehicles, and this dataset does not hold its dataset ({dataset.get('objects')} objects of "
+                         f"towns {seeds}; found {len(theirs)}): build the dataset from the same town scans plus more towns")
+    train, test = split_by_vehicle(objects.subset(theirs), held_out=config["settings"]["held_out"], seed=config["settings"]["seed"])
+    keys = objects.vehicle_keys[theirs]
+    return np.unique(keys[train]), np.unique(keys[test])
+
+
+def run_split(objects: ObjectClouds, settings: TrainSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of a run's training and held-out objects (`split_by_vehicle`, keeping the split
+    of the weights it starts from)."""
+    return split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed, prior=init_split(objects, settings))
 
 
 def _batch(objects: ObjectClouds, indices: np.ndarray, *, rng, num_points: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -320,6 +362,15 @@ def _check_resume(state: dict, settings: TrainSettings, shape: ModelShape, objec
         )
 
 
+def _init_state(path: str, shape: ModelShape) -> dict:
+    """The state dict of the weights at `path` (float16 on disk, float32 here); InitError when
+    their model is not of `shape`."""
+    model = load_model(path)
+    if model.shape != shape:
+        raise InitError(f"{path} holds a model of shape {asdict(model.shape)}; the run asks for {asdict(shape)}")
+    return {name: tensor.float() if tensor.is_floating_point() else tensor for name, tensor in model.state_dict().items()}
+
+
 def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Path, settings: TrainSettings,
            config: RepresentationConfig, shape: ModelShape, resume: bool, log) -> dict:
     """One worker's training (rank 0 alone logs, checkpoints and writes the weights); the record."""
@@ -329,8 +380,11 @@ def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Pat
         torch.set_num_threads(settings.threads)
         torch.manual_seed(settings.seed)
         device = torch.device(settings.device)
-        model = TunnelVAE(shape).to(device)
-        train_idx, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
+        model = TunnelVAE(shape)
+        if settings.init:
+            model.load_state_dict(_init_state(settings.init, shape))
+        model = model.to(device)
+        train_idx, test_idx = run_split(objects, settings)
         eval_idx = np.random.default_rng(settings.seed + 1).permutation(test_idx)[: settings.eval_objects]
         val_clouds, val_half = _batch(objects, eval_idx[:64], rng=np.random.default_rng(7), num_points=shape.num_points)
         record = {"history": [], "elapsed_s": 0.0, "resumes": []}
@@ -394,7 +448,10 @@ def train_vae(
     shape = shape or ModelShape(num_points=config.num_points, rfs=tuple(config.rfs))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    train_idx, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
+    train_idx, test_idx = run_split(objects, settings)
+    if settings.init:
+        _init_state(settings.init, shape)  # refused here, before any worker starts
+        log(f"starting from {settings.init}: its training and held-out vehicles keep their sides")
     log(f"{len(train_idx)} training objects, {len(test_idx)} held-out ({len(np.unique(objects.vehicle_keys[test_idx]))} vehicles)")
     args = (settings.workers, free_port() if settings.workers > 1 else 0, objects, out_dir, settings, config, shape, resume, log)
     if settings.workers == 1:
@@ -415,7 +472,7 @@ def evaluate_weights(objects: ObjectClouds, *, out_dir: str | Path, settings: Tr
     out_dir = Path(out_dir)
     weights_path = out_dir / "vae.npz"
     rep = Representation(load_model(weights_path))
-    _, test_idx = split_by_vehicle(objects, held_out=settings.held_out, seed=settings.seed)
+    train_idx, test_idx = run_split(objects, settings)
     eval_idx = np.random.default_rng(settings.seed + 1).permutation(test_idx)[: settings.eval_objects]
     eval_clouds = objects.resampled(rep.num_points, rng=np.random.default_rng(settings.seed + 2), indices=eval_idx)
     log(f"scoring {len(eval_idx)} held-out objects")
@@ -433,7 +490,8 @@ def evaluate_weights(objects: ObjectClouds, *, out_dir: str | Path, settings: Tr
         "settings": asdict(settings),
         "representation": {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(config).items()},
         "shape": asdict(rep.model.shape),
-        "dataset": dataset_info or {},
+        "dataset": {**(dataset_info or {}), "training_vehicles": np.unique(objects.vehicle_keys[train_idx]).tolist(),
+                    "held_out_vehicles": np.unique(objects.vehicle_keys[test_idx]).tolist()},
         "history": history,
         "resumes": resumes or [],
     }, indent=2))
