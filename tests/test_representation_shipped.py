@@ -58,6 +58,9 @@ def test_held_out_sample_is_of_vehicles_never_trained_on(metrics):
     assert metrics["split"] == "held-out vehicles"
     config = json.loads((WEIGHTS_DIR / "train_config.json").read_text())
     assert config["settings"]["held_out"] > 0
+    sample = set(load_objects(DEFAULT_HOLDOUT).vehicle_keys.tolist())
+    assert sample <= set(config["dataset"]["held_out_vehicles"])
+    assert not sample & set(config["dataset"]["training_vehicles"])
 
 
 def test_shipped_profile_has_every_level(metrics):

@@ -417,6 +417,8 @@ def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Pat
         finally:
             if pool is not None:
                 pool.shutdown()
+        if world > 1:  # leave together: a worker that tore its group down while the lead still wrote its files aborted
+            torch.distributed.barrier()
         return record
     finally:
         if world > 1:
