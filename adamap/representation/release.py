@@ -123,7 +123,7 @@ def write_readme(out_dir: str | Path, *, command: str) -> Path:
         f"Data: {dataset.get('objects')} object clouds of {dataset.get('vehicles')} vehicles cut from the built-in town "
         f"(seeds {dataset.get('seeds')}, {dataset.get('cavs')} CAVs, every {dataset.get('frame_step')}th of {dataset.get('frames')} frames, "
         f">= {dataset.get('min_points')} points); {int(settings['held_out'] * 100)} % of the vehicles held out.",
-        f"Training: " + (f"from the weights {settings['init']} (their training and held-out vehicles kept on their sides), " if settings.get("init") else "")
+        "Training: " + (f"from the weights {settings['init']} (their training and held-out vehicles kept on their sides), " if settings.get("init") else "")
         + f"{settings['base_steps']} steps of the base stage, {settings['tunnel_steps']} per later tunnel, batch {settings['batch']}"
         + (f" on each of {settings['workers']} workers" if settings.get("workers", 1) > 1 else "")
         + f", {settings.get('schedule', 'cosine')} schedule, {metrics['train_s'] / 60:.1f} minutes on {settings['threads']} thread(s)"
