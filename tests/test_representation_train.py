@@ -372,7 +372,7 @@ def test_a_fine_tune_starts_from_the_weights_and_keeps_their_vehicles_on_their_s
     assert set(listed["held_out_vehicles"]) <= set(split["held_out_vehicles"])
     assert len(split["held_out_vehicles"]) == len(listed["held_out_vehicles"]) + 2  # a fifth of town 1's ten
     # weights written before the vehicles were listed: the split their settings make of their towns' objects
-    old = {**json.loads(first.config_path.read_text())}
+    old = json.loads(first.config_path.read_text())
     old["dataset"] = {"seeds": [0], "objects": 20}
     first.config_path.write_text(json.dumps(old))
     train_keys, test_keys = init_split(objects, settings)
