@@ -1,6 +1,9 @@
 """Cutting object clouds from scans, the vehicle split and the cache, with a tiny stand-in source."""
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from adamap.geometry import invert, transform_points, world_from_lidar
 from adamap.representation.dataset import (
@@ -106,6 +109,24 @@ def test_cache_round_trip_subset_and_concatenate(tmp_path):
     np.testing.assert_array_equal(both.raw(len(objects) + 1), objects.raw(0))
     clouds = both.resampled(64, rng=np.random.default_rng(0))
     assert clouds.shape == (len(both), 64, 3) and clouds.dtype == np.float32
+
+
+def test_a_cache_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    objects = extract_objects(frames_of(StandInSource(), frame_indices=range(2), cav_ids=[10]))
+    path = objects.save(tmp_path / "objects.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["objects.npz"]
+
+    def cut_off(file, **arrays):  # a write that dies halfway (killed, disk full) after some bytes
+        Path(file).write_bytes(b"PK\x03\x04 half")
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(np, "savez_compressed", cut_off)
+    with pytest.raises(OSError, match="no space"):
+        objects.save(tmp_path / "other.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["objects.npz"]  # neither part of a file nor a leftover
+    with pytest.raises(OSError):
+        objects.save(path)
+    np.testing.assert_array_equal(load_objects(path).points, objects.points)  # the old one is kept
 
 
 def test_each_object_keeps_where_its_scans_lidar_stood(tmp_path):

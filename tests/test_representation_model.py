@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from adamap.representation.model import ModelShape, TunnelVAE, set_stage
+from adamap.representation.model import ModelShape, TunnelVAE, grow_decoder, grows_decoder, set_stage
 from adamap.representation.runtime import Representation, load_model, save_weights
 from adamap.representation.train import TrainSettings, step_loss
 from adamap.config import RepresentationConfig
@@ -60,6 +60,35 @@ def test_decoder_points_stay_within_the_bounded_box():
     linear = TunnelVAE(ModelShape(num_points=64, conv=(8, 16), decoder=(32,), bound=0.0)).eval()
     with torch.no_grad():
         assert linear.decode(torch.randn(5, 16) * 100, rf=4).abs().max() > TINY.bound
+
+
+@pytest.mark.parametrize("decoder", [(48,), (32, 40), (40, 48, 36)])
+def test_a_grown_decoder_computes_what_it_grew_from_and_its_new_units_train(decoder):
+    torch.manual_seed(0)
+    small = TunnelVAE(TINY).eval()
+    grown = grow_decoder(small, ModelShape(num_points=64, conv=(8, 16), decoder=decoder)).eval()
+    assert grown.shape.decoder == decoder
+    assert [m.out_features for m in grown.decoder.layers if isinstance(m, torch.nn.Linear)][:-1] == list(decoder)
+    clouds = torch.rand(4, 64, 3) * 2 - 1
+    for rf in TINY.rfs:
+        torch.testing.assert_close(grown(clouds, rf=rf, sample=False)[0], small(clouds, rf=rf, sample=False)[0])
+    grown(clouds, rf=4, sample=False)[0].sum().backward()
+    *hidden, output = [m for m in grown.decoder.layers if isinstance(m, torch.nn.Linear)]
+    assert torch.equal(output.weight[:, 32:], torch.zeros_like(output.weight[:, 32:]))
+    assert output.weight.grad[:, 32:].abs().sum() > 0  # the new units' weights, zero at first, move
+    assert hidden[-1].weight[32:].abs().sum(dim=1).min() > 0  # and the new units see the layer before
+
+
+def test_only_a_wider_or_deeper_decoder_grows():
+    assert grows_decoder(TINY, ModelShape(num_points=64, conv=(8, 16), decoder=(32, 32)))
+    for other in (ModelShape(num_points=64, conv=(8, 16), decoder=(24,)),  # narrower
+                  ModelShape(num_points=64, conv=(8, 16), decoder=(48, 16)),  # an added layer narrower than the last
+                  ModelShape(num_points=64, conv=(8, 24), decoder=(48,)),  # another encoder
+                  ModelShape(num_points=64, conv=(8, 16), decoder=(48,), tunnel_hidden=8)):
+        assert not grows_decoder(TINY, other)
+        with pytest.raises(ValueError, match="does not grow"):
+            grow_decoder(TunnelVAE(TINY), other)
+    assert not grows_decoder(ModelShape(num_points=64, conv=(8, 16), decoder=()), TINY)
 
 
 def test_weights_written_before_the_bound_load_with_a_linear_output(tmp_path):

@@ -381,7 +381,26 @@ def test_a_fine_tune_starts_from_the_weights_and_keeps_their_vehicles_on_their_s
         init_split(_objects(12), settings)
     with pytest.raises(InitError, match="holds a model of shape"):
         train_vae(objects, out_dir=tmp_path / "other", settings=settings, log=lambda line: None,
-                  shape=ModelShape(num_points=64, conv=(8, 16), decoder=(48,)))
+                  shape=ModelShape(num_points=64, conv=(8, 24), decoder=(32,)))
+    with pytest.raises(InitError, match="holds a model of shape"):  # a narrower decoder cannot start from a wider one
+        train_vae(objects, out_dir=tmp_path / "other", settings=settings, log=lambda line: None,
+                  shape=ModelShape(num_points=64, conv=(8, 16), decoder=(16,)))
+
+
+def test_a_fine_tune_can_grow_the_decoder_it_starts_from(tmp_path):
+    shape = ModelShape(num_points=64, conv=(8, 16), decoder=(32,))
+    first = train_vae(_objects(20), out_dir=tmp_path / "first", settings=TrainSettings(base_steps=3, tunnel_steps=1, batch=4, eval_objects=4, emd_points=16),
+                      dataset_info={"seeds": [0], "objects": 20}, log=lambda line: None, shape=shape)
+    wider = ModelShape(num_points=64, conv=(8, 16), decoder=(48, 40))
+    settings = TrainSettings(base_steps=1, tunnel_steps=1, batch=4, eval_objects=4, emd_points=16, lr=1e-9, init=str(first.weights_path))
+    tuned = train_vae(_objects(20), out_dir=tmp_path / "tuned", settings=settings, log=lambda line: None, shape=wider)
+    before, after = load_model(first.weights_path), load_model(tuned.weights_path)
+    assert after.shape == wider
+    clouds = torch.rand(3, 64, 3) * 2 - 1
+    with torch.no_grad():
+        for rf in shape.rfs:
+            # grown to compute what it started from, then barely moved at a learning rate of 1e-9 (float16 on disk)
+            torch.testing.assert_close(after(clouds, rf=rf, sample=False)[0], before(clouds, rf=rf, sample=False)[0], atol=5e-3, rtol=0)
 
 
 def test_cli_init_refuses_weights_it_cannot_start_from(tmp_path):

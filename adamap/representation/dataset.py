@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -74,9 +75,16 @@ class ObjectClouds:
         return np.stack([resample(self.raw(i), n, rng=rng) for i in indices]).astype(np.float32)
 
     def save(self, path: str | Path) -> Path:
+        """Write the objects to `path` (.npz) whole or not at all: another process that opens it
+        while it is being written (a dataset cache takes seconds) finds no file rather than part of one."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, **{name: value for name, value in self.__dict__.items() if value is not None})
+        partial = path.with_name(f".{path.stem}.{os.getpid()}.partial.npz")
+        try:
+            np.savez_compressed(partial, **{name: value for name, value in self.__dict__.items() if value is not None})
+            os.replace(partial, path)
+        finally:
+            partial.unlink(missing_ok=True)
         return path
 
 

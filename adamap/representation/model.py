@@ -12,7 +12,7 @@ the new tunnel); see `train.py`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import nn
@@ -198,3 +198,55 @@ def set_stage(model: TunnelVAE, tunnel: int) -> list[nn.Parameter]:
         for parameter in module.parameters():
             parameter.requires_grad_(True)
     return [p for module in trained for p in module.parameters()]
+
+
+def grows_decoder(old: ModelShape, new: ModelShape) -> bool:
+    """Whether `new` is `old` with a base decoder as wide or wider in each of its hidden layers,
+    and perhaps more of them (each at least as wide as `old`'s last, which must exist): what
+    `grow_decoder` takes."""
+    if not old.decoder or replace(old, decoder=new.decoder) != new or len(new.decoder) < len(old.decoder):
+        return False  # without a hidden layer there is no ReLU output an added layer could pass through
+    carried = old.decoder[-1]
+    return all(n >= o for n, o in zip(new.decoder, old.decoder)) and all(n >= carried for n in new.decoder[len(old.decoder):])
+
+
+def grow_decoder(old: TunnelVAE, new_shape: ModelShape, *, seed: int = 0) -> TunnelVAE:
+    """A model of `new_shape` (`grows_decoder(old.shape, new_shape)`) that computes what `old`
+    computes, for a fine-tune to train further with a larger base decoder.
+
+    Everything but the decoder is copied. In a widened hidden layer the old units keep their
+    weights and ignore the new units of the layer before (zero weights); the new units start at
+    random and see every unit before them. An added hidden layer passes the old last layer's units
+    through unchanged (identity weights: ReLU outputs are not negative, so ReLU leaves them be), and
+    its new units start at random. The output layer reads the old units as before and the new ones
+    with zero weights, so that at first they change nothing, and training moves them."""
+    if not grows_decoder(old.shape, new_shape):
+        raise ValueError(f"a decoder of {new_shape.decoder} does not grow one of {old.shape.decoder} (the rest of the shape alike)")
+    torch.manual_seed(seed)
+    grown = TunnelVAE(new_shape)
+    state = {name: tensor for name, tensor in old.state_dict().items() if not name.startswith("decoder.")}
+    old_linears = [m for m in old.decoder.layers if isinstance(m, nn.Linear)]
+    new_linears = [m for m in grown.decoder.layers if isinstance(m, nn.Linear)]
+    carried = old.shape.decoder[-1]
+    with torch.no_grad():
+        width_in_old = old.shape.feature_dim
+        for k, linear in enumerate(new_linears[:-1]):
+            if k < len(old_linears) - 1:
+                source = old_linears[k]
+                rows, cols = source.weight.shape
+                linear.weight[:rows, :] = 0.0
+                linear.weight[:rows, :cols] = source.weight
+                linear.bias[:rows] = source.bias
+            else:
+                rows = cols = carried
+                linear.weight[:rows, :] = 0.0
+                linear.weight[:rows, :cols] = torch.eye(carried)
+                linear.bias[:rows] = 0.0
+            width_in_old = rows
+        source, target = old_linears[-1], new_linears[-1]
+        target.weight.zero_()
+        target.weight[:, :width_in_old] = source.weight
+        target.bias.copy_(source.bias)
+    state.update({f"decoder.{name}": tensor for name, tensor in grown.decoder.state_dict().items()})
+    grown.load_state_dict(state)
+    return grown

@@ -28,7 +28,7 @@ from adamap.config import RepresentationConfig
 from adamap.representation.dataset import TOWN_KEY, ObjectClouds, split_by_vehicle
 from adamap.representation.evaluate import EMD_POINTS, evaluate
 from adamap.representation.losses import chamfer_l1, emd_train, kl_divergence
-from adamap.representation.model import ModelShape, TunnelVAE, set_stage
+from adamap.representation.model import ModelShape, TunnelVAE, grow_decoder, grows_decoder, set_stage
 from adamap.representation.runtime import Representation, load_model, save_weights
 from adamap.testing.ports import free_port
 
@@ -362,12 +362,16 @@ def _check_resume(state: dict, settings: TrainSettings, shape: ModelShape, objec
         )
 
 
-def _init_state(path: str, shape: ModelShape) -> dict:
-    """The state dict of the weights at `path` (float16 on disk, float32 here); InitError when
-    their model is not of `shape`."""
+def _init_state(path: str, shape: ModelShape, *, seed: int = 0) -> dict:
+    """The state dict of the weights at `path` (float16 on disk, float32 here), their base decoder
+    grown to `shape`'s where that is larger (`grow_decoder`: the same outputs, new units to train);
+    InitError when their model is otherwise not of `shape`."""
     model = load_model(path)
-    if model.shape != shape:
-        raise InitError(f"{path} holds a model of shape {asdict(model.shape)}; the run asks for {asdict(shape)}")
+    if model.shape != shape and grows_decoder(model.shape, shape):
+        model = grow_decoder(model.float(), shape, seed=seed)
+    elif model.shape != shape:
+        raise InitError(f"{path} holds a model of shape {asdict(model.shape)}; the run asks for {asdict(shape)} "
+                        "(only a wider or deeper --decoder can differ)")
     return {name: tensor.float() if tensor.is_floating_point() else tensor for name, tensor in model.state_dict().items()}
 
 
@@ -382,7 +386,7 @@ def _train(rank: int, world: int, port: int, objects: ObjectClouds, out_dir: Pat
         device = torch.device(settings.device)
         model = TunnelVAE(shape)
         if settings.init:
-            model.load_state_dict(_init_state(settings.init, shape))
+            model.load_state_dict(_init_state(settings.init, shape, seed=settings.seed))
         model = model.to(device)
         train_idx, test_idx = run_split(objects, settings)
         eval_idx = np.random.default_rng(settings.seed + 1).permutation(test_idx)[: settings.eval_objects]
