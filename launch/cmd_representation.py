@@ -39,7 +39,7 @@ def train_vae_command(
     conv: str = typer.Option("64,128,256", "--conv", help="Widths of the PointNet encoder's per-point layers."),
     decoder: str = typer.Option("512", "--decoder", help="Widths of the base decoder's hidden layers."),
     tunnel_hidden: int = typer.Option(256, "--tunnel-hidden", min=0, help="Least hidden width of every tunnel's tail and head."),
-    init: str = typer.Option("", "--init", help="Start from these weights (a vae.npz beside its train_config.json) instead of random ones: their training and held-out vehicles keep their sides."),
+    init: str = typer.Option("", "--init", help="Start from these weights (a vae.npz beside its train_config.json) instead of random ones: their training and held-out vehicles keep their sides. Their shape must be the run's, but for a wider or deeper --decoder, which they grow into (computing what they computed, its new units to train)."),
 ) -> None:
     """Train the VAE with early-exit tunnels stage by stage on town scans and write its files."""
     from adamap.representation.dataset import TownDatasetSpec
