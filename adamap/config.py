@@ -156,7 +156,7 @@ class RepresentationConfig:
     snap_to_rays: bool = True
     """The edge moves every VAE-decoded point onto the nearest ray of the LiDAR that made the
     report (its ego pose and `[lidar]`), range kept (`representation/scan.py`): mean CD-L1 at RF 4
-    over the shipped weights' whole held-out split 0.049 m against the decoder's own 0.069 m."""
+    over the shipped weights' whole held-out split 0.051 m against the decoder's own 0.071 m."""
 
 
 @dataclass

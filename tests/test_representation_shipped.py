@@ -25,8 +25,7 @@ def metrics():
 
 
 def test_shipped_weights_are_small_and_full_size(rep):
-    # float16, about 10 MB since the base decoder grew to (1024, 1024) hidden units (weights README)
-    assert DEFAULT_WEIGHTS.stat().st_size < 12 * 2**20
+    assert DEFAULT_WEIGHTS.stat().st_size < 5 * 2**20
     assert rep.rfs == (4, 8, 16, 32, 64)
     assert [rep.latent_dim(rf) for rf in rep.rfs] == [256, 128, 64, 32, 16]
 
