@@ -238,9 +238,9 @@ def grow_decoder(old: TunnelVAE, new_shape: ModelShape, *, seed: int = 0) -> Tun
                 linear.weight[:rows, :cols] = source.weight
                 linear.bias[:rows] = source.bias
             else:
-                rows = cols = carried
+                rows = carried
                 linear.weight[:rows, :] = 0.0
-                linear.weight[:rows, :cols] = torch.eye(carried)
+                linear.weight[:rows, :rows] = torch.eye(rows)
                 linear.bias[:rows] = 0.0
             width_in_old = rows
         source, target = old_linears[-1], new_linears[-1]

@@ -367,11 +367,11 @@ def _init_state(path: str, shape: ModelShape, *, seed: int = 0) -> dict:
     grown to `shape`'s where that is larger (`grow_decoder`: the same outputs, new units to train);
     InitError when their model is otherwise not of `shape`."""
     model = load_model(path)
-    if model.shape != shape and grows_decoder(model.shape, shape):
+    if model.shape != shape:
+        if not grows_decoder(model.shape, shape):
+            raise InitError(f"{path} holds a model of shape {asdict(model.shape)}; the run asks for {asdict(shape)} "
+                            "(only a wider or deeper --decoder can differ)")
         model = grow_decoder(model.float(), shape, seed=seed)
-    elif model.shape != shape:
-        raise InitError(f"{path} holds a model of shape {asdict(model.shape)}; the run asks for {asdict(shape)} "
-                        "(only a wider or deeper --decoder can differ)")
     return {name: tensor.float() if tensor.is_floating_point() else tensor for name, tensor in model.state_dict().items()}
 
 
