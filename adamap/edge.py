@@ -99,8 +99,12 @@ class EdgeRuntime:
         """Pay what the first frames would otherwise pay for (first calls into the decoder at
         every RF and precision, the matching, fusion and the map's publishing) without touching
         this runtime's state: a scratch runtime sharing the decoder processes a few frames of
-        made-up reports and is dropped; and the map's shape grids are written once (`ShapeGrids.prefault`)."""
+        made-up reports and is dropped; the map's shape grids are written once (`ShapeGrids.prefault`);
+        and a decoder that has a `warm_up` builds its kernels for every batch size (`ShapeDecoder.warm_up`)."""
         self.map.grids.prefault()
+        prepare = getattr(self.decoder, "warm_up", None)
+        if prepare is not None:
+            prepare(points=self.config.mapping.fuse_points_per_view)
         scratch = EdgeRuntime(self.config, decoder=self.decoder, cell_id=self.cell_id, refusals=Refusals("edge-warm-up"))
         for frame in range(frames):
             stamp_ns = (frame + 1) * 100_000_000

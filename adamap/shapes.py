@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 import zstandard
 
 from adamap.representation.codec import encode_latent, latent_size_bytes
@@ -112,14 +111,13 @@ class ShapeDecoder:
 
     `decode(descriptors)` gives every VAE shape's full cloud (num_points); with `points`, only
     the evenly strided `points` of each cloud that fusion takes (rows `offset % stride ::
-    stride`), for which the VAE's last layer computes only those outputs (about 7x less work).
-    Latents are read per (RF, precision) group with one `np.frombuffer`.
+    stride`), for which the VAE's last layer computes only those outputs
+    (`Representation.decode_points`). Latents are read per (RF, precision) group with one `np.frombuffer`.
     """
 
     def __init__(self, representation, *, refuse=None):
         self.representation = representation
         self._refuse = refuse
-        self._last_layers: dict[tuple[int, int], tuple] = {}
 
     def decode(self, descriptors: list[ObjectDescriptor] | DescriptorColumns, indices=None, *, points: int | None = None,
                offset: int = 0) -> list[np.ndarray | None]:
@@ -155,10 +153,16 @@ class ShapeDecoder:
             if points is None:
                 clouds = self.representation.decode(latents, rfs)
             else:
-                clouds = self._decode_points(latents, rfs, points=points, offset=offset)
+                clouds = self.representation.decode_points(latents, rfs, points=points, offset=offset)
             for k, cloud in zip(vae, clouds):
                 out[k] = cloud
         return out
+
+    def warm_up(self, *, points: int | None = None) -> None:
+        """Build the VAE's decoding kernels for every batch size up front (`Representation.warm_up`:
+        a bfloat16 decode's first call at each size costs about 25 ms here), for full clouds and
+        for `points` a cloud."""
+        self.representation.warm_up(points=(points,) if points else ())
 
     def _latents(self, columns: DescriptorColumns, rows: np.ndarray, members: list[int], *, rf: int,
                  precision: str) -> tuple[list[int], list[np.ndarray]]:
@@ -196,46 +200,6 @@ class ShapeDecoder:
     def _refuse_shape(self, track_id: int, reason: str) -> None:
         if self._refuse is not None:
             self._refuse(f"shape of track {track_id}", reason)
-
-    def _decode_points(self, latents, rfs, *, points: int, offset: int) -> np.ndarray:
-        """(B, points, 3) strided rows of the clouds `representation.decode` would give."""
-        model = self.representation.model
-        tunnels = np.array([model.tunnel_of(int(rf)) for rf in rfs])
-        order, current = [], None
-        with torch.inference_mode():
-            for k in range(int(tunnels.max()), -1, -1):
-                rows = np.flatnonzero(tunnels == k)
-                if len(rows):
-                    new = torch.from_numpy(np.stack([latents[i] for i in rows]))
-                    current = new if current is None else torch.cat([current, new])
-                    order.extend(rows.tolist())
-                if current is not None:
-                    current = model.heads[k](current)
-            layers = model.decoder.layers
-            hidden = layers[:-1](current)
-            weight, bias = self._last_layer(points=points, offset=offset)
-            clouds = torch.nn.functional.linear(hidden, weight, bias)
-            bound = model.decoder.bound
-            if bound > 0:  # the decoder's own output bound (see FCDecoder)
-                clouds = bound * torch.tanh(clouds)
-            clouds = clouds.view(len(order), -1, 3).numpy()
-        result = np.empty_like(clouds)
-        result[np.array(order)] = clouds
-        return result
-
-    def _last_layer(self, *, points: int, offset: int):
-        """The decoder's last layer cut to the outputs of the strided points (cached)."""
-        total = self.representation.num_points
-        stride = max(1, -(-total // points))
-        key = (points, offset % stride)
-        if key not in self._last_layers:
-            last = self.representation.model.decoder.layers[-1]
-            index = np.arange(offset % stride, total, stride)
-            outputs = (3 * index[:, None] + np.arange(3)).reshape(-1)
-            select = torch.from_numpy(outputs)
-            self._last_layers[key] = (last.weight[select].contiguous(), last.bias[select].contiguous())
-        return self._last_layers[key]
-
 
 def _strided(cloud: np.ndarray, points: int, offset: int) -> np.ndarray:
     """The rows of `cloud` fusion would take: every stride-th from `offset % stride`."""

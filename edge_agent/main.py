@@ -303,7 +303,8 @@ def main(config, transport, *, run_dir, cell_id: int = 0, score_source: str | No
 
     torch.set_num_threads(1)
     refusals = Refusals("edge", run_dir)
-    decoder = ShapeDecoder(Representation.load(config.representation.weights or None), refuse=refusals.refuse)
+    decoder = ShapeDecoder(Representation.load(config.representation.weights or None, decode_dtype=config.representation.decode_dtype),
+                           refuse=refusals.refuse)
     runtime = EdgeRuntime(config, decoder=decoder, cell_id=cell_id, refusals=refusals)
     runtime.warm_up()  # before the edge's token: the clock starts once every process is up
     scorer = make_scorer(score_source, config) if score_source else None

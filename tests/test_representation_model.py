@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from adamap.representation.model import ModelShape, TunnelVAE, grow_decoder, grows_decoder, set_stage
-from adamap.representation.runtime import Representation, load_model, save_weights
+from adamap.representation.runtime import Representation, load_model, native_bfloat16, resolve_decode_dtype, row_bucket, save_weights
 from adamap.representation.train import TrainSettings, step_loss
 from adamap.config import RepresentationConfig
 from adamap.representation.codec import encode_latent
@@ -172,6 +172,51 @@ def test_batched_mixed_rf_encode_decode_equals_one_rf_at_a_time():
             mu, _ = model.encode(torch.from_numpy(clouds[i : i + 1]), rf=rf)
             np.testing.assert_allclose(latents[i], mu[0].numpy(), atol=1e-4)
             np.testing.assert_allclose(recon[i], model.decode(mu, rf=rf)[0].numpy(), atol=1e-4)
+
+
+def test_bfloat16_decoding_stays_near_float32_and_strides_like_it():
+    torch.manual_seed(7)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 2, np.random.default_rng(0))
+    rep32, rep16 = Representation(model), Representation(model, decode_dtype="bfloat16")
+    assert (rep32.decode_dtype, rep16.decode_dtype) == ("float32", "bfloat16")
+    clouds = np.random.default_rng(8).uniform(-1, 1, (6, 64, 3)).astype(np.float32)
+    rfs = [4, 64, 8, 16, 32, 4]
+    latents = rep32.encode(clouds, rfs)
+    np.testing.assert_array_equal(np.concatenate(rep16.encode(clouds, rfs)), np.concatenate(latents))  # encoding stays float32
+    full32, full16 = rep32.decode(latents, rfs), rep16.decode(latents, rfs)
+    assert full16.dtype == np.float32 and full16.shape == full32.shape == (6, 64, 3)
+    error = np.abs(full16 - full32)
+    assert 0 < error.max() < 0.05 and error.mean() < 0.01  # bfloat16 ran, with its 8-bit mantissa
+    for rep, full, tolerance in ((rep32, full32, 1e-5), (rep16, full16, 1e-2)):
+        for offset in (0, 3):
+            rows = rep.strided_rows(16, offset)
+            assert rows.tolist() == list(range(offset % 4, 64, 4))
+            np.testing.assert_allclose(rep.decode_points(latents, rfs, points=16, offset=offset), full[:, rows], atol=tolerance)
+
+
+def test_bfloat16_batches_are_padded_to_few_sizes_without_changing_a_row():
+    sizes = [row_bucket(rows) for rows in range(1, 2049)]
+    assert all(size >= rows and size % 32 == 0 for rows, size in enumerate(sizes, 1))
+    assert all(size - rows < (32 if rows <= 512 else 128) for rows, size in enumerate(sizes, 1))
+    assert len(set(sizes[:1024])) == 20
+    torch.manual_seed(9)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 2, np.random.default_rng(0))
+    rep = Representation(model, decode_dtype="bfloat16")
+    rep.warm_up(max_rows=64, points=(16,))
+    clouds = np.random.default_rng(10).uniform(-1, 1, (40, 64, 3)).astype(np.float32)
+    rfs = [4, 8, 16, 32, 64] * 8
+    latents = rep.encode(clouds, rfs)
+    alone = np.concatenate([rep.decode(latents[i : i + 1], rfs[i : i + 1]) for i in range(5)])
+    np.testing.assert_allclose(rep.decode(latents, rfs)[:5], alone, atol=1e-6)  # one row or forty (padded to 32 and 64)
+
+
+def test_decode_dtype_names():
+    assert resolve_decode_dtype("auto") == (torch.bfloat16 if native_bfloat16() else torch.float32)
+    assert resolve_decode_dtype("float32") == torch.float32 and resolve_decode_dtype("bfloat16") == torch.bfloat16
+    with pytest.raises(ValueError, match="auto, float32, bfloat16"):
+        Representation(TunnelVAE(TINY), decode_dtype="float16")
 
 
 def _trained_runtime(seed: int) -> Representation:

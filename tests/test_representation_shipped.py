@@ -25,7 +25,7 @@ def metrics():
 
 
 def test_shipped_weights_are_small_and_full_size(rep):
-    assert DEFAULT_WEIGHTS.stat().st_size < 5 * 2**20
+    assert DEFAULT_WEIGHTS.stat().st_size < 12 * 2**20  # float16: the (1024, 1024) base decoder is 8.9 MB of the 10.5
     assert rep.rfs == (4, 8, 16, 32, 64)
     assert [rep.latent_dim(rf) for rf in rep.rfs] == [256, 128, 64, 32, 16]
 
@@ -39,11 +39,15 @@ def test_shipped_weights_reconstruct_held_out_sample_within_recorded_cd(rep, met
         assert measured[rf]["cd_l1_m_mean"] <= row["cd_l1_m_mean"] * 1.01 + 1e-4, rf
 
 
-def test_shipped_weights_reconstruct_held_out_sample_on_the_rays_within_recorded_cd(rep, metrics):
-    """As the edge reconstructs them (`[representation] snap_to_rays`): closer than the decoder's own points."""
+@pytest.mark.parametrize("decode_dtype", ["float32", "bfloat16"])
+def test_shipped_weights_reconstruct_held_out_sample_on_the_rays_within_recorded_cd(decode_dtype, metrics):
+    """As the edge reconstructs them (`[representation] snap_to_rays`, decoding in float32 or
+    bfloat16, `decode_dtype`): closer than the decoder's own points. The recorded CDs are of
+    float32 decoding; bfloat16's stay within the same margin."""
     from adamap.config import LidarConfig
     from adamap.representation.scan import snapper
 
+    rep = Representation.load(decode_dtype=decode_dtype)
     sample = load_objects(DEFAULT_HOLDOUT)
     assert sample.lidar_from_box is not None, "the shipped sample keeps its scans' LiDAR poses"
     clouds = holdout_clouds(sample)

@@ -48,7 +48,7 @@ def bench_edge(*, cavs: int = 150, frames: int = 20, vehicles: int | None = None
     from adamap.world.sources import open_source
 
     config = config or AdaMapConfig()
-    representation, weights_used = _representation(weights)
+    representation, weights_used = _representation(weights, decode_dtype=config.representation.decode_dtype)
     town = TownConfig(num_vehicles=max(vehicles or TownConfig().num_vehicles, cavs), num_cavs=cavs, num_frames=frames)
     source = open_source("town", seed=seed, cavs=cavs, frames=frames, town=town)
     cav_ids = list(source.cav_ids)
@@ -60,6 +60,7 @@ def bench_edge(*, cavs: int = 150, frames: int = 20, vehicles: int | None = None
     build_s = time.perf_counter() - start
     decoder = ShapeDecoder(representation) if shapes == "vae" else SurfaceDecoder(pool)
     runtime = EdgeRuntime(config, decoder=decoder)
+    runtime.warm_up()  # as the edge agent does before its clock starts
     rows, sizes, tracker = [], {"delta": [], "snapshot": []}, IdentityTracker()
     for frame, delivered in enumerate(inputs):
         result = runtime.process_frame(frame=frame, stamp_ns=frame_stamp_ns(frame), delivered=delivered)
@@ -79,7 +80,7 @@ def bench_edge(*, cavs: int = 150, frames: int = 20, vehicles: int | None = None
     return {
         "input": "town",
         "clock": "thread_cpu",
-        "weights": weights_used,
+        "weights": weights_used, "decode_dtype": representation.decode_dtype,
         "shapes": shapes,
         "cavs": cavs,
         "frames": frames,
@@ -99,14 +100,15 @@ def bench_edge(*, cavs: int = 150, frames: int = 20, vehicles: int | None = None
     }
 
 
-def _representation(weights: str | None):
-    """The VAE runtime from `weights`, the shipped weights, or an untrained model of the same shape."""
+def _representation(weights: str | None, *, decode_dtype: str = "float32"):
+    """The VAE runtime from `weights`, the shipped weights, or an untrained model of the same
+    shape, decoding in `decode_dtype`."""
     from adamap.representation.runtime import DEFAULT_WEIGHTS, Representation, save_weights
 
     if weights:
-        return Representation.load(weights), str(weights)
+        return Representation.load(weights, decode_dtype=decode_dtype), str(weights)
     if Path(DEFAULT_WEIGHTS).exists():
-        return Representation.load(DEFAULT_WEIGHTS), "shipped"
+        return Representation.load(DEFAULT_WEIGHTS, decode_dtype=decode_dtype), "shipped"
     import torch
 
     from adamap.representation.model import TunnelVAE
@@ -114,7 +116,7 @@ def _representation(weights: str | None):
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as folder:
         path = save_weights(TunnelVAE(), Path(folder) / "untrained.npz")
-        return Representation.load(path), "untrained (no shipped weights)"
+        return Representation.load(path, decode_dtype=decode_dtype), "untrained (no shipped weights)"
 
 
 def _split(rows: list[dict]) -> dict:

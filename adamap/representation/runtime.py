@@ -53,21 +53,68 @@ def load_model(path: str | Path | None = None) -> TunnelVAE:
     return model.eval()
 
 
-class Representation:
-    """Batched encode/decode at any mix of RFs with a trained TunnelVAE (eval mode, no gradients)."""
+DECODE_DTYPES = ("auto", "float32", "bfloat16")
+"""What the decoding side (tunnel heads and base decoder) computes in; "auto" is bfloat16 where
+the CPU multiplies it natively (`native_bfloat16`), else float32."""
 
-    def __init__(self, model: TunnelVAE):
+
+def native_bfloat16() -> bool:
+    """Whether this CPU has bfloat16 matrix instructions (AVX-512 BF16 or AMX) for torch's CPU
+    kernels; elsewhere bfloat16 is emulated and slower than float32."""
+    checks = (getattr(torch.cpu, "_is_avx512_bf16_supported", None), getattr(torch.cpu, "_is_amx_tile_supported", None))
+    return any(check is not None and check() for check in checks)
+
+
+def resolve_decode_dtype(name: str) -> torch.dtype:
+    """The torch dtype a `DECODE_DTYPES` name stands for on this machine."""
+    if name not in DECODE_DTYPES:
+        raise ValueError(f"decode dtype must be one of {', '.join(DECODE_DTYPES)}, got {name!r}")
+    if name == "auto":
+        return torch.bfloat16 if native_bfloat16() else torch.float32
+    return getattr(torch, name)
+
+
+def row_bucket(rows: int) -> int:
+    """The batch size a bfloat16 decode pads `rows` rows to: a multiple of 32 up to 512, of 128
+    above. oneDNN builds a kernel for every new (rows, in, out) shape of a bfloat16 linear layer
+    (about 25 ms a first call here, the call itself well under 1 ms), so a few sizes, built once
+    by `Representation.warm_up`, keep that cost out of the frames."""
+    step = 32 if rows <= 512 else 128
+    return max(step, -(-rows // step) * step)
+
+
+class Representation:
+    """Batched encode/decode at any mix of RFs with a trained TunnelVAE (eval mode, no gradients).
+
+    The encoder runs in float32. The decoding side (heads and base decoder) runs in `decode_dtype`
+    (`DECODE_DTYPES`); bfloat16 where the CPU has it natively costs the edge about a third of
+    float32's time, for a held-out CD within 0.1 mm of float32's (weights README). Clouds come
+    back as float32 either way."""
+
+    def __init__(self, model: TunnelVAE, *, decode_dtype: str = "float32"):
         self.model = copy.deepcopy(model).eval()
         self.model.encoder.fuse_norms()
         for parameter in self.model.parameters():
             parameter.requires_grad_(False)
+        self.dtype = resolve_decode_dtype(decode_dtype)
+        if self.dtype == torch.float32:
+            self._heads, self._decoder = self.model.heads, self.model.decoder.layers
+        else:
+            self._heads, self._decoder = copy.deepcopy(self.model.heads).to(self.dtype), copy.deepcopy(self.model.decoder.layers).to(self.dtype)
+        self._last_layers: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, threads: int | None = 1) -> "Representation":
-        """The module from weights at `path` (default: the shipped ones); torch on `threads` threads."""
+    def load(cls, path: str | Path | None = None, *, threads: int | None = 1, decode_dtype: str = "float32") -> "Representation":
+        """The module from weights at `path` (default: the shipped ones); torch on `threads`
+        threads; the decoding side in `decode_dtype`."""
         if threads is not None:
             torch.set_num_threads(threads)
-        return cls(load_model(path))
+        return cls(load_model(path), decode_dtype=decode_dtype)
+
+    @property
+    def decode_dtype(self) -> str:
+        """The dtype the decoding side computes in ("float32" or "bfloat16")."""
+        return str(self.dtype).removeprefix("torch.")
 
     @property
     def rfs(self) -> tuple[int, ...]:
@@ -140,9 +187,33 @@ class Representation:
     @torch.inference_mode()
     def decode(self, latents: Sequence[np.ndarray], rfs: Sequence[int]) -> np.ndarray:
         """Box-frame clouds (B, N, 3) float32 from latents sent at `rfs`."""
-        tunnels = self._tunnels(rfs, len(latents))
         if len(latents) == 0:
+            self._tunnels(rfs, 0)
             return np.zeros((0, self.num_points, 3), np.float32)
+        hidden, order = self._hidden(latents, rfs)
+        return self._points(self._apply(self._decoder[-1], hidden), order)
+
+    @torch.inference_mode()
+    def decode_points(self, latents: Sequence[np.ndarray], rfs: Sequence[int], *, points: int, offset: int = 0) -> np.ndarray:
+        """(B, P, 3) rows of the clouds `decode` gives: every stride-th point from `offset %
+        stride`, stride = ceil(num_points / points). Only those outputs of the last layer are
+        computed (at 64 of 1024 points, a sixteenth of it)."""
+        if len(latents) == 0:
+            self._tunnels(rfs, 0)
+            return np.zeros((0, len(self.strided_rows(points, offset)), 3), np.float32)
+        hidden, order = self._hidden(latents, rfs)
+        weight, bias = self._last_layer(points=points, offset=offset)
+        return self._points(self._apply(None, hidden, weight, bias), order)
+
+    def strided_rows(self, points: int, offset: int = 0) -> np.ndarray:
+        """Which of the num_points rows `decode_points(points=..., offset=...)` gives."""
+        stride = max(1, -(-self.num_points // points))
+        return np.arange(offset % stride, self.num_points, stride)
+
+    def _hidden(self, latents: Sequence[np.ndarray], rfs: Sequence[int]) -> tuple[torch.Tensor, np.ndarray]:
+        """The base decoder's last hidden layer (B, H) for `latents`, deepest tunnel first, and
+        the order of their rows in it."""
+        tunnels = self._tunnels(rfs, len(latents))
         dims = self.model.shape.latent_dims
         order: list[int] = []
         current = None
@@ -152,12 +223,56 @@ class Representation:
                 new = np.stack([np.asarray(latents[i], np.float32).reshape(-1) for i in rows])
                 if new.shape[1] != dims[k]:
                     raise ValueError(f"RF {self.rfs[k]} latents must have {dims[k]} entries, got {new.shape[1]}")
-                new = torch.from_numpy(new)
+                new = torch.from_numpy(new).to(self.dtype)
                 current = new if current is None else torch.cat([current, new])
                 order.extend(rows.tolist())
             if current is not None:
-                current = self.model.heads[k](current)
-        clouds = self.model.decoder(current).numpy()
+                current = self._apply(self._heads[k], current)
+        return self._apply(self._decoder[:-1], current), np.array(order)
+
+    def _apply(self, layers, rows: torch.Tensor, weight: torch.Tensor | None = None, bias: torch.Tensor | None = None) -> torch.Tensor:
+        """`layers(rows)` (or the linear map `weight`, `bias`); in bfloat16 with the rows padded
+        to `row_bucket` (zeros, dropped after) so that few kernel shapes ever run."""
+        count = len(rows)
+        if self.dtype != torch.float32 and row_bucket(count) != count:
+            rows = torch.cat([rows, rows.new_zeros(row_bucket(count) - count, rows.shape[1])])
+        out = layers(rows) if weight is None else torch.nn.functional.linear(rows, weight, bias)
+        return out[:count]
+
+    def warm_up(self, *, max_rows: int = 1024, points: tuple[int, ...] = ()) -> None:
+        """Run the decoding side once at every `row_bucket` size up to `max_rows` (the full last
+        layer, and its cuts for `decode_points` at each of `points`), so that a bfloat16 decode
+        builds its kernels here rather than in a frame. Nothing to do in float32."""
+        if self.dtype == torch.float32:
+            return
+        sizes = sorted({row_bucket(n) for n in range(1, max_rows + 1)})
+        dims = (self.model.shape.feature_dim, *self.model.shape.latent_dims)
+        with torch.inference_mode():
+            for size in sizes:
+                for k, head in enumerate(self._heads):
+                    head(torch.zeros(size, dims[k + 1], dtype=self.dtype))
+                hidden = self._decoder[:-1](torch.zeros(size, dims[0], dtype=self.dtype))
+                self._decoder[-1](hidden)
+                for count in points:
+                    torch.nn.functional.linear(hidden, *self._last_layer(points=count, offset=0))
+
+    def _points(self, outputs: torch.Tensor, order: np.ndarray) -> np.ndarray:
+        """(B, P, 3) float32 clouds, rows back in the latents' order, from last-layer outputs."""
+        outputs = outputs.float()
+        bound = self.model.decoder.bound
+        if bound > 0:  # the decoder's own output bound (see FCDecoder)
+            outputs = bound * torch.tanh(outputs)
+        clouds = outputs.view(len(order), -1, 3).numpy()
         result = np.empty_like(clouds)
-        result[np.array(order)] = clouds
+        result[order] = clouds
         return result
+
+    def _last_layer(self, *, points: int, offset: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The decoder's last layer cut to the outputs of the strided points (cached)."""
+        index = self.strided_rows(points, offset)
+        key = (len(index), int(index[0]) if len(index) else 0)
+        if key not in self._last_layers:
+            last = self._decoder[-1]
+            select = torch.from_numpy((3 * index[:, None] + np.arange(3)).reshape(-1))
+            self._last_layers[key] = (last.weight[select].contiguous(), last.bias[select].contiguous())
+        return self._last_layers[key]
