@@ -157,10 +157,13 @@ class RepresentationConfig:
     """The edge moves every VAE-decoded point onto the nearest ray of the LiDAR that made the
     report (its ego pose and `[lidar]`), range kept (`representation/scan.py`): mean CD-L1 at RF 4
     over the shipped weights' whole held-out split 0.051 m against the decoder's own 0.071 m."""
+    encode_dtype: str = "auto"
+    """What the vehicles' encoder (its per-point layers) computes in: float32, bfloat16, or auto
+    (bfloat16 where the CPU multiplies it natively, AVX-512 BF16 or AMX, else float32). Latents
+    leave it as float32."""
     decode_dtype: str = "auto"
-    """What the edge's decoding side (tunnel heads, base decoder) computes in: float32, bfloat16,
-    or auto (bfloat16 where the CPU multiplies it natively, AVX-512 BF16 or AMX, else float32).
-    Vehicles encode in float32 either way."""
+    """What the edge's decoding side (tunnel heads, base decoder) computes in, as `encode_dtype`:
+    bfloat16 decodes in about a third of float32's time, for held-out CDs within 0.1 mm."""
 
 
 @dataclass

@@ -159,10 +159,10 @@ class ShapeDecoder:
         return out
 
     def warm_up(self, *, points: int | None = None) -> None:
-        """Build the VAE's decoding kernels for every batch size up front (`Representation.warm_up`:
+        """Build the VAE's decoding kernels for every batch size up front (`Representation.warm_up_decoding`:
         a bfloat16 decode's first call at each size costs about 25 ms here), for full clouds and
         for `points` a cloud."""
-        self.representation.warm_up(points=(points,) if points else ())
+        self.representation.warm_up_decoding(points=(points,) if points else ())
 
     def _latents(self, columns: DescriptorColumns, rows: np.ndarray, members: list[int], *, rf: int,
                  precision: str) -> tuple[list[int], list[np.ndarray]]:

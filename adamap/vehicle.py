@@ -94,7 +94,9 @@ class VehicleRuntime:
     def warm_up(self) -> None:
         """Pay what the first frame would otherwise pay for (the scene, first calls into the
         detector, optimiser and model) without touching this runtime's state: a scratch runtime
-        of the same vehicle runs frame 0 and is dropped."""
+        of the same vehicle runs frame 0 and is dropped; a bfloat16 encoder builds its kernels
+        first (`Representation.warm_up_encoding`, once for all the runtimes sharing it)."""
+        self.representation.warm_up_encoding()
         scratch = VehicleRuntime(self.vehicle_id, source=self.source, config=self.config,
                                  representation=self.representation, score=False)
         scratch.step(0, stamp_ns=0, local_map=LocalMap())

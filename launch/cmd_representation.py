@@ -103,17 +103,20 @@ def bench_representation_command(
     objects: int = typer.Option(None, "--objects", min=1, help="Use only the first this many held-out objects."),
     decoder_only: bool = typer.Option(False, "--decoder-only", help="Measure the decoder's output as it is, not moved onto the LiDAR's rays as the edge does."),
     held_out_of: str = typer.Option(None, "--held-out-of", help="A dataset cache (adamap train vae --cache): measure every held-out object of it, split as the weights' train_config.json says."),
+    encode_dtype: str = typer.Option("auto", "--encode-dtype", help="What the encoder computes in: auto (as the vehicles: bfloat16 where the CPU has it natively), float32 or bfloat16."),
     decode_dtype: str = typer.Option("auto", "--decode-dtype", help="What the decoding side computes in: auto (as the edge: bfloat16 where the CPU has it natively), float32 or bfloat16."),
 ) -> None:
     """Every level (RF x precision) beside zstd and Draco, on held-out objects, one thread."""
     from adamap.representation.bench import bench_representation
-    from adamap.representation.runtime import DECODE_DTYPES
+    from adamap.representation.runtime import DTYPES
 
-    if decode_dtype not in DECODE_DTYPES:
-        raise typer.BadParameter(f"must be one of {', '.join(DECODE_DTYPES)}, got {decode_dtype!r}", param_hint="--decode-dtype")
+    for value, option in ((encode_dtype, "--encode-dtype"), (decode_dtype, "--decode-dtype")):
+        if value not in DTYPES:
+            raise typer.BadParameter(f"must be one of {', '.join(DTYPES)}, got {value!r}", param_hint=option)
     try:
         result = bench_representation(weights=weights, holdout=holdout, objects_max=objects, with_emd=not no_emd, figure=figure,
-                                      on_rays=not decoder_only, held_out_of=held_out_of, decode_dtype=decode_dtype)
+                                      on_rays=not decoder_only, held_out_of=held_out_of, encode_dtype=encode_dtype,
+                                      decode_dtype=decode_dtype)
     except FileNotFoundError as error:
         raise typer.BadParameter(f"no such file: {error.filename}") from None
     except ValueError as error:
@@ -121,7 +124,7 @@ def bench_representation_command(
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return
-    typer.echo(f"{result['objects']} held-out objects, {result['raw_points_mean']:.0f} raw points on average, {result['threads']} thread, decoding in {result['decode_dtype']}; "
+    typer.echo(f"{result['objects']} held-out objects, {result['raw_points_mean']:.0f} raw points on average, {result['threads']} thread, encoding in {result['encode_dtype']}, decoding in {result['decode_dtype']}; "
                + ("reconstructions on the LiDAR's rays, as the edge makes them" if result["on_rays"] else "the decoder's output as it is"))
     typer.echo(f"{'level':<16}{'CD mean m':>10}{'CD p95 m':>10}{'EMD m':>9}{'bytes':>7}{'ratio':>8}{'enc ms':>8}{'dec ms':>8}{'decoder CD':>11}")
     for name, row in result["levels"].items():

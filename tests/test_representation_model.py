@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from adamap.representation.model import ModelShape, TunnelVAE, grow_decoder, grows_decoder, set_stage
-from adamap.representation.runtime import Representation, load_model, native_bfloat16, resolve_decode_dtype, row_bucket, save_weights
+from adamap.representation.runtime import POINT_BUCKET, Representation, load_model, native_bfloat16, resolve_dtype, row_bucket, save_weights
 from adamap.representation.train import TrainSettings, step_loss
 from adamap.config import RepresentationConfig
 from adamap.representation.codec import encode_latent
@@ -204,7 +204,7 @@ def test_bfloat16_batches_are_padded_to_few_sizes_without_changing_a_row():
     model = TunnelVAE(TINY)
     _train_steps(model, 0, 2, np.random.default_rng(0))
     rep = Representation(model, decode_dtype="bfloat16")
-    rep.warm_up(max_rows=64, points=(16,))
+    rep.warm_up_decoding(max_rows=64, points=(16,))
     clouds = np.random.default_rng(10).uniform(-1, 1, (40, 64, 3)).astype(np.float32)
     rfs = [4, 8, 16, 32, 64] * 8
     latents = rep.encode(clouds, rfs)
@@ -212,11 +212,33 @@ def test_bfloat16_batches_are_padded_to_few_sizes_without_changing_a_row():
     np.testing.assert_allclose(rep.decode(latents, rfs)[:5], alone, atol=1e-6)  # one row or forty (padded to 32 and 64)
 
 
-def test_decode_dtype_names():
-    assert resolve_decode_dtype("auto") == (torch.bfloat16 if native_bfloat16() else torch.float32)
-    assert resolve_decode_dtype("float32") == torch.float32 and resolve_decode_dtype("bfloat16") == torch.bfloat16
+def test_bfloat16_encoding_stays_near_float32_and_pads_without_changing_a_latent():
+    torch.manual_seed(11)
+    model = TunnelVAE(TINY)
+    _train_steps(model, 0, 2, np.random.default_rng(0))
+    rep32, rep16 = Representation(model), Representation(model, encode_dtype="bfloat16")
+    assert (rep16.encode_dtype, rep16.decode_dtype) == ("bfloat16", "float32")
+    rep16.warm_up_encoding()
+    rng = np.random.default_rng(12)
+    objects = [rng.uniform(-1, 1, (count, 3)).astype(np.float32) for count in (64, 7, 30, 64, 1)]  # 166 points: padded to 512
+    rfs = [4, 8, 16, 32, 64]
+    assert sum(map(len, objects)) % POINT_BUCKET
+    latents32, latents16 = rep32.encode_points(objects, rfs), rep16.encode_points(objects, rfs)
+    for z32, z16 in zip(latents32, latents16):
+        assert z16.dtype == np.float32 and z16.shape == z32.shape
+        assert 0 < np.abs(z16 - z32).max() < 0.05 * (np.abs(z32).max() + 1e-3)  # bfloat16 ran, with its 8-bit mantissa
+    alone = [rep16.encode_points(objects[i : i + 1], rfs[i : i + 1])[0] for i in range(len(objects))]
+    for together, single in zip(latents16, alone):
+        np.testing.assert_allclose(together, single, atol=1e-6)  # the zero points added pool into no cloud
+
+
+def test_dtype_names():
+    assert resolve_dtype("auto") == (torch.bfloat16 if native_bfloat16() else torch.float32)
+    assert resolve_dtype("float32") == torch.float32 and resolve_dtype("bfloat16") == torch.bfloat16
     with pytest.raises(ValueError, match="auto, float32, bfloat16"):
         Representation(TunnelVAE(TINY), decode_dtype="float16")
+    with pytest.raises(ValueError, match="auto, float32, bfloat16"):
+        Representation(TunnelVAE(TINY), encode_dtype="int8")
 
 
 def _trained_runtime(seed: int) -> Representation:

@@ -39,15 +39,15 @@ def test_shipped_weights_reconstruct_held_out_sample_within_recorded_cd(rep, met
         assert measured[rf]["cd_l1_m_mean"] <= row["cd_l1_m_mean"] * 1.01 + 1e-4, rf
 
 
-@pytest.mark.parametrize("decode_dtype", ["float32", "bfloat16"])
-def test_shipped_weights_reconstruct_held_out_sample_on_the_rays_within_recorded_cd(decode_dtype, metrics):
-    """As the edge reconstructs them (`[representation] snap_to_rays`, decoding in float32 or
-    bfloat16, `decode_dtype`): closer than the decoder's own points. The recorded CDs are of
-    float32 decoding; bfloat16's stay within the same margin."""
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_shipped_weights_reconstruct_held_out_sample_on_the_rays_within_recorded_cd(dtype, metrics):
+    """As the edge reconstructs them (`[representation] snap_to_rays`, encoding and decoding in
+    float32 or bfloat16, `encode_dtype` and `decode_dtype`): closer than the decoder's own points.
+    The recorded CDs are of float32; bfloat16's stay within the same margin."""
     from adamap.config import LidarConfig
     from adamap.representation.scan import snapper
 
-    rep = Representation.load(decode_dtype=decode_dtype)
+    rep = Representation.load(encode_dtype=dtype, decode_dtype=dtype)
     sample = load_objects(DEFAULT_HOLDOUT)
     assert sample.lidar_from_box is not None, "the shipped sample keeps its scans' LiDAR poses"
     clouds = holdout_clouds(sample)

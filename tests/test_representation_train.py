@@ -128,10 +128,12 @@ def test_cli_registers_train_vae_and_bench_representation(untrained, tmp_path):
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     assert data["objects"] == 2 and "draco_1cm" in data["baselines"]
-    assert data["decode_dtype"] in ("float32", "bfloat16")  # auto: as the edge decodes on this machine
+    assert data["decode_dtype"] == data["encode_dtype"] in ("float32", "bfloat16")  # auto: as the edge and the vehicles on this machine
     assert figure.read_bytes()[:4] == b"\x89PNG"
     refused = runner.invoke(app, ["bench", "representation", "--weights", str(weights), "--holdout", str(holdout), "--decode-dtype", "float16"])
     assert refused.exit_code != 0 and "--decode-dtype" in refused.output and "bfloat16" in refused.output, refused.output
+    refused = runner.invoke(app, ["bench", "representation", "--weights", str(weights), "--holdout", str(holdout), "--encode-dtype", "half"])
+    assert refused.exit_code != 0 and "--encode-dtype" in refused.output, refused.output
     help_text = runner.invoke(app, ["train", "vae", "--help"]).output
     assert "--steps" in help_text and "--out" in help_text
 

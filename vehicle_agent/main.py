@@ -290,7 +290,7 @@ def main(config, transport, *, vehicle_ids: list[int], agent: str, clock: str, r
         source = ReplaySource(source, vehicle_ids, frames=config.fleet.frames)
         log.info("%s: %d frames of %d vehicles ready for replay in %.1f s", agent, config.fleet.frames,
                  len(vehicle_ids), time.monotonic() - started)
-    representation = Representation.load(config.representation.weights or None)
+    representation = Representation.load(config.representation.weights or None, encode_dtype=config.representation.encode_dtype)
     runtimes = {vid: VehicleRuntime(vid, source=source, config=config, representation=representation, score=score)
                 for vid in vehicle_ids}
     refusals = Refusals(agent, run_dir)

@@ -85,7 +85,8 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
     `decoder_cd_m_mean` and `decoder_cd_m_p95` are the decoder's output alone, `snap_ms_per_object`
     the snapping's share of the decode time."""
     result = {}
-    rep.warm_up(max_rows=len(clouds))  # a bfloat16 decode's kernels, built as the edge builds them
+    rep.warm_up_encoding()  # bfloat16 kernels, built as the vehicles and the edge build them
+    rep.warm_up_decoding(max_rows=len(clouds))
     raw_bytes = objects.num_points * 12
     truth_m = to_metric_box_frame(clouds, size=objects.sizes)
     for rf in rep.rfs:
@@ -169,17 +170,18 @@ def held_out_split(cache: str | Path, *, weights: str | Path | None = None) -> O
 
 def bench_representation(*, weights: str | Path | None = None, holdout: str | Path | None = None, objects_max: int | None = None, with_emd: bool = True, figure: str | Path | None = None, threads: int = 1,
                          on_rays: bool = True, lidar: LidarConfig = LidarConfig(), held_out_of: str | Path | None = None,
-                         decode_dtype: str = "auto") -> dict:
+                         encode_dtype: str = "auto", decode_dtype: str = "auto") -> dict:
     """Measure every level and the baselines on held-out objects (the first `objects_max` of
     them, if given): the sample at `holdout` (default the one shipped with the weights), or with
     `held_out_of` every held-out object of that dataset cache; optionally draw the figure.
     `on_rays`: measure the reconstructions as the edge makes them, on the rays of `lidar`
-    (possible when the objects keep their LiDAR poses). `decode_dtype`: what the decoding side
-    computes in (`runtime.DECODE_DTYPES`; "auto" as the edge does by default)."""
+    (possible when the objects keep their LiDAR poses). `encode_dtype`, `decode_dtype`: what the
+    encoder and the decoding side compute in (`runtime.DTYPES`; "auto" as the vehicles and the
+    edge do by default)."""
     if holdout and held_out_of:
         raise ValueError("give either a held-out sample or a dataset cache to take the held-out split of, not both")
     torch.set_num_threads(threads)
-    rep = Representation.load(weights, threads=threads, decode_dtype=decode_dtype)
+    rep = Representation.load(weights, threads=threads, encode_dtype=encode_dtype, decode_dtype=decode_dtype)
     objects = held_out_split(held_out_of, weights=weights) if held_out_of else load_objects(holdout or DEFAULT_HOLDOUT)
     clouds = holdout_clouds(objects, num_points=rep.num_points)
     if objects_max is not None and objects_max < len(objects):
@@ -190,6 +192,7 @@ def bench_representation(*, weights: str | Path | None = None, holdout: str | Pa
         "objects": len(objects),
         "raw_points_mean": float(objects.num_points.mean()),
         "threads": threads,
+        "encode_dtype": rep.encode_dtype,
         "decode_dtype": rep.decode_dtype,
         "on_rays": snap is not None,
         "levels": bench_levels(rep, objects, clouds, with_emd=with_emd, snap=snap),

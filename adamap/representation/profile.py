@@ -111,8 +111,9 @@ def profile_level(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, nu
 def build_profile(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, num_points: np.ndarray, *, beta: float = 1e-4, precisions=PRECISIONS,
                   snap=None, own: list | None = None) -> Profile:
     """Every (RF, precision) level of `rep` on the given held-out objects (`snap`, `own` as in
-    `profile_level`), its decoding kernels built first as the edge builds them (`warm_up`)."""
-    rep.warm_up(max_rows=len(clouds))
+    `profile_level`), its bfloat16 kernels built first as the vehicles and the edge build them."""
+    rep.warm_up_encoding()
+    rep.warm_up_decoding(max_rows=len(clouds))
     return Profile([
         profile_level(rep, clouds, sizes, num_points, rf=rf, precision=precision, beta=beta, snap=snap, own=own)
         for rf in rep.rfs

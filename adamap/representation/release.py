@@ -42,8 +42,8 @@ def train_release(
     `shape` (a `ModelShape`; default its defaults at the config's points and RFs) sizes the model.
     With `config.snap_to_rays`, the sample's CD is also measured as the edge reconstructs it (on
     the rays of `lidar`, "shipped_sample_on_rays") and the profile holds those reconstructions.
-    The sample's CDs are of float32 decoding; the profile's levels are decoded in the edge's
-    `config.decode_dtype`, whose time is what the control plane budgets.
+    The sample's CDs are of float32 encoding and decoding; the profile's levels are encoded and
+    decoded in `config.encode_dtype` and `config.decode_dtype`, whose times the control plane budgets.
     """
     objects = town_objects(spec, cache_dir=cache_dir, log=log)
     info = {**asdict(spec), "objects": len(objects), "vehicles": int(len(np.unique(objects.vehicle_keys)))}
@@ -74,8 +74,9 @@ def train_release(
     profiled = objects.subset(order[:profile_objects])
     profile_clouds = profiled.resampled(rep.num_points, rng=np.random.default_rng(settings.seed + 4))
     profile_snap = snapper(profiled.sizes, profiled.lidar_from_box, lidar) if config.snap_to_rays else None
-    # the profile measures the levels as the edge decodes them (its decode dtype, e.g. bfloat16 here)
-    edge_rep = Representation.load(result.weights_path, threads=settings.threads, decode_dtype=config.decode_dtype)
+    # the profile measures the levels as the vehicles encode and the edge decodes them (bfloat16 here)
+    edge_rep = Representation.load(result.weights_path, threads=settings.threads, encode_dtype=config.encode_dtype,
+                                   decode_dtype=config.decode_dtype)
     profile = build_profile(edge_rep, profile_clouds, profiled.sizes, profiled.num_points, beta=config.beta, snap=profile_snap,
                             own=encoder_clouds(profiled, profile_clouds))
     profile.save(Path(out_dir) / "profile.npz")

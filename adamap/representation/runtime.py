@@ -53,9 +53,10 @@ def load_model(path: str | Path | None = None) -> TunnelVAE:
     return model.eval()
 
 
-DECODE_DTYPES = ("auto", "float32", "bfloat16")
-"""What the decoding side (tunnel heads and base decoder) computes in; "auto" is bfloat16 where
-the CPU multiplies it natively (`native_bfloat16`), else float32."""
+DTYPES = ("auto", "float32", "bfloat16")
+"""What the encoder's per-point layers and the decoding side (tunnel heads, base decoder) may
+compute in; "auto" is bfloat16 where the CPU multiplies it natively (`native_bfloat16`), else
+float32."""
 
 
 def native_bfloat16() -> bool:
@@ -65,10 +66,10 @@ def native_bfloat16() -> bool:
     return any(check is not None and check() for check in checks)
 
 
-def resolve_decode_dtype(name: str) -> torch.dtype:
-    """The torch dtype a `DECODE_DTYPES` name stands for on this machine."""
-    if name not in DECODE_DTYPES:
-        raise ValueError(f"decode dtype must be one of {', '.join(DECODE_DTYPES)}, got {name!r}")
+def resolve_dtype(name: str) -> torch.dtype:
+    """The torch dtype a `DTYPES` name stands for on this machine."""
+    if name not in DTYPES:
+        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {name!r}")
     if name == "auto":
         return torch.bfloat16 if native_bfloat16() else torch.float32
     return getattr(torch, name)
@@ -78,38 +79,51 @@ def row_bucket(rows: int) -> int:
     """The batch size a bfloat16 decode pads `rows` rows to: a multiple of 32 up to 512, of 128
     above. oneDNN builds a kernel for every new (rows, in, out) shape of a bfloat16 linear layer
     (about 25 ms a first call here, the call itself well under 1 ms), so a few sizes, built once
-    by `Representation.warm_up`, keep that cost out of the frames."""
+    by `Representation.warm_up_decoding`, keep that cost out of the frames."""
     step = 32 if rows <= 512 else 128
     return max(step, -(-rows // step) * step)
+
+
+POINT_BUCKET = 512
+"""A bfloat16 encode pads its last chunk of points to a multiple of this (16 sizes up to
+POINT_CHUNK), for the reason of `row_bucket`."""
 
 
 class Representation:
     """Batched encode/decode at any mix of RFs with a trained TunnelVAE (eval mode, no gradients).
 
-    The encoder runs in float32. The decoding side (heads and base decoder) runs in `decode_dtype`
-    (`DECODE_DTYPES`); bfloat16 where the CPU has it natively costs the edge about a third of
-    float32's time, for a held-out CD within 0.1 mm of float32's (weights README). Clouds come
-    back as float32 either way."""
+    The encoder's per-point layers run in `encode_dtype` and the decoding side (heads and base
+    decoder) in `decode_dtype` (`DTYPES`); the tails, the pooling and what comes out (latents,
+    clouds) stay float32. bfloat16 where the CPU has it natively takes about a third of float32's
+    time either side, for a held-out CD within 0.1 mm of float32's (weights README)."""
 
-    def __init__(self, model: TunnelVAE, *, decode_dtype: str = "float32"):
+    def __init__(self, model: TunnelVAE, *, encode_dtype: str = "float32", decode_dtype: str = "float32"):
         self.model = copy.deepcopy(model).eval()
         self.model.encoder.fuse_norms()
         for parameter in self.model.parameters():
             parameter.requires_grad_(False)
-        self.dtype = resolve_decode_dtype(decode_dtype)
+        self._encode_dtype, self.dtype = resolve_dtype(encode_dtype), resolve_dtype(decode_dtype)
+        self._encoder = self.model.encoder if self._encode_dtype == torch.float32 else copy.deepcopy(self.model.encoder).to(self._encode_dtype)
         if self.dtype == torch.float32:
             self._heads, self._decoder = self.model.heads, self.model.decoder.layers
         else:
             self._heads, self._decoder = copy.deepcopy(self.model.heads).to(self.dtype), copy.deepcopy(self.model.decoder.layers).to(self.dtype)
         self._last_layers: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+        self._warm: set = set()
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, threads: int | None = 1, decode_dtype: str = "float32") -> "Representation":
+    def load(cls, path: str | Path | None = None, *, threads: int | None = 1, encode_dtype: str = "float32",
+             decode_dtype: str = "float32") -> "Representation":
         """The module from weights at `path` (default: the shipped ones); torch on `threads`
-        threads; the decoding side in `decode_dtype`."""
+        threads; the encoder in `encode_dtype`, the decoding side in `decode_dtype`."""
         if threads is not None:
             torch.set_num_threads(threads)
-        return cls(load_model(path), decode_dtype=decode_dtype)
+        return cls(load_model(path), encode_dtype=encode_dtype, decode_dtype=decode_dtype)
+
+    @property
+    def encode_dtype(self) -> str:
+        """The dtype the encoder's per-point layers compute in ("float32" or "bfloat16")."""
+        return str(self._encode_dtype).removeprefix("torch.")
 
     @property
     def decode_dtype(self) -> str:
@@ -137,9 +151,15 @@ class Representation:
         layers over all points at once, then the max over each cloud's own rows."""
         counts = [len(c) for c in clouds]
         points = torch.from_numpy(np.concatenate(clouds).astype(np.float32, copy=False))
-        chunks = [self.model.encoder.point_features(points[i : i + POINT_CHUNK]) for i in range(0, len(points), POINT_CHUNK)]
+        total = len(points)
+        if self._encode_dtype != torch.float32:
+            points = points.to(self._encode_dtype)
+            last = total % POINT_CHUNK
+            if last % POINT_BUCKET:  # zero points after the last cloud, dropped before the pooling
+                points = torch.cat([points, points.new_zeros(POINT_BUCKET - last % POINT_BUCKET, 3)])
+        chunks = [self._encoder.point_features(points[i : i + POINT_CHUNK]) for i in range(0, len(points), POINT_CHUNK)]
         # one amax per cloud: faster here than np.maximum.reduceat (13x), torch.segment_reduce (9x) or index_reduce (3x)
-        return torch.stack([part.amax(dim=0) for part in torch.cat(chunks).split(counts)])
+        return torch.stack([part.amax(dim=0) for part in torch.cat(chunks)[:total].split(counts)]).float()
 
     @torch.inference_mode()
     def encode(self, clouds: np.ndarray, rfs: Sequence[int]) -> list[np.ndarray]:
@@ -239,12 +259,24 @@ class Representation:
         out = layers(rows) if weight is None else torch.nn.functional.linear(rows, weight, bias)
         return out[:count]
 
-    def warm_up(self, *, max_rows: int = 1024, points: tuple[int, ...] = ()) -> None:
+    def warm_up_encoding(self) -> None:
+        """Run the encoder's per-point layers once at every chunk size a bfloat16 encode uses
+        (`POINT_BUCKET` multiples up to `POINT_CHUNK`), so that it builds its kernels here rather
+        than in a frame. Once per runtime; nothing to do in float32."""
+        if self._encode_dtype == torch.float32 or "encoding" in self._warm:
+            return
+        with torch.inference_mode():
+            for size in range(POINT_BUCKET, POINT_CHUNK + 1, POINT_BUCKET):
+                self._encoder.point_features(torch.zeros(size, 3, dtype=self._encode_dtype))
+        self._warm.add("encoding")
+
+    def warm_up_decoding(self, *, max_rows: int = 1024, points: tuple[int, ...] = ()) -> None:
         """Run the decoding side once at every `row_bucket` size up to `max_rows` (the full last
         layer, and its cuts for `decode_points` at each of `points`), so that a bfloat16 decode
         builds its kernels here rather than in a frame. Nothing to do in float32."""
-        if self.dtype == torch.float32:
+        if self.dtype == torch.float32 or ("decoding", max_rows, points) in self._warm:
             return
+        self._warm.add(("decoding", max_rows, points))
         sizes = sorted({row_bucket(n) for n in range(1, max_rows + 1)})
         dims = (self.model.shape.feature_dim, *self.model.shape.latent_dims)
         with torch.inference_mode():
