@@ -102,12 +102,12 @@ class Representation:
         self.model.encoder.fuse_norms()
         for parameter in self.model.parameters():
             parameter.requires_grad_(False)
-        self._encode_dtype, self.dtype = resolve_dtype(encode_dtype), resolve_dtype(decode_dtype)
+        self._encode_dtype, self._decode_dtype = resolve_dtype(encode_dtype), resolve_dtype(decode_dtype)
         self._encoder = self.model.encoder if self._encode_dtype == torch.float32 else copy.deepcopy(self.model.encoder).to(self._encode_dtype)
-        if self.dtype == torch.float32:
+        if self._decode_dtype == torch.float32:
             self._heads, self._decoder = self.model.heads, self.model.decoder.layers
         else:
-            self._heads, self._decoder = copy.deepcopy(self.model.heads).to(self.dtype), copy.deepcopy(self.model.decoder.layers).to(self.dtype)
+            self._heads, self._decoder = copy.deepcopy(self.model.heads).to(self._decode_dtype), copy.deepcopy(self.model.decoder.layers).to(self._decode_dtype)
         self._last_layers: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
         self._warm: set = set()
 
@@ -128,7 +128,7 @@ class Representation:
     @property
     def decode_dtype(self) -> str:
         """The dtype the decoding side computes in ("float32" or "bfloat16")."""
-        return str(self.dtype).removeprefix("torch.")
+        return str(self._decode_dtype).removeprefix("torch.")
 
     @property
     def rfs(self) -> tuple[int, ...]:
@@ -243,7 +243,7 @@ class Representation:
                 new = np.stack([np.asarray(latents[i], np.float32).reshape(-1) for i in rows])
                 if new.shape[1] != dims[k]:
                     raise ValueError(f"RF {self.rfs[k]} latents must have {dims[k]} entries, got {new.shape[1]}")
-                new = torch.from_numpy(new).to(self.dtype)
+                new = torch.from_numpy(new).to(self._decode_dtype)
                 current = new if current is None else torch.cat([current, new])
                 order.extend(rows.tolist())
             if current is not None:
@@ -254,7 +254,7 @@ class Representation:
         """`layers(rows)` (or the linear map `weight`, `bias`); in bfloat16 with the rows padded
         to `row_bucket` (zeros, dropped after) so that few kernel shapes ever run."""
         count = len(rows)
-        if self.dtype != torch.float32 and row_bucket(count) != count:
+        if self._decode_dtype != torch.float32 and row_bucket(count) != count:
             rows = torch.cat([rows, rows.new_zeros(row_bucket(count) - count, rows.shape[1])])
         out = layers(rows) if weight is None else torch.nn.functional.linear(rows, weight, bias)
         return out[:count]
@@ -274,7 +274,7 @@ class Representation:
         """Run the decoding side once at every `row_bucket` size up to `max_rows` (the full last
         layer, and its cuts for `decode_points` at each of `points`), so that a bfloat16 decode
         builds its kernels here rather than in a frame. Nothing to do in float32."""
-        if self.dtype == torch.float32 or ("decoding", max_rows, points) in self._warm:
+        if self._decode_dtype == torch.float32 or ("decoding", max_rows, points) in self._warm:
             return
         self._warm.add(("decoding", max_rows, points))
         sizes = sorted({row_bucket(n) for n in range(1, max_rows + 1)})
@@ -282,8 +282,8 @@ class Representation:
         with torch.inference_mode():
             for size in sizes:
                 for k, head in enumerate(self._heads):
-                    head(torch.zeros(size, dims[k + 1], dtype=self.dtype))
-                hidden = self._decoder[:-1](torch.zeros(size, dims[0], dtype=self.dtype))
+                    head(torch.zeros(size, dims[k + 1], dtype=self._decode_dtype))
+                hidden = self._decoder[:-1](torch.zeros(size, dims[0], dtype=self._decode_dtype))
                 self._decoder[-1](hidden)
                 for count in points:
                     torch.nn.functional.linear(hidden, *self._last_layer(points=count, offset=0))
