@@ -135,6 +135,10 @@ class PerceptionConfig:
     """A track faster than this (and past confirm_hits) gives the detector its heading, m/s."""
 
 
+DTYPES = ("auto", "float32", "bfloat16")
+"""What the VAE's encoder and decoding side may compute in (`encode_dtype`, `decode_dtype`)."""
+
+
 @dataclass
 class RepresentationConfig:
     """The VAE with early-exit tunnels and the latent wire format."""

@@ -113,6 +113,7 @@ def _fleet_config(config, cavs, frames, vehicles_per_process, clock, bandwidth_k
     resolved = configs.replace(resolved, **changes) if changes else resolved
     _clock(resolved.fleet.clock)
     _check_policy(resolved.fleet.policy)
+    _check_dtypes(resolved.representation)
     if resolved.fleet.cavs < 1 or resolved.fleet.frames < 1:
         raise typer.BadParameter("a fleet needs at least one CAV and one frame", param_hint="--cavs")
     resolved = configs.replace(resolved, town__num_frames=max(resolved.town.num_frames, resolved.fleet.frames),
@@ -126,6 +127,15 @@ def _check_replay(mode: str) -> None:
 
     if mode not in REPLAY_MODES:
         raise typer.BadParameter(f"{mode!r}: choose one of {', '.join(REPLAY_MODES)}", param_hint="--replay")
+
+
+def _check_dtypes(representation) -> None:
+    from adamap.config import DTYPES
+
+    for key in ("encode_dtype", "decode_dtype"):
+        value = getattr(representation, key)
+        if value not in DTYPES:
+            raise typer.BadParameter(f"[representation] {key} = {value!r}: choose one of {', '.join(DTYPES)}", param_hint="--config")
 
 
 def _check_policy(name: str) -> None:

@@ -56,6 +56,14 @@ def test_bad_fleet_arguments_exit_nonzero_naming_the_option(args, named):
     assert named in result.output
 
 
+def test_a_bad_representation_dtype_stops_the_fleet_before_it_starts(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('[representation]\ndecode_dtype = "half"\n')
+    result = runner.invoke(app, ["fleet", "up", "--config", str(path), "--cavs", "1", "--frames", "1", "--out", str(tmp_path / "runs")])
+    assert result.exit_code != 0 and "decode_dtype" in result.output and "bfloat16" in result.output, result.output
+    assert not (tmp_path / "runs").exists()
+
+
 def test_processes_that_need_no_model_start_without_torch():
     """The CLI imports a command's heavy parts when the command runs: the emulator, the clock and
     the router start in well under a second, not after importing torch, scipy.signal and

@@ -15,6 +15,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from adamap.config import DTYPES
 from adamap.representation.model import ModelShape, TunnelVAE
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
@@ -53,12 +54,6 @@ def load_model(path: str | Path | None = None) -> TunnelVAE:
     return model.eval()
 
 
-DTYPES = ("auto", "float32", "bfloat16")
-"""What the encoder's per-point layers and the decoding side (tunnel heads, base decoder) may
-compute in; "auto" is bfloat16 where the CPU multiplies it natively (`native_bfloat16`), else
-float32."""
-
-
 def native_bfloat16() -> bool:
     """Whether this CPU has bfloat16 matrix instructions (AVX-512 BF16 or AMX) for torch's CPU
     kernels; elsewhere bfloat16 is emulated and slower than float32."""
@@ -67,7 +62,8 @@ def native_bfloat16() -> bool:
 
 
 def resolve_dtype(name: str) -> torch.dtype:
-    """The torch dtype a `DTYPES` name stands for on this machine."""
+    """The torch dtype a `DTYPES` name (`adamap.config`) stands for on this machine: "auto" is
+    bfloat16 where the CPU multiplies it natively (`native_bfloat16`), else float32."""
     if name not in DTYPES:
         raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {name!r}")
     if name == "auto":
