@@ -204,7 +204,7 @@ def test_bfloat16_batches_are_padded_to_few_sizes_without_changing_a_row():
     model = TunnelVAE(TINY)
     _train_steps(model, 0, 2, np.random.default_rng(0))
     rep = Representation(model, decode_dtype="bfloat16")
-    rep.warm_up_decoding(max_rows=64, points=(16,))
+    rep.warm_up_decoding(rows=range(1, 65), points=(16,))
     clouds = np.random.default_rng(10).uniform(-1, 1, (40, 64, 3)).astype(np.float32)
     rfs = [4, 8, 16, 32, 64] * 8
     latents = rep.encode(clouds, rfs)

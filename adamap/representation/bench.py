@@ -86,7 +86,7 @@ def bench_levels(rep: Representation, objects: ObjectClouds, clouds: np.ndarray,
     the snapping's share of the decode time."""
     result = {}
     rep.warm_up_encoding()  # bfloat16 kernels, built as the vehicles and the edge build them
-    rep.warm_up_decoding(max_rows=len(clouds))
+    rep.warm_up_decoding(rows=(len(clouds),))
     raw_bytes = objects.num_points * 12
     truth_m = to_metric_box_frame(clouds, size=objects.sizes)
     for rf in rep.rfs:

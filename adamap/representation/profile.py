@@ -113,7 +113,7 @@ def build_profile(rep: Representation, clouds: np.ndarray, sizes: np.ndarray, nu
     """Every (RF, precision) level of `rep` on the given held-out objects (`snap`, `own` as in
     `profile_level`), its bfloat16 kernels built first as the vehicles and the edge build them."""
     rep.warm_up_encoding()
-    rep.warm_up_decoding(max_rows=len(clouds))
+    rep.warm_up_decoding(rows=(len(clouds),))
     return Profile([
         profile_level(rep, clouds, sizes, num_points, rf=rf, precision=precision, beta=beta, snap=snap, own=own)
         for rf in rep.rfs

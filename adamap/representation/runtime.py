@@ -266,14 +266,15 @@ class Representation:
                 self._encoder.point_features(torch.zeros(size, 3, dtype=self._encode_dtype))
         self._warm.add("encoding")
 
-    def warm_up_decoding(self, *, max_rows: int = 1024, points: tuple[int, ...] = ()) -> None:
-        """Run the decoding side once at every `row_bucket` size up to `max_rows` (the full last
-        layer, and its cuts for `decode_points` at each of `points`), so that a bfloat16 decode
-        builds its kernels here rather than in a frame. Nothing to do in float32."""
-        if self._decode_dtype == torch.float32 or ("decoding", max_rows, points) in self._warm:
+    def warm_up_decoding(self, *, rows: Sequence[int] | None = None, points: tuple[int, ...] = ()) -> None:
+        """Run the decoding side once at the `row_bucket` size of each batch size in `rows`
+        (default: every size up to 1,024), the full last layer and its cuts for `decode_points` at
+        each of `points`, so that a bfloat16 decode builds its kernels here rather than in a frame.
+        Nothing to do in float32."""
+        if self._decode_dtype == torch.float32:
             return
-        self._warm.add(("decoding", max_rows, points))
-        sizes = sorted({row_bucket(n) for n in range(1, max_rows + 1)})
+        sizes = [size for size in sorted({row_bucket(n) for n in (range(1, 1025) if rows is None else rows)}) if (size, points) not in self._warm]
+        self._warm.update((size, points) for size in sizes)
         dims = (self.model.shape.feature_dim, *self.model.shape.latent_dims)
         with torch.inference_mode():
             for size in sizes:
