@@ -174,10 +174,21 @@ def test_batched_mixed_rf_encode_decode_equals_one_rf_at_a_time():
             np.testing.assert_allclose(recon[i], model.decode(mu, rf=rf)[0].numpy(), atol=1e-4)
 
 
-def test_bfloat16_decoding_stays_near_float32_and_strides_like_it():
-    torch.manual_seed(7)
+def _trained_model(seed: int) -> TunnelVAE:
+    """A TINY model after two base-stage steps."""
+    torch.manual_seed(seed)
     model = TunnelVAE(TINY)
     _train_steps(model, 0, 2, np.random.default_rng(0))
+    return model
+
+
+def _trained_runtime(seed: int) -> Representation:
+    """A TINY model after two base-stage steps, as the runtime serves it."""
+    return Representation(_trained_model(seed))
+
+
+def test_bfloat16_decoding_stays_near_float32_and_strides_like_it():
+    model = _trained_model(7)
     rep32, rep16 = Representation(model), Representation(model, decode_dtype="bfloat16")
     assert (rep32.decode_dtype, rep16.decode_dtype) == ("float32", "bfloat16")
     clouds = np.random.default_rng(8).uniform(-1, 1, (6, 64, 3)).astype(np.float32)
@@ -200,9 +211,7 @@ def test_bfloat16_batches_are_padded_to_few_sizes_without_changing_a_row():
     assert all(size >= rows and size % 32 == 0 for rows, size in enumerate(sizes, 1))
     assert all(size - rows < (32 if rows <= 512 else 128) for rows, size in enumerate(sizes, 1))
     assert len(set(sizes[:1024])) == 20
-    torch.manual_seed(9)
-    model = TunnelVAE(TINY)
-    _train_steps(model, 0, 2, np.random.default_rng(0))
+    model = _trained_model(9)
     rep = Representation(model, decode_dtype="bfloat16")
     rep.warm_up_decoding(rows=range(1, 65), points=(16,))
     clouds = np.random.default_rng(10).uniform(-1, 1, (40, 64, 3)).astype(np.float32)
@@ -213,9 +222,7 @@ def test_bfloat16_batches_are_padded_to_few_sizes_without_changing_a_row():
 
 
 def test_bfloat16_encoding_stays_near_float32_and_pads_without_changing_a_latent():
-    torch.manual_seed(11)
-    model = TunnelVAE(TINY)
-    _train_steps(model, 0, 2, np.random.default_rng(0))
+    model = _trained_model(11)
     rep32, rep16 = Representation(model), Representation(model, encode_dtype="bfloat16")
     assert (rep16.encode_dtype, rep16.decode_dtype) == ("bfloat16", "float32")
     rep16.warm_up_encoding()
@@ -241,12 +248,6 @@ def test_dtype_names():
         Representation(TunnelVAE(TINY), encode_dtype="int8")
 
 
-def _trained_runtime(seed: int) -> Representation:
-    """A TINY model after two base-stage steps, as the runtime serves it."""
-    torch.manual_seed(seed)
-    model = TunnelVAE(TINY)
-    _train_steps(model, 0, 2, np.random.default_rng(0))
-    return Representation(model)
 
 
 def test_encoding_an_objects_own_points_gives_the_latent_of_its_resampled_cloud():

@@ -207,7 +207,7 @@ class Representation:
             self._tunnels(rfs, 0)
             return np.zeros((0, self.num_points, 3), np.float32)
         hidden, order = self._hidden(latents, rfs)
-        return self._points(self._apply(self._decoder[-1], hidden), order)
+        return self._points(self._decoder[-1](hidden), order)
 
     @torch.inference_mode()
     def decode_points(self, latents: Sequence[np.ndarray], rfs: Sequence[int], *, points: int, offset: int = 0) -> np.ndarray:
@@ -219,7 +219,7 @@ class Representation:
             return np.zeros((0, len(self.strided_rows(points, offset)), 3), np.float32)
         hidden, order = self._hidden(latents, rfs)
         weight, bias = self._last_layer(points=points, offset=offset)
-        return self._points(self._apply(None, hidden, weight, bias), order)
+        return self._points(torch.nn.functional.linear(hidden, weight, bias), order)
 
     def strided_rows(self, points: int, offset: int = 0) -> np.ndarray:
         """Which of the num_points rows `decode_points(points=..., offset=...)` gives."""
@@ -227,8 +227,8 @@ class Representation:
         return np.arange(offset % stride, self.num_points, stride)
 
     def _hidden(self, latents: Sequence[np.ndarray], rfs: Sequence[int]) -> tuple[torch.Tensor, np.ndarray]:
-        """The base decoder's last hidden layer (B, H) for `latents`, deepest tunnel first, and
-        the order of their rows in it."""
+        """The base decoder's last hidden layer for `latents` (B rows, then any `_pad` rows),
+        deepest tunnel first, and the order of their rows in it."""
         tunnels = self._tunnels(rfs, len(latents))
         dims = self.model.shape.latent_dims
         order: list[int] = []
@@ -243,17 +243,16 @@ class Representation:
                 current = new if current is None else torch.cat([current, new])
                 order.extend(rows.tolist())
             if current is not None:
-                current = self._apply(self._heads[k], current)
-        return self._apply(self._decoder[:-1], current), np.array(order)
+                current = self._heads[k](self._pad(current))[: len(current)]
+        return self._decoder[:-1](self._pad(current)), np.array(order)
 
-    def _apply(self, layers, rows: torch.Tensor, weight: torch.Tensor | None = None, bias: torch.Tensor | None = None) -> torch.Tensor:
-        """`layers(rows)` (or the linear map `weight`, `bias`); in bfloat16 with the rows padded
-        to `row_bucket` (zeros, dropped after) so that few kernel shapes ever run."""
+    def _pad(self, rows: torch.Tensor) -> torch.Tensor:
+        """`rows` with zero rows after them up to `row_bucket` when decoding in bfloat16, so that
+        few kernel shapes ever run; the callers drop the padding's outputs."""
         count = len(rows)
-        if self._decode_dtype != torch.float32 and row_bucket(count) != count:
-            rows = torch.cat([rows, rows.new_zeros(row_bucket(count) - count, rows.shape[1])])
-        out = layers(rows) if weight is None else torch.nn.functional.linear(rows, weight, bias)
-        return out[:count]
+        if self._decode_dtype == torch.float32 or row_bucket(count) == count:
+            return rows
+        return torch.cat([rows, rows.new_zeros(row_bucket(count) - count, rows.shape[1])])
 
     def warm_up_encoding(self) -> None:
         """Run the encoder's per-point layers once at every chunk size a bfloat16 encode uses
@@ -286,8 +285,9 @@ class Representation:
                     torch.nn.functional.linear(hidden, *self._last_layer(points=count, offset=0))
 
     def _points(self, outputs: torch.Tensor, order: np.ndarray) -> np.ndarray:
-        """(B, P, 3) float32 clouds, rows back in the latents' order, from last-layer outputs."""
-        outputs = outputs.float()
+        """(B, P, 3) float32 clouds, rows back in the latents' order, from last-layer outputs
+        (their padding rows dropped)."""
+        outputs = outputs[: len(order)].float()
         bound = self.model.decoder.bound
         if bound > 0:  # the decoder's own output bound (see FCDecoder)
             outputs = bound * torch.tanh(outputs)
